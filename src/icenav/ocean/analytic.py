@@ -1,0 +1,107 @@
+"""Analytic cavity datasets with known answers, for tests and benchmarks.
+
+Each builder evaluates the velocity components at their own staggered points (U on west faces,
+V on south faces, W on top faces) and stores its parameters in ``ds.attrs`` so a test's exact
+solution reads the same numbers. Coordinates are metres (Cartesian), z negative downward,
+times in seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import xarray as xr
+
+VelocityFunction = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+def _zero(x, y, z, t):
+    return np.zeros(np.broadcast_shapes(x.shape, y.shape, z.shape, t.shape))
+
+
+def face_open_fractions(hfac_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MITgcm's face fractions from cell fractions: the smaller of the two cells a face joins.
+
+    The west face of the first column and the south face of the first row have no neighbour
+    and are closed (0).
+    """
+    hfac_w = np.zeros_like(hfac_c)
+    hfac_s = np.zeros_like(hfac_c)
+    hfac_w[:, :, 1:] = np.minimum(hfac_c[:, :, 1:], hfac_c[:, :, :-1])
+    hfac_s[:, 1:, :] = np.minimum(hfac_c[:, 1:, :], hfac_c[:, :-1, :])
+    return hfac_w, hfac_s
+
+
+def make_dataset(
+    *,
+    shape: tuple[int, int, int] = (10, 12, 14),
+    spacing: tuple[float, float, float] = (10.0, 1000.0, 1000.0),
+    origin: tuple[float, float] = (0.0, 0.0),
+    times: np.ndarray | None = None,
+    u: VelocityFunction = _zero,
+    v: VelocityFunction = _zero,
+    w: VelocityFunction = _zero,
+    hfac_c: np.ndarray | None = None,
+    mask_closed_faces: bool = True,
+    attrs: dict | None = None,
+) -> xr.Dataset:
+    """A cavity dataset on a uniform Cartesian C-grid with velocities from functions.
+
+    Args:
+        shape: (nz, ny, nx) cells.
+        spacing: (dz, dy, dx) in metres (dz positive).
+        origin: (x, y) of the south-west corner of the grid, m.
+        times: snapshot times, s (default: 0, 3600).
+        u, v, w: functions f(x, y, z, t) -> m/s, evaluated with broadcasting at each component's
+            own points; w is positive upward.
+        hfac_c: open fractions of the tracer cells (default: all water).
+        mask_closed_faces: zero the velocity on faces with open fraction 0, as MITgcm writes it.
+        attrs: extra attributes (the builder's parameters, for exact solutions).
+    """
+    nz, ny, nx = shape
+    dz, dy, dx = spacing
+    x0, y0 = origin
+    times = np.array([0.0, 3600.0]) if times is None else np.asarray(times, dtype=np.float64)
+    xg = x0 + dx * np.arange(nx)
+    yg = y0 + dy * np.arange(ny)
+    xc, yc = xg + dx / 2, yg + dy / 2
+    zf = -dz * np.arange(nz + 1)
+    zc = 0.5 * (zf[:-1] + zf[1:])
+    if hfac_c is None:
+        hfac_c = np.ones(shape)
+    hfac_c = np.asarray(hfac_c, dtype=np.float64)
+    hfac_w, hfac_s = face_open_fractions(hfac_c)
+    t4 = times[:, None, None, None]
+
+    def evaluate(f, xs, ys, zs):
+        values = f(xs[None, None, None, :], ys[None, None, :, None], zs[None, :, None, None], t4)
+        return np.broadcast_to(values, (times.size, nz, ny, nx)).astype(np.float64)
+
+    u_values = evaluate(u, xg, yc, zc)
+    v_values = evaluate(v, xc, yg, zc)
+    w_values = evaluate(w, xc, yc, zf[:-1])
+    if mask_closed_faces:
+        u_values = u_values * (hfac_w > 0)
+        v_values = v_values * (hfac_s > 0)
+        top_open = np.concatenate([np.zeros((1, ny, nx), bool), hfac_c[:-1] > 0], axis=0)
+        w_values = w_values * ((hfac_c > 0) & top_open)
+    ds = xr.Dataset(
+        {
+            "U": (("time", "Z", "YC", "XG"), u_values),
+            "V": (("time", "Z", "YG", "XC"), v_values),
+            "W": (("time", "Zl", "YC", "XC"), w_values),
+            "hFacC": (("Z", "YC", "XC"), hfac_c),
+            "hFacW": (("Z", "YC", "XG"), hfac_w),
+            "hFacS": (("Z", "YG", "XC"), hfac_s),
+            "drF": (("Z",), np.full(nz, dz)),
+        },
+        coords={
+            "XC": xc, "YC": yc, "XG": xg, "YG": yg,
+            "Z": zc, "Zl": zf[:-1], "Zp1": zf, "time": times,
+        },
+        attrs={"icenav_geometry": "cartesian", "icenav_cyclic": 0,
+               "icenav_source": "analytic", **(attrs or {})},
+    )
+    ds["time"].attrs["units"] = "s"
+    return ds

@@ -1,0 +1,179 @@
+"""Navigable water of a cavity: ceiling (ice base or sea surface) and floor (sea bed).
+
+Per water column the ceiling and floor are derived from ``hFacC`` at the cell centres:
+the uppermost wet cell of a column is open in its *lower* part (the ice base cuts its top), the
+lowest wet cell of the column's contiguous wet run is open in its *upper* part (the sea bed cuts
+its bottom). So with ``k_top``/``k_bot`` those cells and ``zf`` the level faces::
+
+    ceiling = zf[k_top + 1] + hFacC[k_top] * drF[k_top]
+    floor   = zf[k_bot]     - hFacC[k_bot] * drF[k_bot]
+
+A column of a single wet cell is ambiguous; there the ice draft ``rSurfC`` decides when the
+dataset has it, else the partial cell is taken to be cut by the sea bed when it is the top level
+and by the ice base otherwise. When ``rSurfC`` is present it gives the ceiling of every wet
+column.
+
+Between columns the ceiling and floor are interpolated bilinearly from the cell centres. A point
+is navigable when it lies within the outer cell centres (half a cell inside the model's edges),
+all four surrounding columns hold water, and ``floor <= z <= ceiling`` there. z is metres,
+negative downward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from icenav.ocean.grid import CavityDataError, CGrid
+
+#: A wall column counts as grounding line where its water column is at most this fraction of the
+#: thickest ice-covered column: there the ice base has come down to (nearly) meet the sea bed.
+GROUNDING_LINE_THIN_FRACTION = 0.25
+
+
+@dataclass(frozen=True)
+class CellLocation:
+    """Where points fall among the cell centres.
+
+    Attributes:
+        i, j: index of the south-west of the four surrounding centres (0..nx-2, 0..ny-2).
+        fx, fy: fractional position between centres i and i+1 (j and j+1), 0..1.
+        inside: whether the point lies within the outer cell centres.
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+    inside: np.ndarray
+
+
+def locate(centres: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bracket ``values`` in increasing ``centres``: (index, fraction, inside)."""
+    index = np.clip(np.searchsorted(centres, values, side="right") - 1, 0, centres.size - 2)
+    fraction = (values - centres[index]) / (centres[index + 1] - centres[index])
+    inside = (values >= centres[0]) & (values <= centres[-1])
+    return index, np.clip(fraction, 0.0, 1.0), inside
+
+
+def _neighbours(mask: np.ndarray) -> list[np.ndarray]:
+    """The 4-neighbour values of a (ny, nx) mask; outside the domain counts as False."""
+    padded = np.pad(mask, 1, constant_values=False)
+    return [padded[1:-1, :-2], padded[1:-1, 2:], padded[:-2, 1:-1], padded[2:, 1:-1]]
+
+
+class Geometry:
+    """Ceiling, floor and masks of the water columns of a C-grid.
+
+    Attributes:
+        ceiling: (ny, nx) z of the ice base or sea surface at cell centres, m (0 in dry columns).
+        floor: (ny, nx) z of the sea bed at cell centres, m (0 in dry columns).
+        wet: (ny, nx) columns that hold water.
+        ice: (ny, nx) wet columns under ice (ceiling below the sea surface).
+        thickness: (ny, nx) water-column thickness, m (0 in dry columns).
+        ice_front: (ny, nx) ice-covered columns next to open water.
+        ice_wall: (ny, nx) ice-covered columns next to a dry column.
+        grounding_line: (ny, nx) ice-wall columns whose water column has thinned to at most
+            ``GROUNDING_LINE_THIN_FRACTION`` of the thickest ice-covered column.
+    """
+
+    def __init__(self, grid: CGrid, ice_draft: np.ndarray | None = None):
+        self.grid = grid
+        hfac = grid.hfac_c
+        nz, ny, nx = hfac.shape
+        wet_cells = hfac > 0
+        self.wet = wet_cells.any(axis=0)
+        if not self.wet.any():
+            raise CavityDataError("cavity dataset: hFacC has no wet cell: there is no water")
+        levels = np.arange(nz)[:, None, None]
+        k_top = np.argmax(wet_cells, axis=0)
+        dry_below = ~wet_cells & (levels > k_top)
+        k_bot = np.where(dry_below.any(axis=0), np.argmax(dry_below, axis=0) - 1, nz - 1)
+        jj, ii = np.indices((ny, nx))
+        h_top = hfac[k_top, jj, ii]
+        h_bot = hfac[k_bot, jj, ii]
+        zf, drf = grid.zf, grid.drf
+        ceiling = zf[k_top + 1] + h_top * drf[k_top]
+        floor = zf[k_bot] - h_bot * drf[k_bot]
+        single = k_top == k_bot
+        if ice_draft is not None:
+            ice_draft = np.asarray(ice_draft, dtype=np.float64)
+            if ice_draft.shape != (ny, nx):
+                raise CavityDataError(
+                    f"cavity dataset: rSurfC has shape {ice_draft.shape}, expected {(ny, nx)}"
+                )
+            ceiling = np.where(self.wet, ice_draft, ceiling)
+            floor = np.where(single, ceiling - h_top * drf[k_top], floor)
+        else:
+            sea_floor_cut = single & (k_top == 0)
+            ceiling = np.where(sea_floor_cut, zf[0], ceiling)
+            floor = np.where(sea_floor_cut, zf[0] - h_top * drf[0], floor)
+        self.ceiling = np.where(self.wet, ceiling, 0.0)
+        self.floor = np.where(self.wet, floor, 0.0)
+        self.thickness = self.ceiling - self.floor
+        self.ice = self.wet & (self.ceiling < zf[0] - 1e-3)
+        open_water = self.wet & ~self.ice
+        dry = ~self.wet
+        self.ice_front = self.ice & np.any(_neighbours(open_water), axis=0)
+        self.ice_wall = self.ice & np.any(_neighbours(dry), axis=0)
+        thickest = self.thickness[self.ice].max() if self.ice.any() else 0.0
+        self.grounding_line = self.ice_wall & (
+            self.thickness <= GROUNDING_LINE_THIN_FRACTION * thickest
+        )
+
+    # ---------------------------------------------------------------- point queries
+    def locate(self, x, y) -> CellLocation:
+        """Find the cell-centre quad around each (x, y) point (local metres)."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        i, fx, inside_x = locate(self.grid.xc, x)
+        j, fy, inside_y = locate(self.grid.yc, y)
+        return CellLocation(i=i, j=j, fx=fx, fy=fy, inside=inside_x & inside_y)
+
+    def _bilinear(self, field: np.ndarray, loc: CellLocation) -> np.ndarray:
+        i, j, fx, fy = loc.i, loc.j, loc.fx, loc.fy
+        return (
+            field[j, i] * (1 - fx) * (1 - fy)
+            + field[j, i + 1] * fx * (1 - fy)
+            + field[j + 1, i] * (1 - fx) * fy
+            + field[j + 1, i + 1] * fx * fy
+        )
+
+    def column_navigable(self, x, y) -> np.ndarray:
+        """Whether (x, y) is inside the domain with water in all four surrounding columns."""
+        loc = self.locate(x, y)
+        w = self.wet
+        i, j = loc.i, loc.j
+        return loc.inside & w[j, i] & w[j, i + 1] & w[j + 1, i] & w[j + 1, i + 1]
+
+    def ceiling_at(self, x, y) -> np.ndarray:
+        """Ceiling z (m) at (x, y), bilinear between cell centres (meaningful where navigable)."""
+        return self._bilinear(self.ceiling, self.locate(x, y))
+
+    def floor_at(self, x, y) -> np.ndarray:
+        """Floor z (m) at (x, y), bilinear between cell centres (meaningful where navigable)."""
+        return self._bilinear(self.floor, self.locate(x, y))
+
+    def bounds_at(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(column navigable, ceiling z, floor z) at points (x, y) in one pass."""
+        loc = self.locate(x, y)
+        w = self.wet
+        i, j = loc.i, loc.j
+        ok = loc.inside & w[j, i] & w[j, i + 1] & w[j + 1, i] & w[j + 1, i + 1]
+        return ok, self._bilinear(self.ceiling, loc), self._bilinear(self.floor, loc)
+
+    def navigable(self, x, y, z) -> np.ndarray:
+        """Whether points (x, y, z) lie in navigable water (boundaries included)."""
+        ok, ceiling, floor = self.bounds_at(x, y)
+        z = np.asarray(z, dtype=np.float64)
+        return ok & (z <= ceiling) & (z >= floor)
+
+    # ---------------------------------------------------------------- summaries
+    def navigable_volume(self) -> float:
+        """Volume of water in the cavity, m^3 (sum of hFacC · cell volume)."""
+        g = self.grid
+        area = g.cell_dy[:, None] * g.cell_dx[None, :]
+        if g.spherical:
+            area = area / g.metric_factor(g.yc)[:, None]
+        return float(np.einsum("kji,k,ji->", g.hfac_c, g.drf, area))

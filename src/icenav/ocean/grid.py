@@ -1,0 +1,213 @@
+"""The Arakawa C-grid of a cavity dataset, in local metres.
+
+See ``docs/data-model.md`` for the dataset layout. Positions are metres in a local frame (the
+dataset's own metres on a Cartesian grid, an equirectangular projection about the domain centre
+on a spherical-polar grid); z is metres, negative downward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+EARTH_RADIUS_M = 6_371_000.0
+GEOMETRIES = ("cartesian", "sphericalpolar")
+
+
+class CavityDataError(ValueError):
+    """Cavity data that cannot be used; the message names the file or variable at fault."""
+
+
+def _coordinate(ds: xr.Dataset, name: str, where: str) -> np.ndarray:
+    if name not in ds.variables:
+        raise CavityDataError(f"{where}: coordinate {name!r} is missing (expected MITgcm names)")
+    values = np.asarray(ds[name].values, dtype=np.float64)
+    if values.ndim != 1:
+        raise CavityDataError(
+            f"{where}: coordinate {name!r} has dims {ds[name].dims}; icenav needs a rectilinear "
+            "grid with 1-D coordinates (curvilinear/cube-sphere grids are not supported)"
+        )
+    if not np.all(np.isfinite(values)):
+        raise CavityDataError(f"{where}: coordinate {name!r} holds NaN or Inf")
+    return values
+
+
+def _require_strictly_monotonic(values: np.ndarray, name: str, where: str, sign: int) -> None:
+    steps = np.diff(values) * sign
+    if values.size > 1 and not np.all(steps > 0):
+        k = int(np.argmax(steps <= 0))
+        order = "increasing" if sign > 0 else "decreasing"
+        raise CavityDataError(
+            f"{where}: coordinate {name!r} must be strictly {order}; "
+            f"it goes from {values[k]!r} to {values[k + 1]!r} at index {k}"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class CGrid:
+    """Rectilinear Arakawa C-grid in local metres.
+
+    Attributes:
+        geometry: ``"cartesian"`` or ``"sphericalpolar"``.
+        xc, yc: cell-centre x (nx,) and y (ny,) in local metres.
+        xg, yg: west-face x (nx,) and south-face y (ny,) in local metres.
+        x_east, y_north: x of the east face of the last column and y of the north face of the
+            last row, m.
+        zc: level-centre z (nz,), m, negative downward, decreasing.
+        zf: level-face z (nz + 1,), m; ``zf[0]`` is the sea surface.
+        drf: level thickness (nz,), m.
+        hfac_c, hfac_w, hfac_s: open fractions (nz, ny, nx) of tracer cells, west faces and south
+            faces.
+        lon0, lat0: projection centre in degrees (spherical grids), else ``nan``.
+    """
+
+    geometry: str
+    xc: np.ndarray
+    yc: np.ndarray
+    xg: np.ndarray
+    yg: np.ndarray
+    x_east: float
+    y_north: float
+    zc: np.ndarray
+    zf: np.ndarray
+    drf: np.ndarray
+    hfac_c: np.ndarray
+    hfac_w: np.ndarray
+    hfac_s: np.ndarray
+    lon0: float = float("nan")
+    lat0: float = float("nan")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(nz, ny, nx)."""
+        return self.hfac_c.shape  # type: ignore[return-value]
+
+    @property
+    def spherical(self) -> bool:
+        return self.geometry == "sphericalpolar"
+
+    @property
+    def cell_dx(self) -> np.ndarray:
+        """Width of each column along x (nx,), m (projected)."""
+        return np.diff(np.append(self.xg, self.x_east))
+
+    @property
+    def cell_dy(self) -> np.ndarray:
+        """Width of each row along y (ny,), m."""
+        return np.diff(np.append(self.yg, self.y_north))
+
+    # ---------------------------------------------------------------- native <-> local
+    def to_local(self, x_native, y_native) -> tuple[np.ndarray, np.ndarray]:
+        """Dataset coordinates (m, or degrees east/north) to local metres."""
+        x_native = np.asarray(x_native, dtype=np.float64)
+        y_native = np.asarray(y_native, dtype=np.float64)
+        if not self.spherical:
+            return x_native, y_native
+        scale = np.pi / 180.0 * EARTH_RADIUS_M
+        return (
+            scale * np.cos(np.radians(self.lat0)) * (x_native - self.lon0),
+            scale * (y_native - self.lat0),
+        )
+
+    def to_native(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Local metres to dataset coordinates (m, or degrees east/north)."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if not self.spherical:
+            return x, y
+        scale = np.pi / 180.0 * EARTH_RADIUS_M
+        return (
+            self.lon0 + x / (scale * np.cos(np.radians(self.lat0))),
+            self.lat0 + y / scale,
+        )
+
+    def metric_factor(self, y) -> np.ndarray:
+        """Projected-x rate per physical eastward m/s at local y: cos φ0 / cos φ (1 if Cartesian)."""
+        y = np.asarray(y, dtype=np.float64)
+        if not self.spherical:
+            return np.ones_like(y)
+        lat = self.lat0 + y / (np.pi / 180.0 * EARTH_RADIUS_M)
+        return np.cos(np.radians(self.lat0)) / np.cos(np.radians(lat))
+
+    # ---------------------------------------------------------------- construction
+    @classmethod
+    def from_dataset(cls, ds: xr.Dataset, where: str = "cavity dataset") -> CGrid:
+        """Build and validate the grid of a cavity dataset (``docs/data-model.md``)."""
+        geometry = str(ds.attrs.get("icenav_geometry", "cartesian"))
+        if geometry not in GEOMETRIES:
+            raise CavityDataError(
+                f"{where}: attribute icenav_geometry={geometry!r}; allowed: {', '.join(GEOMETRIES)}"
+            )
+        xc, yc, xg, yg = (_coordinate(ds, n, where) for n in ("XC", "YC", "XG", "YG"))
+        zc, zf = _coordinate(ds, "Z", where), _coordinate(ds, "Zp1", where)
+        for name, values in (("XC", xc), ("YC", yc), ("XG", xg), ("YG", yg)):
+            _require_strictly_monotonic(values, name, where, +1)
+        for name, values in (("Z", zc), ("Zp1", zf)):
+            _require_strictly_monotonic(values, name, where, -1)
+        if xg.size != xc.size or yg.size != yc.size:
+            raise CavityDataError(
+                f"{where}: XG/YG must have the lengths of XC/YC "
+                f"(got XG {xg.size} vs XC {xc.size}, YG {yg.size} vs YC {yc.size})"
+            )
+        if xc.size < 2 or yc.size < 2:
+            raise CavityDataError(f"{where}: need at least 2 x 2 columns, got {xc.size} x {yc.size}")
+        if zf.size != zc.size + 1:
+            raise CavityDataError(
+                f"{where}: Zp1 must have len(Z) + 1 = {zc.size + 1} values, got {zf.size}"
+            )
+        if not (np.all(zf[:-1] > zc) and np.all(zc > zf[1:])):
+            raise CavityDataError(f"{where}: level centres Z must lie between the faces Zp1")
+        if not (np.all(xg < xc) and np.all(xc[:-1] < xg[1:])):
+            raise CavityDataError(f"{where}: XG must be the west faces of the cells centred at XC")
+        if not (np.all(yg < yc) and np.all(yc[:-1] < yg[1:])):
+            raise CavityDataError(f"{where}: YG must be the south faces of the cells centred at YC")
+        nz, ny, nx = zc.size, yc.size, xc.size
+        hfacs = {}
+        for name, dims in (
+            ("hFacC", ("Z", "YC", "XC")),
+            ("hFacW", ("Z", "YC", "XG")),
+            ("hFacS", ("Z", "YG", "XC")),
+        ):
+            if name not in ds.variables:
+                raise CavityDataError(f"{where}: variable {name!r} is missing")
+            var = ds[name]
+            if tuple(var.dims) != dims:
+                raise CavityDataError(
+                    f"{where}: {name} has dims {tuple(var.dims)}, expected {dims}"
+                )
+            values = np.asarray(var.values, dtype=np.float64)
+            if not np.all(np.isfinite(values)) or values.min() < 0 or values.max() > 1 + 1e-6:
+                raise CavityDataError(f"{where}: {name} must hold finite fractions in [0, 1]")
+            hfacs[name] = np.clip(values, 0.0, 1.0)
+        if hfacs["hFacC"].shape != (nz, ny, nx):
+            raise CavityDataError(f"{where}: hFacC shape {hfacs['hFacC'].shape} != {(nz, ny, nx)}")
+        x_east = 2 * xc[-1] - xg[-1]
+        y_north = 2 * yc[-1] - yg[-1]
+        lon0 = lat0 = float("nan")
+        if geometry == "sphericalpolar":
+            lon0 = 0.5 * (xg[0] + x_east)
+            lat0 = 0.5 * (yg[0] + y_north)
+            if not (-90 < yg[0] and y_north < 90):
+                raise CavityDataError(f"{where}: latitudes YG/YC must lie within (-90, 90) degrees")
+        drf = zf[:-1] - zf[1:]
+        grid = cls(
+            geometry=geometry,
+            xc=xc, yc=yc, xg=xg, yg=yg, x_east=float(x_east), y_north=float(y_north),
+            zc=zc, zf=zf, drf=drf,
+            hfac_c=hfacs["hFacC"], hfac_w=hfacs["hFacW"], hfac_s=hfacs["hFacS"],
+            lon0=float(lon0), lat0=float(lat0),
+        )
+        if geometry == "sphericalpolar":
+            lons = np.concatenate([xc, xg, [x_east]])
+            lats = np.concatenate([yc, yg, [y_north]])
+            xs = grid.to_local(lons, np.full_like(lons, lat0))[0]
+            ys = grid.to_local(np.full_like(lats, lon0), lats)[1]
+            object.__setattr__(grid, "xc", xs[:nx])
+            object.__setattr__(grid, "xg", xs[nx:2 * nx])
+            object.__setattr__(grid, "x_east", float(xs[-1]))
+            object.__setattr__(grid, "yc", ys[:ny])
+            object.__setattr__(grid, "yg", ys[ny:2 * ny])
+            object.__setattr__(grid, "y_north", float(ys[-1]))
+        return grid

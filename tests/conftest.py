@@ -1,0 +1,39 @@
+"""Shared test fixtures: where the real MITgcm output lives, and skipping when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def shared_data_dir(name: str) -> Path:
+    """Folder of real MITgcm output ``name`` (``isomip``, ``piglike``).
+
+    Looked up in ``$ICENAV_SHARED_DATA/<name>`` when that variable is set, else in
+    ``../shared/data/<name>`` beside the repository root.
+    """
+    base = os.environ.get("ICENAV_SHARED_DATA")
+    root = Path(base) if base else REPO_ROOT.parent / "shared" / "data"
+    return root / name
+
+
+def require_shared_data(name: str) -> Path:
+    path = shared_data_dir(name)
+    if not (path / "hFacC.data").exists():
+        pytest.skip(f"real MITgcm output {name!r} not found at {path} "
+                    "(set ICENAV_SHARED_DATA to the folder holding isomip/ and piglike/)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def isomip_dir() -> Path:
+    return require_shared_data("isomip")
+
+
+@pytest.fixture(scope="session")
+def piglike_dir() -> Path:
+    return require_shared_data("piglike")
