@@ -32,6 +32,12 @@ class VehicleConfig(_Strict):
         ascent_energy_j_per_m: pump energy per metre of commanded ascent, J/m (pumping oil out
             against ~1e7 Pa costs ~2.5 J/m at 100 % efficiency; ~20 J/m at a realistic 12 %).
             Descent is free (a valve lets the water pressure push the oil back).
+        depth_time_constant_s: τ of the depth-keeping loop, s: the vehicle asks for a vertical
+            speed (target − z)/τ through the water column, limited by the ascent/descent rates,
+            so it settles exponentially on a commanded depth and then holds it against the
+            vertical current. 10 min is short against the decision period and long against
+            the buoyancy engine's response (icenav's choice; profiling floats settle on a
+            park depth within tens of minutes).
     """
 
     depth_rating_m: float = Field(2000.0, gt=0)
@@ -39,6 +45,7 @@ class VehicleConfig(_Strict):
     descent_rate_m_s: float = Field(0.1, gt=0)
     hotel_power_w: float = Field(0.3, ge=0)
     ascent_energy_j_per_m: float = Field(20.0, ge=0)
+    depth_time_constant_s: float = Field(600.0, gt=0)
 
 
 class PlannerConfig(_Strict):
@@ -133,4 +140,192 @@ class ExperimentConfig(_Strict):
     def _unique_policies(self) -> ExperimentConfig:
         if len(set(self.policies)) != len(self.policies):
             raise ValueError(f"policies must not repeat, got {self.policies}")
+        return self
+
+
+class SyntheticConfig(_Strict):
+    """The built-in synthetic Pine-Island-like cavity (``icenav.ocean.synthetic``).
+
+    x runs along the cavity (open shelf at small x, grounding line at large x), y across it;
+    lengths are metres, depths positive metres below the sea surface, speeds m/s. The geometry
+    follows the idealised Pine-Island-like MITgcm run in ``shared/data/piglike`` (draft ~400 m at
+    the ice front deepening to ~1000 m at the grounding line, sea bed ~1050 m with a transverse
+    ridge under the shelf, a side embayment); the speeds follow its statistics (a few cm/s,
+    eddy std/|mean| ~0.7 at mid-depth, decorrelation ~3 days) with a weak semi-diurnal tide added
+    (Pine Island tidal currents are a few cm/s).
+
+    Attributes:
+        seed: seed of the eddy and tide patterns and phases.
+        cell_size_m: horizontal cell size (dx = dy), m; must divide length and width.
+        length_m, width_m: domain extent along x and y, m (one dry wall cell on each edge).
+        levels: number of vertical levels.
+        level_thickness_m: thickness of every level, m (levels × thickness must reach the sea bed).
+        h_fac_min: smallest open fraction of a partial cell (MITgcm ``hFacMin``): fractions below
+            half of it become dry, the others at least this.
+        duration_days: record length and exact period of the cyclic record, days.
+        snapshot_interval_s: time between snapshots, s; at most 3 h so the semi-diurnal tide is
+            resolved (4 snapshots per cycle); duration must be a whole number of intervals.
+        dtype: storage type of U, V, W.
+        ice_front_x_m: x of the ice front (open shelf from the west wall to here), m.
+        grounding_line_x_m: x of the grounding line, where the ice base meets the sea bed; solid
+            beyond, m.
+        cavity_north_y_m: northern edge of the main cavity (land north of it under the shelf,
+            except the embayment), m.
+        draft_front_m, draft_grounding_m: ice draft at the ice front and the grounding line, m.
+        draft_exponent: the draft deepens as draft_front + (draft_grounding − draft_front)·s^p
+            with s the fractional distance from ice front to grounding line (piglike: 2.2).
+        bed_depth_m: sea-bed depth along the side walls, m.
+        trough_depth_m: extra depth of a Gaussian trough along the cavity axis, m.
+        trough_halfwidth_m: e-folding half-width of the trough, m.
+        ridge_x_m: x of the crest of the transverse sea-bed ridge, m.
+        ridge_height_m: height of the ridge above the sea bed, m (piglike crest ~700 m).
+        ridge_halfwidth_m: e-folding half-width of the ridge along x, m.
+        saddle_y_m, saddle_depth_m, saddle_halfwidth_m: a Gaussian gap in the ridge crest at
+            y = saddle_y, this much deeper than the crest, with this e-folding half-width, m.
+        grounding_ramp_m: over this distance before the grounding line the sea bed rises
+            linearly to meet the ice base, m.
+        embayment_west_x_m, embayment_east_x_m: x extent of the ice-covered side embayment that
+            opens northward off the main cavity (from cavity_north_y to the north wall), m.
+        embayment_draft_rise_m, embayment_bed_rise_m: how much shallower the ice base and the
+            sea bed become toward the back of the embayment, m.
+        coriolis_parameter_s: f, 1/s (−1.4e-4: Southern Hemisphere, as in piglike). Its sign
+            sets the sense of the cyclonic gyre: for f < 0 the boundary current keeps the wall
+            on its left, so the outflow leaves along the southern (y = 0) wall.
+        gyre_transport_sv: depth-integrated transport of the cyclonic, topographically steered
+            gyre, Sv (1e6 m^3/s).
+        boundary_current_width_m: distance from the walls over which the gyre's streamlines
+            turn from following the walls to following water-column-thickness contours, m.
+        thin_column_damping_m: water-column thickness below which barotropic flows fade out
+            (streamfunctions scale as h^2/(h + this)), m.
+        embayment_gyre_transport_sv: transport of the closed cyclonic recirculation in the
+            embayment, Sv.
+        overturning_speed_m_s: speed scale of the melt-driven overturning (outflow along the
+            ice base; the deep inflow toward the grounding line balances it), m/s.
+        outflow_thickness_fraction, inflow_thickness_fraction: e-folding thickness of the
+            outflow below the ice base and of the inflow above the sea bed, as fractions of
+            the water column.
+        eddy_speed_m_s: rms speed of the barotropic mesoscale eddies, m/s.
+        baroclinic_eddy_speed_m_s: rms speed scale of the first-baroclinic-mode eddies, m/s.
+        eddy_length_m: correlation length (Gaussian filter scale) of the eddy patterns, m.
+        eddy_decorrelation_days: e-folding time of the eddy amplitudes (Lorentzian spectrum),
+            days (piglike: ~3).
+        eddy_modes: number of independent eddy patterns (each with its own time series).
+        tide_speed_m_s: rms speed of the barotropic tidal current, m/s.
+        tide_period_h: nominal tidal period, h (M2: 12.4206); adjusted to a whole number of
+            cycles per record so the record stays exactly periodic.
+        tide_length_m: correlation length of the tidal current patterns, m.
+    """
+
+    seed: int = 0
+    cell_size_m: float = Field(2000.0, gt=0)
+    length_m: float = Field(80_000.0, gt=0)
+    width_m: float = Field(48_000.0, gt=0)
+    levels: int = Field(37, ge=4)
+    level_thickness_m: float = Field(30.0, gt=0)
+    h_fac_min: float = Field(0.2, gt=0, le=1)
+    duration_days: float = Field(60.0, gt=0)
+    snapshot_interval_s: float = Field(3 * 3600.0, gt=0, le=3 * 3600.0)
+    dtype: Literal["float32", "float64"] = "float32"
+    ice_front_x_m: float = Field(20_000.0, gt=0)
+    grounding_line_x_m: float = Field(76_000.0, gt=0)
+    cavity_north_y_m: float = Field(38_000.0, gt=0)
+    draft_front_m: float = Field(400.0, gt=0)
+    draft_grounding_m: float = Field(1000.0, gt=0)
+    draft_exponent: float = Field(2.0, gt=0)
+    bed_depth_m: float = Field(1050.0, gt=0)
+    trough_depth_m: float = Field(50.0, ge=0)
+    trough_halfwidth_m: float = Field(10_000.0, gt=0)
+    ridge_x_m: float = Field(40_000.0, gt=0)
+    ridge_height_m: float = Field(340.0, ge=0)
+    ridge_halfwidth_m: float = Field(5000.0, gt=0)
+    saddle_y_m: float = Field(26_000.0, gt=0)
+    saddle_depth_m: float = Field(120.0, ge=0)
+    saddle_halfwidth_m: float = Field(4000.0, gt=0)
+    grounding_ramp_m: float = Field(8000.0, gt=0)
+    embayment_west_x_m: float = Field(44_000.0, gt=0)
+    embayment_east_x_m: float = Field(62_000.0, gt=0)
+    embayment_draft_rise_m: float = Field(100.0, ge=0)
+    embayment_bed_rise_m: float = Field(150.0, ge=0)
+    coriolis_parameter_s: float = -1.4e-4
+    gyre_transport_sv: float = Field(0.25, ge=0)
+    boundary_current_width_m: float = Field(6000.0, gt=0)
+    thin_column_damping_m: float = Field(200.0, gt=0)
+    embayment_gyre_transport_sv: float = Field(0.03, ge=0)
+    overturning_speed_m_s: float = Field(0.05, ge=0)
+    outflow_thickness_fraction: float = Field(0.2, gt=0)
+    inflow_thickness_fraction: float = Field(0.4, gt=0)
+    eddy_speed_m_s: float = Field(0.016, ge=0)
+    baroclinic_eddy_speed_m_s: float = Field(0.015, ge=0)
+    eddy_length_m: float = Field(6000.0, gt=0)
+    eddy_decorrelation_days: float = Field(3.0, gt=0)
+    eddy_modes: int = Field(32, ge=1)
+    tide_speed_m_s: float = Field(0.012, ge=0)
+    tide_period_h: float = Field(12.4206012, gt=0)
+    tide_length_m: float = Field(25_000.0, gt=0)
+
+    @model_validator(mode="after")
+    def _consistent_layout(self) -> SyntheticConfig:
+        cell = self.cell_size_m
+        for name in ("length_m", "width_m"):
+            cells = getattr(self, name) / cell
+            if abs(cells - round(cells)) > 1e-6 or round(cells) < 8:
+                raise ValueError(
+                    f"{name}={getattr(self, name)} must be a whole number (>= 8) of "
+                    f"cell_size_m={cell} cells"
+                )
+        snapshots = self.duration_days * 86400.0 / self.snapshot_interval_s
+        if abs(snapshots - round(snapshots)) > 1e-6 or round(snapshots) < 2:
+            raise ValueError(
+                f"duration_days={self.duration_days} must be a whole number (>= 2) of "
+                f"snapshot_interval_s={self.snapshot_interval_s} intervals"
+            )
+        if self.tide_period_h * 3600.0 > self.duration_days * 86400.0:
+            raise ValueError(f"duration_days={self.duration_days} holds no whole tidal cycle")
+        along = (cell, self.ice_front_x_m, self.ridge_x_m, self.grounding_line_x_m,
+                 self.length_m - cell)
+        if not (along[0] + 3 * cell <= along[1] < along[2] < along[3] <= along[4]):
+            raise ValueError(
+                "need wall + 3 cells of open shelf <= ice_front_x_m < ridge_x_m < "
+                f"grounding_line_x_m <= length_m - cell_size_m; got {along}"
+            )
+        if not (self.ice_front_x_m < self.embayment_west_x_m < self.embayment_east_x_m
+                < self.grounding_line_x_m - self.grounding_ramp_m):
+            raise ValueError(
+                "the embayment must lie under the shelf before the grounding ramp: "
+                "ice_front_x_m < embayment_west_x_m < embayment_east_x_m < "
+                "grounding_line_x_m - grounding_ramp_m"
+            )
+        if self.coriolis_parameter_s == 0:
+            raise ValueError(
+                "coriolis_parameter_s must be non-zero (its sign sets the gyre's sense)")
+        if not (2 * cell <= self.cavity_north_y_m <= self.width_m - 3 * cell):
+            raise ValueError(
+                f"cavity_north_y_m={self.cavity_north_y_m} must leave a main cavity and a "
+                f"northern land strip at least 2 cells wide inside width_m={self.width_m}"
+            )
+        if not cell < self.saddle_y_m < self.cavity_north_y_m:
+            raise ValueError(
+                f"saddle_y_m={self.saddle_y_m} must lie across the main cavity "
+                f"({cell} < y < cavity_north_y_m={self.cavity_north_y_m})"
+            )
+        if not self.draft_front_m < self.draft_grounding_m < self.bed_depth_m:
+            raise ValueError(
+                "need draft_front_m < draft_grounding_m < bed_depth_m, got "
+                f"{self.draft_front_m}, {self.draft_grounding_m}, {self.bed_depth_m}"
+            )
+        deepest = self.bed_depth_m + self.trough_depth_m
+        if self.levels * self.level_thickness_m < deepest:
+            raise ValueError(
+                f"levels × level_thickness_m = {self.levels * self.level_thickness_m} m does not "
+                f"reach the deepest sea bed ({deepest} m)"
+            )
+        s = (self.ridge_x_m - self.ice_front_x_m) / (self.grounding_line_x_m - self.ice_front_x_m)
+        draft_at_ridge = self.draft_front_m + (
+            self.draft_grounding_m - self.draft_front_m) * s ** self.draft_exponent
+        crest = self.bed_depth_m - self.ridge_height_m
+        if crest < draft_at_ridge + 2 * self.level_thickness_m:
+            raise ValueError(
+                f"the ridge crest ({crest:.0f} m) must stay at least two levels below the ice "
+                f"base above it ({draft_at_ridge:.0f} m): lower ridge_height_m"
+            )
         return self

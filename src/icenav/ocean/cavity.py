@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +71,27 @@ class Cavity:
         if cyclic is None:
             cyclic = bool(int(dataset.attrs.get("icenav_cyclic", 0)))
         self.flow = FlowField(dataset, self.grid, cyclic=cyclic, where=where)
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """SHA-256 of the grid, the snapshot times, the icenav attributes and the velocities of the
+        first, middle and last snapshots: a cheap content hash for caches and provenance
+        (reading every snapshot of a large record just to hash it would cost as much as using it).
+        """
+        digest = hashlib.sha256()
+        g = self.grid
+        for array in (g.xc, g.yc, g.xg, g.yg, g.zf, g.hfac_c, g.hfac_w, g.hfac_s,
+                      self.flow.times):
+            digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+        for key in sorted(k for k in self.dataset.attrs if k.startswith("icenav_")
+                          and k != "icenav_source"):
+            digest.update(f"{key}={self.dataset.attrs[key]}".encode())
+        n = self.flow.times.size
+        for index in sorted({0, n // 2, n - 1}):
+            for name in ("U", "V", "W"):
+                values = self.dataset[name].isel(time=index).values
+                digest.update(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+        return digest.hexdigest()
 
     def save(self, path: str | Path) -> Path:
         """Write the cavity dataset to NetCDF (``.nc``) or Zarr (``.zarr``); see ``files``."""

@@ -108,7 +108,8 @@ class Geometry:
         else:
             sea_floor_cut = single & (k_top == 0)
             ceiling = np.where(sea_floor_cut, zf[0], ceiling)
-            floor = np.where(sea_floor_cut, zf[0] - h_top * drf[0], floor)
+            floor = np.where(sea_floor_cut, zf[0] - h_top * drf[0],
+                             np.where(single, ceiling - h_top * drf[k_top], floor))
         self.ceiling = np.where(self.wet, ceiling, 0.0)
         self.floor = np.where(self.wet, floor, 0.0)
         self.thickness = self.ceiling - self.floor

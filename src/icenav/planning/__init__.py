@@ -1,1 +1,26 @@
-"""icenav.planning."""
+"""icenav.planning: the stochastic flow MDP on a lattice and its approximate dynamic programming
+solution (Rossi et al., "Continuous-space MDP", "Approximate Dynamic Programming Solution").
+
+``plan`` runs the whole pipeline: :class:`Lattice` → :class:`FlowStatistics` →
+:class:`GuidanceMDP` → :func:`solve` → :class:`PolicyStore`.
+"""
+
+from icenav.planning.flowstats import FlowStatistics, sample_indices
+from icenav.planning.lattice import Lattice, NodeKind
+from icenav.planning.mdp import GuidanceMDP
+from icenav.planning.solve import DEFAULT_METHOD, METHODS, Solution, plan, solve
+from icenav.planning.store import PolicyStore
+
+__all__ = [
+    "DEFAULT_METHOD",
+    "METHODS",
+    "FlowStatistics",
+    "GuidanceMDP",
+    "Lattice",
+    "NodeKind",
+    "PolicyStore",
+    "Solution",
+    "plan",
+    "sample_indices",
+    "solve",
+]

@@ -1,0 +1,239 @@
+"""Rollout throughput: vehicle-steps per second for each policy, and plain advection against
+OceanParcels on the same gridded field.
+
+    .venv/bin/python benchmarks/bench_rollouts.py [--n 500] [--days 10] [--advection-days 2]
+
+Scenario: the built-in synthetic cavity (``icenav.ocean.synthetic``; an analytic cavity when it
+is not available), the automatic grounding-zone target and ice-front start of the experiment,
+a policy planned with the default ``PlannerConfig``. A vehicle-step is one internal step of one
+running vehicle (all four RK4 stages, the control law, boundary and outcome checks, records).
+
+Plain advection: N neutrally buoyant particles released at the same interior points and time,
+advected for ``--advection-days`` with RK4 at icenav's internal step, by ``simulate`` with the
+``Drift`` policy and by Parcels' ``AdvectionRK4_3D`` (field in memory). The ratio is icenav's
+vehicle-steps per second over Parcels' particle-steps per second, measured in this one run. When
+``parcels`` is not importable the ratio is skipped with a message (it is not a dependency of
+icenav; ``pip install parcels`` into the venv to measure it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+
+import numpy as np
+
+from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
+from icenav.guidance import DepthFraction, Drift, MDPController, QMDPController
+from icenav.ocean.regions import grounding_zone
+from icenav.simulation import internal_step, simulate
+
+DAY = 86400.0
+
+
+def load_cavity():
+    """The synthetic cavity, or an analytic stand-in (printed) when it is missing."""
+    try:
+        from icenav.ocean.synthetic import synthetic_cavity
+    except ImportError as error:
+        print(f"synthetic cavity unavailable ({error}); using an analytic cavity instead")
+        return analytic_cavity(), "analytic (eddy + drift under a sloping ice shelf)"
+    return synthetic_cavity(), "synthetic (icenav.ocean.synthetic defaults)"
+
+
+def analytic_cavity():
+    from icenav.ocean.analytic import make_dataset
+    from icenav.ocean.cavity import Cavity
+
+    shape = (40, 50, 80)
+    hfac = np.ones(shape)
+    hfac[:10, :, 20:] = 0.0  # 250 m of ice over x >= 20 km (open shelf west of it)
+    hfac[:, :, -1] = hfac[:, :, 0] = 0.0
+    hfac[:, -1, :] = hfac[:, 0, :] = 0.0
+    period = 3 * DAY
+    ds = make_dataset(
+        shape=shape, spacing=(25.0, 1000.0, 1000.0), times=np.arange(0, 60 * DAY, 3 * 3600.0),
+        u=lambda x, y, z, t: 0.03 + 0.02 * np.cos(2 * np.pi * t / period) * np.sin(y / 8e3),
+        v=lambda x, y, z, t: 0.02 * np.sin(2 * np.pi * t / period) * np.cos(x / 8e3) + 0 * z,
+        w=lambda x, y, z, t: 1e-5 * np.sin(x / 5e3) * np.cos(y / 5e3) + 0 * t,
+        hfac_c=hfac)
+    return Cavity(ds, cyclic=True)
+
+
+def vehicle_steps(rollouts, dt: float) -> int:
+    """Internal steps taken by all vehicles of a batch while running."""
+    elapsed = rollouts.end_time_s - rollouts.start_time_s
+    return int(np.sum(np.ceil(elapsed / dt * (1 - 1e-12))))
+
+
+def interior_points(cavity, n: int, seed: int = 0) -> np.ndarray:
+    """n release points (x, y, z) under the ice, at least 3 cells from any dry column, each at a
+    random fraction 0.2..0.8 of its water column."""
+    from scipy import ndimage
+
+    geometry = cavity.geometry
+    rng = np.random.default_rng(seed)
+    far = ndimage.distance_transform_edt(geometry.wet) > 3
+    jj, ii = np.nonzero(geometry.ice & far)
+    pick = rng.integers(0, jj.size, n)
+    x = cavity.grid.xc[ii[pick]] + rng.uniform(-0.4, 0.4, n) * cavity.grid.cell_dx[ii[pick]]
+    y = cavity.grid.yc[jj[pick]] + rng.uniform(-0.4, 0.4, n) * cavity.grid.cell_dy[jj[pick]]
+    _, ceiling, floor = geometry.bounds_at(x, y)
+    z = ceiling - rng.uniform(0.2, 0.8, n) * (ceiling - floor)
+    return np.column_stack([x, y, z])
+
+
+def parcels_fieldset(cavity):
+    """The cavity dataset as a Parcels v4 FieldSet (flat mesh, field loaded in memory).
+
+    ``convert.mitgcm_to_sgrid`` expects U and V on the ``Zl`` axis (W's top faces): U and V are
+    moved onto it with Zl's coordinate values (a mere rename would leave their Z values and the
+    merge would interleave two sets of levels), and the level count is checked afterwards.
+    """
+    import parcels
+
+    ds = cavity.dataset
+    zl = ds["Zl"].values
+
+    def on_zl(da):
+        return da.rename({"Z": "Zl"}).assign_coords(Zl=zl).load()
+
+    fields = {"U": on_zl(ds["U"]), "V": on_zl(ds["V"]), "W": ds["W"].load()}
+    sgrid = parcels.convert.mitgcm_to_sgrid(fields=fields, coords=ds[["XG", "YG", "Zl"]])
+    if sgrid.sizes["depth"] != ds.sizes["Z"]:
+        raise RuntimeError(f"Parcels dataset has {sgrid.sizes['depth']} levels, the cavity "
+                           f"{ds.sizes['Z']}: the vertical axes were not merged correctly")
+    seconds = np.asarray(sgrid["time"].values, dtype=np.float64)
+    sgrid = sgrid.assign_coords(time=(seconds * 1e9).astype("timedelta64[ns]"))
+    return parcels.FieldSet.from_sgrid_conventions(sgrid, mesh="flat")
+
+
+def run_parcels(cavity, points: np.ndarray, t0: float, dt: float, duration: float):
+    """(seconds, particles alive at the end, final positions) of a Parcels RK4-3D run."""
+    import parcels
+    from parcels import StatusCode
+
+    def delete_errors(particles, fieldset):  # pragma: no cover - a Parcels kernel
+        particles[particles.state >= 50].state = StatusCode.Delete
+
+    parcels.logger.setLevel(logging.WARNING)
+    fieldset = parcels_fieldset(cavity)
+    start = np.full(len(points), t0).astype("timedelta64[s]")
+    pset = parcels.ParticleSet(fieldset, x=points[:, 0], y=points[:, 1], z=points[:, 2], t=start)
+    clock = time.perf_counter()
+    pset.execute([parcels.kernels.AdvectionRK4_3D, delete_errors], dt=dt, runtime=duration,
+                 verbose_progress=False)
+    seconds = time.perf_counter() - clock
+    final = np.column_stack([np.asarray(pset.x), np.asarray(pset.y), np.asarray(pset.z)])
+    return seconds, len(pset), final
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--n", type=int, default=500, help="vehicles per policy (default 500)")
+    parser.add_argument("--days", type=float, default=10.0,
+                        help="rollout horizon for the policy figures, days (default 10)")
+    parser.add_argument("--advection-days", type=float, default=2.0,
+                        help="duration of the plain-advection comparison, days (default 2)")
+    parser.add_argument("--no-parcels", action="store_true", help="skip the Parcels ratio")
+    args = parser.parse_args()
+
+    clock = time.perf_counter()
+    cavity, label = load_cavity()
+    print(f"cavity: {label}; grid (nz, ny, nx) = {cavity.grid.shape}, "
+          f"{cavity.flow.times.size} snapshots, cyclic={cavity.flow.cyclic} "
+          f"(built in {time.perf_counter() - clock:.1f} s)")
+    planner, vehicle = PlannerConfig(), VehicleConfig()
+    experiment = ExperimentConfig(rollouts=args.n, horizon_days=args.days,
+                                  cyclic=cavity.flow.cyclic)
+    step = internal_step(cavity, planner.decision_period_s, experiment.max_cell_fraction,
+                         vehicle.depth_time_constant_s)
+    print(f"internal step {step.dt_s:.1f} s ({step.steps_per_decision} per {planner.decision_period_s:g} s "
+          f"decision), max current {step.max_speed_m_s:.3f} m/s, smallest cell "
+          f"{step.smallest_cell_m:.0f} m, integrator {experiment.integrator}")
+
+    from icenav.experiment import choose_start
+    from icenav.planning.solve import plan
+
+    regions = [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
+    start, how = choose_start(cavity, regions, planner)
+    print(how)
+    clock = time.perf_counter()
+    store, report = plan(cavity, regions, planner, vehicle, progress=False)
+    print(f"planning: {report['lattice'].get('states', '?')} states in "
+          f"{time.perf_counter() - clock:.1f} s")
+
+    localisation = LocalisationConfig()
+    controllers = {
+        "uncontrolled": Drift(),
+        "depth_fraction": DepthFraction(cavity.geometry, experiment.depth_fraction),
+        "mdp": MDPController(store),
+        "qmdp": QMDPController(store, cavity.geometry, localisation,
+                               depth_rating_m=vehicle.depth_rating_m),
+    }
+    common = dict(start_xyz=start, regions=regions, vehicle=vehicle, planner=planner,
+                  progress=False)
+    warm = experiment.model_copy(update={"horizon_days": 0.5})
+    for controller in controllers.values():  # compile and cache the kernels first
+        simulate(cavity, controller, n=4, experiment=warm, **common)
+
+    print(f"\npolicy rollouts: N = {args.n}, {args.days:g} days (or until every vehicle ended)")
+    print(f"{'policy':>15} {'seconds':>9} {'vehicle-steps':>14} {'steps/s':>10}  outcomes")
+    for name, controller in controllers.items():
+        clock = time.perf_counter()
+        r = simulate(cavity, controller, n=args.n, experiment=experiment, **common)
+        seconds = time.perf_counter() - clock
+        steps = vehicle_steps(r, step.dt_s)
+        outcomes = np.bincount(r.status, minlength=5)[1:]
+        extra = ""
+        if name == "qmdp":
+            extra = (f"  ({r.diagnostics['controller_quadrature']}, fallbacks "
+                     f"{r.diagnostics['controller_fallback_decisions']}/"
+                     f"{r.diagnostics['controller_decisions']})")
+        print(f"{name:>15} {seconds:9.2f} {steps:14d} {steps / seconds:10.0f}  reached "
+              f"{outcomes[0]}, swept {outcomes[1]}, grounded {outcomes[2]}, timeout "
+              f"{outcomes[3]}{extra}")
+
+    print(f"\nplain advection (RK4 with w, dt = {step.dt_s:.1f} s, N = {args.n}, "
+          f"{args.advection_days:g} days, same release points and time)")
+    points = interior_points(cavity, args.n)
+    t0 = float(cavity.flow.t_start)
+    advection = experiment.model_copy(update={"horizon_days": args.advection_days})
+    simulate(cavity, Drift(), start_xyz=points[:4], n=4, regions=[], vehicle=vehicle,
+             planner=planner, experiment=warm, start_times=t0, progress=False)
+    clock = time.perf_counter()
+    r = simulate(cavity, Drift(), start_xyz=points, n=args.n, regions=[], vehicle=vehicle,
+                 planner=planner, experiment=advection, start_times=t0, progress=False)
+    seconds = time.perf_counter() - clock
+    steps = vehicle_steps(r, step.dt_s)
+    icenav_rate = steps / seconds
+    print(f"{'icenav':>15} {seconds:9.2f} s {steps:12d} vehicle-steps {icenav_rate:10.0f} /s "
+          f"({int(np.sum(r.status == 4))} of {args.n} still under way at the end)")
+    if args.no_parcels:
+        return
+    try:
+        import parcels
+    except ImportError:
+        print("Parcels is not importable: ratio skipped (pip install parcels into the venv to "
+              "measure it; it is not an icenav dependency)")
+        return
+    duration = args.advection_days * DAY
+    n_steps = math.ceil(duration / step.dt_s * (1 - 1e-12))
+    run_parcels(cavity, points[:4], t0, step.dt_s, step.dt_s)  # warm-up
+    seconds, alive, final = run_parcels(cavity, points, t0, step.dt_s, duration)
+    parcels_rate = args.n * n_steps / seconds
+    print(f"{'parcels ' + parcels.__version__:>15} {seconds:9.2f} s {args.n * n_steps:12d} "
+          f"particle-steps {parcels_rate:10.0f} /s ({alive} of {args.n} particles alive)")
+    print(f"ratio icenav / Parcels: {icenav_rate / parcels_rate:.2f}")
+    ended = r.final_positions()
+    both = r.status == 4
+    if alive == args.n and both.any():
+        gap = np.hypot(final[both, 0] - ended[0][both], final[both, 1] - ended[1][both])
+        print(f"(median horizontal separation of the final positions: {np.median(gap):.0f} m; "
+              "the two interpolate the C-grid differently near walls and levels)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+"""The two reference policies of the paper: uncontrolled drift and constant depth fraction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from icenav.guidance.base import VehicleStreams
+from icenav.ocean.geometry import Geometry
+
+
+class Drift:
+    """Uncontrolled: the vehicle stays neutrally buoyant and moves with the water (w included)."""
+
+    name = "uncontrolled"
+
+    def reset(self, n: int, streams: VehicleStreams) -> None:
+        """Stateless: nothing to reset."""
+
+    def command(self, x, y, z, t) -> np.ndarray:
+        return np.full(np.shape(x), np.nan)
+
+
+class DepthFraction:
+    """Hold a fixed fraction of the local water column, measured down from the ceiling.
+
+    The commanded depth is ``ceiling − fraction · (ceiling − floor)`` at the vehicle's true
+    position, with the ceiling and floor of the model geometry: the vehicle knows its position
+    and the cavity exactly, so this is an upper bound on the policy (as in the paper; the 2019
+    Dotson EM-APEX floats used 0.75). Outside navigable columns the vehicle is uncontrolled.
+
+    Attributes:
+        fraction: 0 at the ceiling, 1 on the floor.
+    """
+
+    name = "depth_fraction"
+
+    def __init__(self, geometry: Geometry, fraction: float = 0.75):
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"depth fraction must lie in [0, 1], got {fraction!r}")
+        self.geometry = geometry
+        self.fraction = float(fraction)
+
+    def reset(self, n: int, streams: VehicleStreams) -> None:
+        """Stateless: nothing to reset."""
+
+    def command(self, x, y, z, t) -> np.ndarray:
+        ok, ceiling, floor = self.geometry.bounds_at(x, y)
+        return np.where(ok, ceiling - self.fraction * (ceiling - floor), np.nan)

@@ -1,0 +1,528 @@
+"""Time-varying velocity of a cavity, interpolated on its Arakawa C-grid.
+
+Each component is interpolated on its own staggered grid (``docs/data-model.md``), linearly in
+each of x, y, z and linearly in time between snapshots:
+
+- U at (XG, YC, Z), plus the east face of the last column (``grid.x_east``), where U = 0;
+- V at (XC, YG, Z), plus the north face of the last row (``grid.y_north``), where V = 0;
+- W at (XC, YC, Zl), plus the sea-bed face ``Zp1[-1]``, where W = 0; W is positive upward.
+
+Wall treatment (no flow through a closed face, no artificial shear toward ice or bed):
+
+- A closed face carries no flow: U counts only where ``hFacW > 0``, V only where ``hFacS > 0``;
+  W counts only on a face between two wet cells (``hFacC > 0`` above and below), so W = 0 at the
+  ice base, the sea bed, the sea surface (top face of the first level) and in solid ground.
+- Horizontally the interpolation is linear across faces, a closed face contributing 0: the
+  normal velocity falls linearly to 0 approaching a wall.
+- Vertically U and V are free-slip: in each face column that brackets a point, when one of the
+  two bracketing levels is closed the value of the open one is used, so a point between the
+  uppermost open level and the ice base (or between the lowest and the bed) takes that level's
+  value, with no artificial shear toward the ice or the bed; both levels closed gives 0 (the face
+  is a wall at that depth). W is linear between faces, closed faces contributing 0.
+- Outside the grid (horizontally and vertically) positions are clamped to each component's
+  outermost nodes; consumers decide navigability themselves (``Geometry.navigable``).
+
+Time: snapshots at ``times`` (s). A time outside the record raises :class:`FlowTimeError`,
+unless the field is cyclic: then the record repeats with period = record span + one snapshot
+interval (the median spacing), the last snapshot interpolating linearly to the first. A record
+of one snapshot is steady (any time is allowed).
+
+Positions are local metres (``CGrid``); on spherical grids ``velocity`` returns physical m/s and
+``rates`` the projected rates (dx/dt = u * ``grid.metric_factor(y)``, dy/dt = v, dz/dt = w).
+
+Storage: snapshots are kept in the dataset's float32/float64 and read lazily. Records that are
+not dask-backed and fit ``cache_bytes`` are read whole on first use (no copy when they are numpy
+already); otherwise only the snapshots a query needs are loaded, validated and kept in a cache
+of snapshot slots (least recently used evicted) bounded by ``cache_bytes``. Each loaded
+snapshot is checked: NaN or Inf in a wet cell raises :class:`CavityDataError`. The compiled
+kernel (numba, parallel over points) computes in float64.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import NamedTuple
+
+import dask
+import numpy as np
+import xarray as xr
+from numba import njit, prange
+
+from icenav.ocean.grid import CavityDataError, CGrid
+
+#: Default byte budget of the snapshot cache (U, V and W of all cached snapshots together).
+DEFAULT_CACHE_BYTES = 2 * 1024**3
+
+#: Fewer points than this are evaluated on one thread (waking threads costs more than it saves).
+PARALLEL_MIN_POINTS = 4096
+
+#: Largest read from the dataset in one go (snapshots are read in batches of this many bytes).
+READ_BATCH_BYTES = 256 * 1024**2
+
+COMPONENTS = ("U", "V", "W")
+COMPONENT_DIMS = {
+    "U": ("time", "Z", "YC", "XG"),
+    "V": ("time", "Z", "YG", "XC"),
+    "W": ("time", "Zl", "YC", "XC"),
+}
+
+
+class FlowTimeError(CavityDataError):
+    """A flow query at a time the (non-cyclic) velocity record does not cover."""
+
+
+class FlowCacheInfo(NamedTuple):
+    """Counters of the snapshot cache.
+
+    Attributes:
+        loads: snapshots read from the dataset and validated (for a whole record: validated on
+            first use).
+        hits: snapshot requests served from memory without a read.
+        evictions: snapshots dropped to stay within the byte budget.
+        resident: snapshots held now.
+        capacity: snapshots the cache can hold.
+        resident_bytes: bytes of U, V, W held now.
+        whole_record: whether the whole record is held (in-memory data, no per-snapshot copies).
+    """
+
+    loads: int
+    hits: int
+    evictions: int
+    resident: int
+    capacity: int
+    resident_bytes: int
+    whole_record: bool
+
+
+# ----------------------------------------------------------------------------- compiled kernel
+@njit(cache=True)
+def _bracket(nodes, q):
+    """Index i and fraction f of q between increasing ``nodes[i]`` and ``nodes[i + 1]``.
+
+    Clamped to the outer nodes (f in [0, 1]); a single node gives (0, 0).
+    """
+    n = nodes.shape[0]
+    if n == 1 or q <= nodes[0]:
+        return 0, 0.0
+    if q >= nodes[n - 1]:
+        return n - 2, 1.0
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if nodes[mid] <= q:
+            lo = mid
+        else:
+            hi = mid
+    return lo, (q - nodes[lo]) / (nodes[lo + 1] - nodes[lo])
+
+
+@njit(cache=True)
+def _free_slip_column(values, open_, sa, sb, ft, k0, k1, fz, j, i):
+    """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip."""
+    open0 = open_[k0, j, i]
+    open1 = open_[k1, j, i]
+    if open0 and open1:
+        va = (1.0 - fz) * values[sa, k0, j, i] + fz * values[sa, k1, j, i]
+        vb = (1.0 - fz) * values[sb, k0, j, i] + fz * values[sb, k1, j, i]
+    elif open0:
+        va = 1.0 * values[sa, k0, j, i]
+        vb = 1.0 * values[sb, k0, j, i]
+    elif open1:
+        va = 1.0 * values[sa, k1, j, i]
+        vb = 1.0 * values[sb, k1, j, i]
+    else:
+        return 0.0
+    return (1.0 - ft) * va + ft * vb
+
+
+@njit(cache=True)
+def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
+    """W of column (j, i) between faces k0, k1 (k = nz is the sea bed), time-interpolated."""
+    va = 0.0
+    vb = 0.0
+    if k0 < nz and open_[k0, j, i]:
+        va += (1.0 - fz) * values[sa, k0, j, i]
+        vb += (1.0 - fz) * values[sb, k0, j, i]
+    if k1 < nz and open_[k1, j, i]:
+        va += fz * values[sa, k1, j, i]
+        vb += fz * values[sb, k1, j, i]
+    return (1.0 - ft) * va + ft * vb
+
+
+@njit(cache=True)
+def _point_velocity(p, q, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
+                    open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out):
+    """u, v, w of point p (time entry q) into ``out[:, p]``; see ``_interpolate_parallel``."""
+    nz, ny, nx = open_u.shape
+    sa = slot_a[q]
+    sb = slot_b[q]
+    ft = t_weight[q]
+    ig, fg = _bracket(x_u, x[p])
+    ic, fc = _bracket(x_c, x[p])
+    jc, gc = _bracket(y_c, y[p])
+    jg, gg = _bracket(y_v, y[p])
+    kc, hc = _bracket(depth_c, -z[p])
+    kf, hf = _bracket(depth_f, -z[p])
+    ig1 = ig + 1
+    ic1 = min(ic + 1, nx - 1)
+    jc1 = min(jc + 1, ny - 1)
+    jg1 = jg + 1
+    kc1 = min(kc + 1, nz - 1)
+    kf1 = kf + 1
+
+    # U on (x_u, y_c, z_c); the face at index nx (east edge) is closed.
+    u00 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc, ig)
+    u01 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc1, ig)
+    u10 = 0.0
+    u11 = 0.0
+    if ig1 < nx:
+        u10 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc, ig1)
+        u11 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc1, ig1)
+    out[0, p] = (1.0 - gc) * ((1.0 - fg) * u00 + fg * u10) + gc * ((1.0 - fg) * u01 + fg * u11)
+
+    # V on (x_c, y_v, z_c); the face at index ny (north edge) is closed.
+    v00 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg, ic)
+    v10 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg, ic1)
+    v01 = 0.0
+    v11 = 0.0
+    if jg1 < ny:
+        v01 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg1, ic)
+        v11 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg1, ic1)
+    out[1, p] = (1.0 - gg) * ((1.0 - fc) * v00 + fc * v10) + gg * ((1.0 - fc) * v01 + fc * v11)
+
+    # W on (x_c, y_c, z_f); the face at index nz (sea bed) is closed.
+    w00 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc, ic)
+    w10 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc, ic1)
+    w01 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic)
+    w11 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic1)
+    out[2, p] = (1.0 - gc) * ((1.0 - fc) * w00 + fc * w10) + gc * ((1.0 - fc) * w01 + fc * w11)
+
+
+@njit(parallel=True, cache=True)
+def _interpolate_parallel(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
+                          open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f):
+    """u, v, w (float64, (3, N)) at N points from snapshot blocks (slots, nz, ny, nx).
+
+    ``slot_a``, ``slot_b``, ``t_weight`` hold each point's two block slots and the weight of the
+    second (length N, or length 1 for one time shared by all points). ``x_u``/``y_v`` are the
+    U/V face positions including the closed east/north face; depths are -z (increasing).
+    """
+    time_step = 1 if slot_a.shape[0] > 1 else 0  # 0: one time shared by all points
+    out = np.empty((3, x.shape[0]))
+    for p in prange(x.shape[0]):
+        _point_velocity(p, p * time_step, x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
+                        w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f,
+                        out)
+    return out
+
+
+@njit(cache=True)
+def _interpolate_serial(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
+                        open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f):
+    """As ``_interpolate_parallel``, on one thread (for few points)."""
+    time_step = 1 if slot_a.shape[0] > 1 else 0
+    out = np.empty((3, x.shape[0]))
+    for p in range(x.shape[0]):
+        _point_velocity(p, p * time_step, x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
+                        w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f,
+                        out)
+    return out
+
+
+# ----------------------------------------------------------------------------- the field
+class FlowField:
+    """Velocity of a cavity dataset at arbitrary points and times (see the module docstring).
+
+    Attributes:
+        grid: the C-grid, local metres.
+        times: snapshot times (nt,), s.
+        cyclic: whether the record repeats.
+        t_start: first snapshot time, s (earlier times are allowed only if cyclic or steady).
+        t_end: last snapshot time, s, or +inf when cyclic or steady.
+        period: cyclic period, s: record span + one snapshot interval (median); inf for a
+            single snapshot (steady).
+        where: source named in error messages.
+    """
+
+    def __init__(self, dataset: xr.Dataset, grid: CGrid, cyclic: bool = False,
+                 where: str = "cavity dataset", cache_bytes: int = DEFAULT_CACHE_BYTES):
+        """Wrap the velocities of a cavity dataset (``docs/data-model.md``).
+
+        Args:
+            dataset: cavity dataset; U, V, W may be numpy- or dask-backed.
+            grid: its C-grid (``CGrid.from_dataset``).
+            cyclic: treat the record as periodic in time.
+            where: source named in error messages (file or folder).
+            cache_bytes: byte budget of the snapshot cache (U, V, W together); at least two
+                snapshots are held whatever the budget.
+        """
+        self.grid = grid
+        self.where = where
+        self._variables = {name: self._checked_variable(dataset, name) for name in COMPONENTS}
+        self.times = self._checked_times(dataset)
+        nt = self.times.size
+        self.t_start = float(self.times[0])
+        self.period = float("inf") if nt == 1 else float(
+            self.times[-1] - self.times[0] + np.median(np.diff(self.times)))
+        self.cyclic = cyclic
+
+        self._x_u = np.append(grid.xg, grid.x_east)
+        self._x_c = np.ascontiguousarray(grid.xc)
+        self._y_c = np.ascontiguousarray(grid.yc)
+        self._y_v = np.append(grid.yg, grid.y_north)
+        self._depth_c = np.ascontiguousarray(-grid.zc)
+        self._depth_f = np.ascontiguousarray(-grid.zf)
+        wet = grid.hfac_c > 0
+        self._open_u = np.ascontiguousarray(grid.hfac_w > 0)
+        self._open_v = np.ascontiguousarray(grid.hfac_s > 0)
+        self._open_w = np.zeros_like(wet)
+        self._open_w[1:] = wet[1:] & wet[:-1]
+        self._wet_points = {"U": self._open_u, "V": self._open_v, "W": wet}
+
+        dtype = np.result_type(*(var.dtype for var in self._variables.values()))
+        self._dtype = dtype if dtype in (np.float32, np.float64) else np.dtype(np.float64)
+        snapshot_bytes = 3 * int(np.prod(grid.shape)) * self._dtype.itemsize
+        self._snapshot_bytes = snapshot_bytes
+        dask_backed = any(var.chunks is not None for var in self._variables.values())
+        self._whole_record = not dask_backed and nt * snapshot_bytes <= cache_bytes
+        self._capacity = nt if self._whole_record else min(nt, max(2, cache_bytes //
+                                                                   snapshot_bytes))
+        self._blocks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._slot_of: OrderedDict[int, int] = OrderedDict()
+        self._free_slots = list(range(self._capacity))
+        self._validated = np.zeros(nt, dtype=bool)
+        self._identity_map = np.arange(nt, dtype=np.int64)
+        self._loads = self._hits = self._evictions = 0
+
+    @property
+    def cyclic(self) -> bool:
+        """Whether the record repeats; setting it updates ``t_end``."""
+        return self._cyclic
+
+    @cyclic.setter
+    def cyclic(self, value: bool) -> None:
+        self._cyclic = bool(value)
+        steady = self.times.size == 1
+        self.t_end = float("inf") if self._cyclic or steady else float(self.times[-1])
+
+    # ------------------------------------------------------------------ validation
+    def _checked_variable(self, dataset: xr.Dataset, name: str) -> xr.DataArray:
+        dims = COMPONENT_DIMS[name]
+        if name not in dataset.data_vars:
+            raise CavityDataError(f"{self.where}: velocity variable {name!r} is missing")
+        var = dataset[name]
+        if tuple(var.dims) != dims:
+            raise CavityDataError(
+                f"{self.where}: {name} has dims {tuple(var.dims)}, expected {dims}")
+        if tuple(var.shape[1:]) != tuple(self.grid.shape):
+            raise CavityDataError(
+                f"{self.where}: {name} has (z, y, x) shape {tuple(var.shape[1:])}, the grid is "
+                f"{tuple(self.grid.shape)}")
+        if not np.issubdtype(var.dtype, np.floating):
+            raise CavityDataError(
+                f"{self.where}: {name} must hold floating-point m/s, got dtype {var.dtype}")
+        return var
+
+    def _checked_times(self, dataset: xr.Dataset) -> np.ndarray:
+        if "time" not in dataset.variables:
+            raise CavityDataError(f"{self.where}: coordinate 'time' is missing")
+        raw = np.asarray(dataset["time"].values)
+        if not np.issubdtype(raw.dtype, np.number):
+            raise CavityDataError(
+                f"{self.where}: time must be model time in seconds (numeric), got {raw.dtype}")
+        times = raw.astype(np.float64).ravel()
+        if times.size < 1:
+            raise CavityDataError(f"{self.where}: the velocity record holds no snapshot")
+        if not np.all(np.isfinite(times)) or not np.all(np.diff(times) > 0):
+            raise CavityDataError(f"{self.where}: time must be finite and strictly increasing")
+        if times.size != self._variables["U"].shape[0]:
+            raise CavityDataError(f"{self.where}: time has {times.size} values, U has "
+                                  f"{self._variables['U'].shape[0]} snapshots")
+        return times
+
+    def _validate_snapshot(self, name: str, values: np.ndarray, index: int) -> None:
+        bad = ~np.isfinite(values) & self._wet_points[name]
+        if bad.any():
+            k, j, i = np.unravel_index(int(np.argmax(bad)), bad.shape)
+            kind = "NaN" if np.isnan(values[k, j, i]) else "Inf"
+            raise CavityDataError(
+                f"{self.where}: {name} holds {kind} in a wet cell at snapshot {index} "
+                f"(t = {self.times[index]:.10g} s), first at (k, j, i) = ({k}, {j}, {i})")
+
+    # ------------------------------------------------------------------ snapshot cache
+    def cache_info(self) -> FlowCacheInfo:
+        """Counters of the snapshot cache."""
+        if self._whole_record:
+            resident = 0 if self._blocks is None else self.times.size
+        else:
+            resident = len(self._slot_of)
+        return FlowCacheInfo(self._loads, self._hits, self._evictions, resident, self._capacity,
+                             resident * self._snapshot_bytes, self._whole_record)
+
+    def _resident(self, needed: np.ndarray) -> np.ndarray:
+        """Make snapshots ``needed`` (at most ``capacity``) resident; map snapshot -> slot."""
+        if self._whole_record:
+            if self._blocks is None:
+                self._blocks = tuple(
+                    np.ascontiguousarray(self._variables[name].values, dtype=self._dtype)
+                    for name in COMPONENTS)
+            for index in needed:
+                if self._validated[index]:
+                    self._hits += 1
+                    continue
+                for name, block in zip(COMPONENTS, self._blocks):
+                    self._validate_snapshot(name, block[index], int(index))
+                self._validated[index] = True
+                self._loads += 1
+            return self._identity_map
+        if self._blocks is None:
+            shape = (self._capacity, *self.grid.shape)
+            self._blocks = tuple(np.empty(shape, dtype=self._dtype) for _ in COMPONENTS)
+        needed_set = {int(i) for i in needed}
+        missing = [i for i in sorted(needed_set) if i not in self._slot_of]
+        for index in needed_set.difference(missing):
+            self._hits += 1
+            self._slot_of.move_to_end(index)
+        batch = max(1, READ_BATCH_BYTES // self._snapshot_bytes)
+        for start in range(0, len(missing), batch):
+            indices = missing[start:start + batch]
+            for index, snapshot in zip(indices, self._read_snapshots(indices)):
+                for name, values in zip(COMPONENTS, snapshot):
+                    self._validate_snapshot(name, values, index)
+                if self._free_slots:
+                    slot = self._free_slots.pop()
+                else:
+                    victim = next(i for i in self._slot_of if i not in needed_set)
+                    slot = self._slot_of.pop(victim)
+                    self._evictions += 1
+                for block, values in zip(self._blocks, snapshot):
+                    block[slot] = values
+                self._slot_of[index] = slot
+                self._loads += 1
+        slot_map = np.full(self.times.size, -1, dtype=np.int64)
+        for index, slot in self._slot_of.items():
+            slot_map[index] = slot
+        return slot_map
+
+    def _read_snapshots(self, indices: list[int]) -> list[list[np.ndarray]]:
+        """U, V, W of snapshots ``indices`` from the dataset; dask parts in one compute."""
+        parts = [self._variables[name].variable[index] for index in indices
+                 for name in COMPONENTS]
+        lazy = [k for k, part in enumerate(parts) if part.chunks is not None]
+        arrays = [None if k in lazy else np.asarray(part.values) for k, part in enumerate(parts)]
+        for k, values in zip(lazy, dask.compute(*(parts[k].data for k in lazy))):
+            arrays[k] = np.asarray(values)
+        n = len(COMPONENTS)
+        return [arrays[k:k + n] for k in range(0, len(arrays), n)]
+
+    # ------------------------------------------------------------------ time
+    def _time_brackets(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Snapshot pair (i0, i1) and weight of i1 for times ``t`` (1-D)."""
+        nt = self.times.size
+        if nt == 1:
+            zeros = np.zeros(t.size, dtype=np.int64)
+            return zeros, zeros.copy(), np.zeros(t.size)
+        t0, t1 = self.times[0], self.times[-1]
+        bad = ~np.isfinite(t) if self.cyclic else ~((t >= t0) & (t <= t1))
+        if bad.any():
+            t_bad = float(t[np.argmax(bad)])
+            raise FlowTimeError(
+                f"{self.where}: flow requested at t = {t_bad:.10g} s, outside the velocity "
+                f"record [{t0:.10g}, {t1:.10g}] s ({nt} snapshots, every "
+                f"{np.median(np.diff(self.times)):.10g} s); if the record is periodic, use "
+                "cyclic=True (CLI: --cyclic)")
+        tau = t0 + np.mod(t - t0, self.period) if self.cyclic else t
+        i0 = np.clip(np.searchsorted(self.times, tau, side="right") - 1, 0, nt - 1)
+        after = i0 + 1
+        t_next = np.where(after < nt, self.times[np.minimum(after, nt - 1)], t0 + self.period)
+        weight = (tau - self.times[i0]) / (t_next - self.times[i0])
+        i1 = np.where(after < nt, after, 0)
+        on_second = weight >= 1.0
+        i0 = np.where(on_second, i1, i0)
+        weight = np.where(on_second, 0.0, weight)
+        i1 = np.where(weight == 0.0, i0, i1)
+        return i0.astype(np.int64), i1.astype(np.int64), weight
+
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self, x, y, z, i0, i1, weight) -> tuple[np.ndarray, ...]:
+        """u, v, w at flat points x, y, z for snapshot pairs (length 1 or N)."""
+        nt = self.times.size
+        counts = np.bincount(i0, minlength=nt) + np.bincount(i1, minlength=nt)
+        needed = np.flatnonzero(counts)
+        if needed.size <= self._capacity:
+            return self._run_kernel(x, y, z, i0, i1, weight, needed)
+        # More snapshots than the cache holds: process the points in groups of time intervals.
+        out = tuple(np.empty(x.size) for _ in COMPONENTS)
+        groups: list[list[int]] = []
+        members: set[int] = set()
+        for first in np.flatnonzero(np.bincount(i0, minlength=nt)):
+            pair = {int(first), int((first + 1) % nt)}
+            if len(members | pair) > self._capacity:
+                groups.append([])
+                members = set()
+            if not groups:
+                groups.append([])
+            groups[-1].append(int(first))
+            members |= pair
+        for group in groups:
+            points = np.flatnonzero(np.isin(i0, group))
+            a, b = i0[points], i1[points]
+            needed = np.flatnonzero(np.bincount(a, minlength=nt) + np.bincount(b, minlength=nt))
+            values = self._run_kernel(x[points], y[points], z[points], a, b, weight[points],
+                                      needed)
+            for target, value in zip(out, values):
+                target[points] = value
+        return out
+
+    def _run_kernel(self, x, y, z, i0, i1, weight, needed) -> tuple[np.ndarray, ...]:
+        slot_map = self._resident(needed)
+        u_block, v_block, w_block = self._blocks
+        kernel = _interpolate_parallel if x.size >= PARALLEL_MIN_POINTS else _interpolate_serial
+        return kernel(
+            x, y, z, slot_map[i0], slot_map[i1], np.ascontiguousarray(weight, dtype=np.float64),
+            u_block, v_block, w_block, self._open_u, self._open_v, self._open_w,
+            self._x_u, self._x_c, self._y_c, self._y_v, self._depth_c, self._depth_f)
+
+    @staticmethod
+    def _flat_points(x, y, z, t=None):
+        """Broadcast shape and flat float64 x, y, z (and t unless it is a scalar or None)."""
+        arrays = [np.asarray(a, dtype=np.float64) for a in (x, y, z)]
+        if t is not None:
+            arrays.append(np.asarray(t, dtype=np.float64))
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        return shape, [np.ascontiguousarray(np.broadcast_to(a, shape)).ravel() for a in arrays]
+
+    def velocity(self, x, y, z, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Physical velocity (u east, v north, w up; m/s) at points (local m, z < 0 down) and
+        time(s) ``t`` (s; a scalar or an array broadcasting with the points)."""
+        if np.ndim(t) == 0:
+            shape, (xf, yf, zf) = self._flat_points(x, y, z)
+            tf = np.array([t], dtype=np.float64)
+        else:
+            shape, (xf, yf, zf, tf) = self._flat_points(x, y, z, t)
+        i0, i1, weight = self._time_brackets(tf)
+        u, v, w = self._evaluate(xf, yf, zf, i0, i1, weight)
+        return u.reshape(shape), v.reshape(shape), w.reshape(shape)
+
+    def rates(self, x, y, z, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dx/dt, dy/dt, dz/dt) in local projected m/s: ``velocity`` with u scaled by
+        ``grid.metric_factor(y)`` (1 on Cartesian grids)."""
+        u, v, w = self.velocity(x, y, z, t)
+        return self._projected(u, v, w, y)
+
+    def snapshot_velocity(self, x, y, z, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rates (as ``rates``) at snapshot ``index`` exactly, without time interpolation."""
+        nt = self.times.size
+        if not (isinstance(index, (int, np.integer)) and 0 <= index < nt):
+            raise CavityDataError(
+                f"{self.where}: snapshot index {index!r} out of range 0..{nt - 1}")
+        shape, (xf, yf, zf) = self._flat_points(x, y, z)
+        pair = np.array([index], dtype=np.int64)
+        u, v, w = self._evaluate(xf, yf, zf, pair, pair, np.zeros(1))
+        return self._projected(u.reshape(shape), v.reshape(shape), w.reshape(shape), y)
+
+    def _projected(self, u, v, w, y):
+        if self.grid.spherical:
+            u = u * self.grid.metric_factor(np.broadcast_to(y, u.shape))
+        return u, v, w

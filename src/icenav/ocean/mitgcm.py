@@ -1,0 +1,740 @@
+"""Read MITgcm MDS output (``.data``/``.meta`` pairs) into the cavity dataset.
+
+See ``docs/data-model.md`` for the dataset. A run folder holds the grid files MITgcm writes at
+start-up (``XC``, ``YC``, ``XG``, ``YG``, ``RC``, ``RF``, ``DRF``, ``hFacC``, ``hFacW``,
+``hFacS``; optionally ``rSurfC``, ``rLowC``, ``Depth``, ``DXG``, ``DYG``) and one file pair per
+field and snapshot, ``PREFIX.<10-digit iteration>.data``. Everything is checked against the
+``.meta`` headers before xmitgcm reads it, so a missing, truncated or mis-shaped file is reported
+by name instead of failing later inside dask.
+
+Traps handled here (both sample runs have several of them):
+
+- ``Depth`` is the water-column thickness (``rSurfC - rLowC``), not the sea-bed depth; it is
+  kept under its own name and never used as a floor.
+- Dry cells hold 0, not NaN; velocities on closed faces are set to 0 (NaN there is harmless).
+- The ice draft is ``rSurfC`` when that file exists, else a SHELFICE topography file (named in
+  ``data.shelfice`` or given as ``ice_draft_file``), else ``Geometry`` derives it from hFacC.
+- Fields are written at different intervals (piglike: U/V/W 6-hourly, T/S daily): iterations
+  are discovered per prefix from the file names and each group is opened on its own; THETA and
+  SALT get their own ``time_tracer`` axis.
+- The model wraps periodically in x and y; walls (solid first column/row) close the box. Open
+  faces across the wrap are reported with a warning, since icenav treats the edges as walls.
+
+Time is ``baseTime + iteration * deltaT`` in seconds (float64); deltaT comes from ``delta_t`` or
+from MITgcm's ``data`` namelist in the folder.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+import xmitgcm
+from xmitgcm.utils import parse_meta_file, read_mds
+
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.files import zero_closed_faces
+from icenav.ocean.grid import EARTH_RADIUS_M, GEOMETRIES, CavityDataError, CGrid
+
+#: Canonical name -> MDS file prefixes / field names that hold it (state output, diagnostics).
+VELOCITY_ALIASES = {"U": ("U", "UVEL"), "V": ("V", "VVEL"), "W": ("W", "WVEL")}
+TRACER_ALIASES = {"THETA": ("T", "THETA"), "SALT": ("S", "SALT")}
+REQUIRED_GRID_FILES = ("XC", "YC", "XG", "YG", "RC", "RF", "DRF", "hFacC", "hFacW", "hFacS")
+OPTIONAL_GRID_FILES = ("rSurfC", "rLowC", "Depth", "DXG", "DYG")
+VERTICAL_GRID_FILES = ("RC", "RF", "DRF")
+
+#: Relative tolerance when matching the grid spacings DXG/DYG against a geometry hypothesis
+#: (covers float32 rounding and MITgcm's rSphere = 6370 km against EARTH_RADIUS_M).
+GEOMETRY_SPACING_RTOL = 1e-2
+
+_SNAPSHOT_FILE = re.compile(r"^(?P<prefix>.+)\.(?P<iteration>\d{10})\.data$")
+_TILED_FILE = re.compile(r"^(?P<prefix>.+)\.\d{10}\.\d{3}\.\d{3}\.data$")
+_DIMS_RENAME = {"i": "XC", "i_g": "XG", "j": "YC", "j_g": "YG", "k": "Z", "k_l": "Zl"}
+_DELTA_T_HELP = ("pass delta_t=... (CLI: --delta-t SECONDS), or put MITgcm's `data` namelist "
+                 "(with deltaT) in the folder")
+
+
+# ----------------------------------------------------------------------------- namelists
+def _strip_comments(text: str) -> str:
+    """Drop ``#`` and ``!`` comments (to the end of the line) that are not inside quotes."""
+    lines = []
+    for line in text.splitlines():
+        quote = None
+        for n, char in enumerate(line):
+            if quote:
+                quote = None if char == quote else quote
+            elif char in "'\"":
+                quote = char
+            elif char in "#!":
+                line = line[:n]
+                break
+        lines.append(line)
+    return "\n".join(lines)
+
+
+_ASSIGNMENT = re.compile(
+    r"(?<![\w(%])(?P<name>[A-Za-z_]\w*)\s*(?:\([^)]*\))?\s*=\s*"
+    r"(?P<value>'[^']*'|\"[^\"]*\"|[^,\s/&]+)"
+)
+
+
+def parse_namelist(text: str) -> dict[str, str]:
+    """Parameters of Fortran namelist text: lower-case name -> first value, as written.
+
+    Comments (``#``/``!``), group markers (``&PARM01``, ``/``, ``&end``) and repeat counts are
+    tolerated; for a parameter set more than once the last setting wins, as in Fortran.
+    """
+    values: dict[str, str] = {}
+    for match in _ASSIGNMENT.finditer(_strip_comments(text)):
+        values[match["name"].lower()] = match["value"]
+    return values
+
+
+def namelist_float(values: dict[str, str], name: str, where: str) -> float | None:
+    """A real parameter (Fortran ``d``/``e`` exponents allowed), or None when absent."""
+    raw = values.get(name.lower())
+    if raw is None:
+        return None
+    text = raw.split("*")[-1]  # a repeat count "3*300." -> "300."
+    try:
+        return float(re.sub(r"[dD]", "e", text))
+    except ValueError:
+        raise CavityDataError(
+            f"{where}: {name} = {raw!r} is not a number (expected e.g. {name}=300.)"
+        ) from None
+
+
+def namelist_bool(values: dict[str, str], name: str) -> bool | None:
+    """A logical parameter (``.TRUE.``, ``T``, ``.false.``, ...), or None when absent."""
+    raw = values.get(name.lower())
+    if raw is None:
+        return None
+    return raw.strip(".").lower().startswith("t")
+
+
+def namelist_string(values: dict[str, str], name: str) -> str | None:
+    raw = values.get(name.lower())
+    return None if raw is None else raw.strip("'\"").strip()
+
+
+@dataclass(frozen=True)
+class RunParameters:
+    """What the MITgcm ``data`` namelist says about time and grid (None where it is silent).
+
+    Attributes:
+        delta_t: model time step behind the iteration numbers, s (deltaTClock, else deltaT,
+            else deltaTtracer, else deltaTmom — MITgcm's own fallback order).
+        base_time: model time of iteration 0, s.
+        geometry: ``"cartesian"``/``"sphericalpolar"``, or the unsupported grid's name.
+    """
+
+    delta_t: float | None = None
+    base_time: float = 0.0
+    geometry: str | None = None
+
+
+def read_run_parameters(folder: Path) -> RunParameters:
+    """Parse ``folder/data`` (MITgcm's main namelist); empty parameters when it is absent."""
+    path = folder / "data"
+    if not path.is_file():
+        return RunParameters()
+    values = parse_namelist(path.read_text(errors="replace"))
+    where = str(path)
+    delta_t = None
+    for name in ("deltaTClock", "deltaT", "deltaTtracer", "deltaTmom"):
+        delta_t = namelist_float(values, name, where)
+        if delta_t:
+            break
+    geometry = "cartesian"  # MITgcm's default
+    for flag, name in (("usingSphericalPolarGrid", "sphericalpolar"),
+                       ("usingCurvilinearGrid", "curvilinear"),
+                       ("usingCylindricalGrid", "cylindrical")):
+        if namelist_bool(values, flag):
+            geometry = name
+    return RunParameters(
+        delta_t=delta_t or None,
+        base_time=namelist_float(values, "baseTime", where) or 0.0,
+        geometry=geometry,
+    )
+
+
+# ----------------------------------------------------------------------------- .meta checks
+@dataclass(frozen=True)
+class MdsHeader:
+    """The parts of an MDS ``.meta`` header that matter here.
+
+    Attributes:
+        sizes: global size per dimension in Fortran order (nx, ny[, nz]).
+        dtype: big-endian element type of the ``.data`` file.
+        nrecords: records (fields) in the file.
+        fields: field names (``fldList``), or the file prefix when the header has none.
+    """
+
+    sizes: tuple[int, ...]
+    dtype: np.dtype
+    nrecords: int
+    fields: tuple[str, ...]
+
+
+def read_header(base: Path, expected: tuple[int, ...] | None = None,
+                what: str = "") -> MdsHeader:
+    """Parse ``base.meta``, check its dimList against ``expected`` global sizes (nx, ny[, nz];
+    ``what`` says where they come from) and that ``base.data`` has the size it announces."""
+    meta, data = base.with_name(base.name + ".meta"), base.with_name(base.name + ".data")
+    for path in (data, meta):
+        if not path.is_file():
+            raise CavityDataError(f"{path}: file is missing (expected an MDS .data/.meta pair)")
+    try:
+        parsed = parse_meta_file(str(meta))
+        sizes = tuple(int(row[0]) for row in parsed["dimList"])
+        dtype = np.dtype(parsed["dataprec"]).newbyteorder(">")
+        nrecords = int(parsed["nrecords"])
+    except Exception as exc:  # xmitgcm asserts/regex failures on a damaged header
+        raise CavityDataError(
+            f"{meta}: cannot parse the MDS header ({type(exc).__name__}: {exc}); expected "
+            "nDims, dimList, dataprec and nrecords as MITgcm writes them"
+        ) from exc
+    if len(sizes) != parsed["nDims"]:
+        raise CavityDataError(
+            f"{meta}: nDims = {parsed['nDims']} but dimList has {len(sizes)} rows"
+        )
+    if expected is not None and sizes != expected:
+        got, want = (" x ".join(map(str, s)) for s in (sizes, expected))
+        raise CavityDataError(f"{meta}: dimList gives {got}, expected {want} ({what})")
+    fields = tuple(parsed.get("fldList") or (base.name.split(".")[0],))
+    expected_bytes = int(np.prod(sizes)) * nrecords * dtype.itemsize
+    actual = data.stat().st_size
+    if actual != expected_bytes:
+        shape = " x ".join(str(s) for s in sizes)
+        raise CavityDataError(
+            f"{data}: {actual} bytes, but {meta.name} announces {nrecords} record(s) of "
+            f"{shape} {dtype.name} = {expected_bytes} bytes (truncated or overwritten file?)"
+        )
+    return MdsHeader(sizes=sizes, dtype=dtype, nrecords=nrecords, fields=fields)
+
+
+# ----------------------------------------------------------------------------- grid
+@dataclass(frozen=True)
+class _MdsGrid:
+    nx: int
+    ny: int
+    nz: int
+    arrays: dict[str, np.ndarray]  # float64, C order; vertical files as 1-D
+
+
+def _read_grid(folder: Path) -> _MdsGrid:
+    """Read and check the grid files (xmitgcm's ``read_mds``; shapes against XC and RC)."""
+    for name in REQUIRED_GRID_FILES:
+        for suffix in (".data", ".meta"):
+            if not (folder / f"{name}{suffix}").is_file():
+                raise CavityDataError(
+                    f"{folder / name}{suffix}: required grid file is missing (MITgcm writes "
+                    "it at start-up; copy it next to the snapshot files)"
+                )
+    xc_header = read_header(folder / "XC")
+    rc_header = read_header(folder / "RC")
+    if len(xc_header.sizes) != 2:
+        raise CavityDataError(f"{folder / 'XC'}.meta: expected a 2-D (nx x ny) grid file")
+    nx, ny = xc_header.sizes
+    if len(rc_header.sizes) != 3 or rc_header.sizes[:2] != (1, 1):
+        raise CavityDataError(f"{folder / 'RC'}.meta: expected dimList 1 x 1 x nz")
+    nz = rc_header.sizes[2]
+    where = "from XC.meta and RC.meta"
+    expected = {"RC": (1, 1, nz), "RF": (1, 1, nz + 1), "DRF": (1, 1, nz),
+                "hFacC": (nx, ny, nz), "hFacW": (nx, ny, nz), "hFacS": (nx, ny, nz)}
+    arrays = {}
+    present = [n for n in OPTIONAL_GRID_FILES if (folder / f"{n}.data").is_file()]
+    for name in (*REQUIRED_GRID_FILES, *present):
+        base = folder / name
+        read_header(base, expected.get(name, (nx, ny)), where)
+        values = np.asarray(read_mds(str(base), use_dask=False, use_mmap=False)[name],
+                            dtype=np.float64)
+        arrays[name] = values.ravel() if name in VERTICAL_GRID_FILES else values
+    return _MdsGrid(nx=nx, ny=ny, nz=nz, arrays=arrays)
+
+
+def _rectilinear_axis(values: np.ndarray, axis: int, name: str, folder: Path) -> np.ndarray:
+    """The 1-D coordinate of a 2-D grid file that must be constant along ``axis``."""
+    line = values.take(0, axis=axis)
+    spread = np.ptp(values, axis=axis)
+    scale = np.abs(np.diff(line)).min() if line.size > 1 else 1.0
+    if not np.all(spread <= 1e-3 * scale):
+        varying = "j (y)" if axis == 0 else "i (x)"
+        raise CavityDataError(
+            f"{folder / name}.data: {name} varies along {varying} by up to {spread.max():.6g}; "
+            "this is a curvilinear or cube-sphere grid, which icenav does not support "
+            "(it needs a rectilinear Cartesian or spherical-polar grid)"
+        )
+    return line
+
+
+def _east_edge(centres: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Cell widths from the faces, the last one closed by mirroring the last face at its centre."""
+    return np.diff(np.append(faces, 2 * centres[-1] - faces[-1]))
+
+
+def detect_geometry(grid: _MdsGrid, folder: Path) -> str:
+    """Cartesian or spherical-polar, from the grid files alone.
+
+    The spacings DXG/DYG (metres) decide: on a Cartesian grid they equal the coordinate
+    differences, on a spherical-polar one ``R cos(lat) dlon`` and ``R dlat``. Without them,
+    coordinates outside the range of degrees mean metres; otherwise the geometry must be given.
+    """
+    a = grid.arrays
+    xc, yc = a["XC"][0], a["YC"][:, 0]
+    xg, yg = a["XG"][0], a["YG"][:, 0]
+    dx, dy = _east_edge(xc, xg), _east_edge(yc, yg)
+    looks_like_degrees = (np.all(np.abs(np.concatenate([yc, yg])) < 90)
+                          and np.ptp(np.concatenate([xc, xg])) <= 360)
+    if not looks_like_degrees:
+        return "cartesian"
+    metres_per_degree = np.pi / 180.0 * EARTH_RADIUS_M
+    hypotheses = {  # expected DXG (south faces, ny x nx) and DYG (west faces, ny x nx)
+        "cartesian": (dx[None, :], dy[:, None]),
+        "sphericalpolar": (metres_per_degree * np.cos(np.radians(yg))[:, None] * dx[None, :],
+                           metres_per_degree * dy[:, None]),
+    }
+    spacings = [(name, a[name]) for name in ("DXG", "DYG") if name in a]
+    matches = [
+        geometry for geometry, expected in hypotheses.items()
+        if all(np.allclose(values, np.broadcast_to(expected[n == "DYG"], values.shape),
+                           rtol=GEOMETRY_SPACING_RTOL) for n, values in spacings)
+    ]
+    if spacings and len(matches) == 1:
+        return matches[0]
+    raise CavityDataError(
+        f"{folder}: cannot tell whether the grid is Cartesian or spherical-polar (coordinates "
+        "look like degrees, and DXG/DYG do not decide); pass geometry='cartesian' or "
+        "'sphericalpolar', or put MITgcm's `data` namelist in the folder"
+    )
+
+
+def _resolve_geometry(argument: str | None, run: RunParameters, grid: _MdsGrid,
+                      folder: Path) -> str:
+    if argument is not None and argument not in GEOMETRIES:
+        raise ValueError(f"geometry={argument!r}; allowed: {', '.join(GEOMETRIES)}")
+    if run.geometry is not None and run.geometry not in GEOMETRIES:
+        raise CavityDataError(
+            f"{folder / 'data'}: the run uses a {run.geometry} grid, which icenav does not "
+            "support (it needs a rectilinear Cartesian or spherical-polar grid)"
+        )
+    if argument is not None and run.geometry is not None and argument != run.geometry:
+        raise CavityDataError(
+            f"{folder / 'data'}: the namelist says the grid is {run.geometry}, but "
+            f"geometry={argument!r} was given"
+        )
+    return argument or run.geometry or detect_geometry(grid, folder)
+
+
+# ----------------------------------------------------------------------------- snapshots
+def _snapshot_iterations(folder: Path) -> tuple[dict[str, list[int]], set[str]]:
+    """Iterations per file prefix (from ``PREFIX.<iteration>.data`` names), and tiled prefixes."""
+    found: dict[str, list[int]] = {}
+    tiled = set()
+    for entry in folder.iterdir():
+        match = _SNAPSHOT_FILE.match(entry.name)
+        if match:
+            found.setdefault(match["prefix"], []).append(int(match["iteration"]))
+        elif _TILED_FILE.match(entry.name):
+            tiled.add(_TILED_FILE.match(entry.name)["prefix"])
+    return {p: sorted(its) for p, its in found.items()}, tiled
+
+
+def _fields_of(folder: Path, prefix: str, iteration: int) -> tuple[str, ...]:
+    return read_header(folder / f"{prefix}.{iteration:010d}").fields
+
+
+@dataclass(frozen=True)
+class _Group:
+    """File prefixes opened together at the same iterations."""
+
+    prefixes: tuple[str, ...]
+    iterations: tuple[int, ...]
+    fields: dict[str, str]  # canonical name -> field name in the files
+
+
+def _find_fields(folder: Path, available: dict[str, list[int]], prefixes: Sequence[str] | None,
+                 tiled: set[str]) -> dict[str, tuple[str, str]]:
+    """Canonical name -> (file prefix, field name) for the velocities and tracers found."""
+    aliases = {**VELOCITY_ALIASES, **TRACER_ALIASES}
+    located: dict[str, tuple[str, str]] = {}
+    if prefixes is None:
+        for canonical, names in aliases.items():
+            for name in names:
+                if name in available:
+                    located[canonical] = (name, name)
+                    break
+    else:
+        for prefix in prefixes:
+            if prefix not in available:
+                raise CavityDataError(
+                    f"{folder}: no snapshot files {prefix}.<iteration>.data (prefixes found: "
+                    f"{', '.join(sorted(available)) or 'none'})"
+                )
+            for field in _fields_of(folder, prefix, available[prefix][0]):
+                for canonical, names in aliases.items():
+                    if field in names and canonical not in located:
+                        located[canonical] = (prefix, field)
+    missing = [c for c in VELOCITY_ALIASES if c not in located]
+    if missing:
+        looked = "; ".join(f"{c}: {' or '.join(VELOCITY_ALIASES[c])}" for c in missing)
+        hint = (" (only tiled files found for " + ", ".join(sorted(tiled)) +
+                ": glue them into global files, e.g. with globalFiles=.TRUE.)") if tiled else ""
+        raise CavityDataError(
+            f"{folder}: no snapshot files for velocity {', '.join(missing)} (looked for "
+            f"{looked}.<10-digit iteration>.data; prefixes found: "
+            f"{', '.join(sorted(available)) or 'none'}){hint}"
+        )
+    return located
+
+
+def _velocity_group(folder: Path, located: dict[str, tuple[str, str]],
+                    available: dict[str, list[int]], iters: Iterable[int] | None) -> _Group:
+    prefixes = tuple(dict.fromkeys(located[c][0] for c in VELOCITY_ALIASES))
+    sets = {p: set(available[p]) for p in prefixes}
+    if iters is not None:
+        wanted = sorted({int(i) for i in iters})
+        if not wanted:
+            raise ValueError("iters is empty; give at least one iteration number")
+        for p in prefixes:
+            absent = [i for i in wanted if i not in sets[p]]
+            if absent:
+                raise CavityDataError(
+                    f"{folder}: no {p}.<iteration>.data for requested iteration(s) "
+                    f"{absent[:5]}{' ...' if len(absent) > 5 else ''}"
+                )
+    else:
+        union = set().union(*sets.values())
+        for p in prefixes:
+            absent = sorted(union - sets[p])
+            if absent:
+                raise CavityDataError(
+                    f"{folder}: velocity files disagree: {p}.<iteration>.data is missing at "
+                    f"iteration(s) {absent[:5]}{' ...' if len(absent) > 5 else ''} where other "
+                    "velocity components exist (pass iters=[...] to read a common subset)"
+                )
+        wanted = sorted(union)
+    fields = {c: located[c][1] for c in VELOCITY_ALIASES}
+    for c in TRACER_ALIASES:
+        if c in located and located[c][0] in prefixes:
+            fields[c] = located[c][1]
+    return _Group(prefixes=prefixes, iterations=tuple(wanted), fields=fields)
+
+
+def _tracer_group(located: dict[str, tuple[str, str]], available: dict[str, list[int]],
+                  velocity: _Group) -> _Group | None:
+    names = [c for c in TRACER_ALIASES if c in located and located[c][0] not in velocity.prefixes]
+    if not names:
+        return None
+    prefixes = tuple(dict.fromkeys(located[c][0] for c in names))
+    first, last = velocity.iterations[0], velocity.iterations[-1]
+    common = set.intersection(*(set(available[p]) for p in prefixes))
+    iterations = tuple(i for i in sorted(common) if first <= i <= last)
+    skipped = set().union(*(set(available[p]) for p in prefixes)) - common
+    if skipped:
+        warnings.warn(
+            f"tracer files {', '.join(prefixes)} are not all present at {len(skipped)} "
+            "iteration(s); only iterations where all of them exist are read",
+            stacklevel=3,
+        )
+    if not iterations:
+        return None
+    return _Group(prefixes=prefixes, iterations=iterations,
+                  fields={c: located[c][1] for c in names})
+
+
+def _check_snapshot_files(folder: Path, group: _Group, grid: _MdsGrid) -> None:
+    """Every file of the group exists, has a sane header and the size that header announces."""
+    expected = (grid.nx, grid.ny, grid.nz)
+    for prefix in group.prefixes:
+        first = None
+        for iteration in group.iterations:
+            base = folder / f"{prefix}.{iteration:010d}"
+            header = read_header(base, expected, "nx x ny x nz of the grid files")
+            if first is None:
+                first = header.fields
+            elif header.fields != first:
+                raise CavityDataError(
+                    f"{base}.meta: fields {list(header.fields)} differ from the first "
+                    f"{prefix} file's {list(first)}"
+                )
+
+
+def _open_group(folder: Path, group: _Group, grid: _MdsGrid, geometry: str,
+                delta_t: float) -> xr.Dataset:
+    """Open a group lazily with xmitgcm (one dask chunk per file) and rename to MITgcm names."""
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Couldn't find available_diagnostics")
+            ds = xmitgcm.open_mdsdataset(
+                str(folder), prefix=list(group.prefixes), iters=list(group.iterations),
+                delta_t=delta_t, read_grid=False, swap_dims=False, geometry=geometry,
+                nx=grid.nx, ny=grid.ny, nz=grid.nz, ignore_unknown_vars=True,
+            )
+    except Exception as exc:
+        raise CavityDataError(
+            f"{folder}: xmitgcm could not read {', '.join(group.prefixes)} at "
+            f"{len(group.iterations)} iteration(s) ({type(exc).__name__}: {exc})"
+        ) from exc
+    for canonical, field in group.fields.items():
+        if field not in ds:
+            raise CavityDataError(
+                f"{folder}: xmitgcm found no variable {field!r} (for {canonical}) in "
+                f"{', '.join(group.prefixes)} files"
+            )
+    return ds.rename({d: n for d, n in _DIMS_RENAME.items() if d in ds.dims})
+
+
+# ----------------------------------------------------------------------------- ice draft
+def read_ice_draft_file(path: Path, ny: int, nx: int) -> np.ndarray:
+    """A raw SHELFICE topography file: big-endian float64 or float32 (ny, nx), z of the ice base
+    in metres (negative downward); the element size is told from the file size."""
+    if not path.is_file():
+        raise CavityDataError(f"{path}: ice-draft file is missing")
+    size = path.stat().st_size
+    for dtype in (">f8", ">f4"):
+        if size == ny * nx * np.dtype(dtype).itemsize:
+            return np.fromfile(path, dtype=dtype).astype(np.float64).reshape(ny, nx)
+    raise CavityDataError(
+        f"{path}: {size} bytes; an ice-draft file must hold {ny} x {nx} big-endian float64 "
+        f"({ny * nx * 8} bytes) or float32 ({ny * nx * 4} bytes) values"
+    )
+
+
+def _ice_draft_file(folder: Path, explicit: str | Path | None) -> Path | None:
+    if explicit is not None:
+        path = Path(explicit)
+        return path if path.is_absolute() else folder / path
+    namelist = folder / "data.shelfice"
+    if not namelist.is_file():
+        return None
+    name = namelist_string(parse_namelist(namelist.read_text(errors="replace")),
+                           "SHELFICEtopoFile")
+    if not name:
+        return None
+    path = folder / name
+    if not path.is_file():
+        warnings.warn(f"{namelist}: SHELFICEtopoFile {name!r} is not in {folder}; the ice "
+                      "draft is derived from hFacC", stacklevel=3)
+        return None
+    return path
+
+
+def _draft_from_file(path: Path, grid: CGrid) -> np.ndarray:
+    """rSurfC from a topography file: the draft in water columns, 0 in dry ones.
+
+    The input draft is what the model was given; MITgcm then rounds partial cells to at least
+    hFacMin, so its effective draft (the rSurfC it would write) can differ by up to
+    hFacMin * drF. A draft that does not fall within the top wet cell's level (a wrong or
+    transposed file) is an error.
+    """
+    _, ny, nx = grid.shape
+    draft = read_ice_draft_file(path, ny, nx)
+    wet_cells = grid.hfac_c > 0
+    wet = wet_cells.any(axis=0)
+    k_top = np.argmax(wet_cells, axis=0)
+    top, bottom = grid.zf[k_top], grid.zf[k_top + 1]
+    tolerance = 0.5 * grid.drf[k_top]
+    bad = wet & ((draft > top + tolerance) | (draft < bottom - tolerance) | ~np.isfinite(draft))
+    if bad.any():
+        j, i = np.argwhere(bad)[0]
+        raise CavityDataError(
+            f"{path}: ice draft {draft[j, i]!r} m at column (j, i) = ({j}, {i}) does not lie in "
+            f"that column's top wet cell ({bottom[j, i]:g} to {top[j, i]:g} m from hFacC); "
+            f"expected z of the ice base (negative, metres) on the {ny} x {nx} model grid"
+        )
+    return np.where(wet, np.minimum(draft, 0.0), 0.0)
+
+
+# ----------------------------------------------------------------------------- assembly
+def _warn_periodic_openings(hfac_w: np.ndarray, hfac_s: np.ndarray, folder: Path) -> None:
+    open_x = int((hfac_w[:, :, 0] > 0).sum())
+    open_y = int((hfac_s[:, 0, :] > 0).sum())
+    if open_x or open_y:
+        warnings.warn(
+            f"{folder}: the model wraps periodically and {open_x} west faces of the first "
+            f"column and {open_y} south faces of the first row are open; icenav treats the "
+            "domain edges as walls, so flow across the wrap is not followed",
+            stacklevel=3,
+        )
+
+
+def read_mitgcm_dataset(
+    path: str | Path,
+    *,
+    delta_t: float | None = None,
+    prefix: Sequence[str] | None = None,
+    geometry: str | None = None,
+    iters: Iterable[int] | None = None,
+    ice_draft_file: str | Path | None = None,
+) -> xr.Dataset:
+    """Read an MITgcm run folder into the cavity dataset (``docs/data-model.md``).
+
+    Args:
+        path: folder of MDS output (grid files and ``PREFIX.<iteration>.data/.meta`` pairs).
+        delta_t: model time step, s; default: ``deltaT`` from the folder's ``data`` namelist.
+        prefix: file prefixes to read (e.g. a diagnostics file holding UVEL, VVEL, WVEL);
+            default: U/V/W (or UVEL/VVEL/WVEL) and T/S (or THETA/SALT) as found.
+        geometry: ``"cartesian"`` or ``"sphericalpolar"``; default: from the ``data`` namelist,
+            else detected from the grid spacings.
+        iters: iteration numbers of the velocity snapshots to read (default: all); tracers are
+            read at their own iterations within that span.
+        ice_draft_file: raw SHELFICE topography file (used only when rSurfC is absent; default:
+            ``SHELFICEtopoFile`` from ``data.shelfice`` when that namelist is in the folder).
+
+    Returns:
+        The cavity dataset; U, V, W (and THETA, SALT) are lazy dask arrays, one chunk per
+        snapshot; nothing of the record is loaded.
+
+    Raises:
+        CavityDataError: naming the file or variable at fault and what was expected.
+    """
+    folder = Path(path)
+    if not folder.is_dir():
+        raise CavityDataError(f"{folder}: not a folder of MITgcm output")
+    run = read_run_parameters(folder)
+    if delta_t is None:
+        delta_t = run.delta_t
+    elif run.delta_t is not None and not np.isclose(delta_t, run.delta_t, rtol=1e-9):
+        warnings.warn(f"delta_t={delta_t} s overrides deltaT = {run.delta_t} s of "
+                      f"{folder / 'data'}", stacklevel=2)
+    if delta_t is None:
+        raise CavityDataError(
+            f"{folder}: the model time step is unknown, so iteration numbers cannot be turned "
+            f"into times; {_DELTA_T_HELP}"
+        )
+    delta_t = float(delta_t)
+    if not (np.isfinite(delta_t) and delta_t > 0):
+        raise ValueError(f"delta_t must be a positive number of seconds, got {delta_t!r}")
+
+    grid_files = _read_grid(folder)
+    a = grid_files.arrays
+    geometry = _resolve_geometry(geometry, run, grid_files, folder)
+    xc = _rectilinear_axis(a["XC"], 0, "XC", folder)
+    yc = _rectilinear_axis(a["YC"], 1, "YC", folder)
+    xg = _rectilinear_axis(a["XG"], 0, "XG", folder)
+    yg = _rectilinear_axis(a["YG"], 1, "YG", folder)
+    if a["hFacC"].max() <= 0:
+        raise CavityDataError(
+            f"{folder / 'hFacC'}.data: every cell is dry (hFacC = 0 everywhere): there is no "
+            "navigable water"
+        )
+
+    available, tiled = _snapshot_iterations(folder)
+    located = _find_fields(folder, available, prefix, tiled)
+    velocity_group = _velocity_group(folder, located, available, iters)
+    tracer_group = _tracer_group(located, available, velocity_group)
+    groups = [g for g in (velocity_group, tracer_group) if g is not None]
+    for group in groups:
+        _check_snapshot_files(folder, group, grid_files)
+
+    zf = a["RF"]
+    space = {"Z": a["RC"], "Zl": zf[:-1], "Zp1": zf, "YC": yc, "XC": xc, "YG": yg, "XG": xg}
+    hfac = {
+        "hFacC": xr.DataArray(a["hFacC"], dims=("Z", "YC", "XC")),
+        "hFacW": xr.DataArray(a["hFacW"], dims=("Z", "YC", "XG")),
+        "hFacS": xr.DataArray(a["hFacS"], dims=("Z", "YG", "XC")),
+    }
+    _warn_periodic_openings(a["hFacW"], a["hFacS"], folder)
+
+    variables: dict[str, xr.DataArray] = {**hfac, "drF": xr.DataArray(a["DRF"], dims=("Z",))}
+    for name in ("rSurfC", "rLowC", "Depth"):
+        if name in a:
+            variables[name] = xr.DataArray(a[name], dims=("YC", "XC"))
+    times: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for group, time_dim in zip(groups, ("time", "time_tracer")):
+        opened = _open_group(folder, group, grid_files, geometry, delta_t)
+        iterations = np.asarray(group.iterations, dtype=np.int64)
+        times[time_dim] = (iterations, run.base_time + iterations * delta_t)
+        for canonical, field in group.fields.items():
+            values = opened[field].drop_vars(list(opened[field].coords))
+            if canonical in TRACER_ALIASES:  # own axis, even when written with the velocities
+                times["time_tracer"] = times[time_dim]
+                values = values.rename(time="time_tracer")
+            variables[canonical] = values.astype(values.dtype.newbyteorder("="))
+
+    coords = {name: xr.DataArray(values, dims=(name,)) for name, values in space.items()}
+    for time_dim, (iterations, seconds) in times.items():
+        coords[time_dim] = xr.DataArray(seconds, dims=(time_dim,))
+        iter_name = "iter" if time_dim == "time" else "iter_tracer"
+        coords[iter_name] = xr.DataArray(iterations, dims=(time_dim,))
+    ds = xr.Dataset(variables, coords=coords, attrs={
+        "icenav_geometry": geometry,
+        "icenav_cyclic": 0,
+        "icenav_source": str(folder),
+        "mitgcm_delta_t": delta_t,
+    })
+    ds = zero_closed_faces(ds)  # MITgcm writes 0 there already; NaN there is harmless
+    _set_attributes(ds, geometry)
+    grid = CGrid.from_dataset(ds, where=str(folder))
+    if "rSurfC" in ds and ice_draft_file is not None:
+        warnings.warn(f"{folder}: rSurfC.data gives the ice draft; ice_draft_file="
+                      f"{str(ice_draft_file)!r} is not used", stacklevel=2)
+    if "rSurfC" not in ds:
+        draft_path = _ice_draft_file(folder, ice_draft_file)
+        if draft_path is not None:
+            ds["rSurfC"] = xr.DataArray(_draft_from_file(draft_path, grid), dims=("YC", "XC"),
+                                        attrs={"source": str(draft_path)})
+            _set_attributes(ds, geometry)
+    return ds
+
+
+_ATTRIBUTES = {
+    "Z": ("m", "z of level centres (MITgcm RC), negative downward"),
+    "Zl": ("m", "z of the top face of each level"),
+    "Zp1": ("m", "z of all level faces (MITgcm RF)"),
+    "drF": ("m", "level thickness"),
+    "time": ("s", "model time of the velocity snapshots"),
+    "time_tracer": ("s", "model time of the tracer snapshots"),
+    "iter": ("1", "model iteration of the velocity snapshots"),
+    "iter_tracer": ("1", "model iteration of the tracer snapshots"),
+    "hFacC": ("1", "open (water) fraction of tracer cells"),
+    "hFacW": ("1", "open fraction of west faces"),
+    "hFacS": ("1", "open fraction of south faces"),
+    "rSurfC": ("m", "z of the ice base (0 without ice and in dry columns)"),
+    "rLowC": ("m", "z of the sea floor (0 in dry columns)"),
+    "Depth": ("m", "water-column thickness rSurfC - rLowC (NOT the sea-floor depth)"),
+    "U": ("m/s", "x velocity on west faces, positive toward +x"),
+    "V": ("m/s", "y velocity on south faces, positive toward +y"),
+    "W": ("m/s", "vertical velocity on top faces, positive upward"),
+    "THETA": ("degC", "potential temperature"),
+    "SALT": ("psu", "salinity"),
+}
+
+
+def _set_attributes(ds: xr.Dataset, geometry: str) -> None:
+    spherical = geometry == "sphericalpolar"
+    horizontal = {
+        "XC": ("degrees_east" if spherical else "m", "x of cell centres"),
+        "YC": ("degrees_north" if spherical else "m", "y of cell centres"),
+        "XG": ("degrees_east" if spherical else "m", "x of west faces"),
+        "YG": ("degrees_north" if spherical else "m", "y of south faces"),
+    }
+    for name, (units, long_name) in {**_ATTRIBUTES, **horizontal}.items():
+        if name in ds.variables:
+            ds[name].attrs.update(units=units, long_name=long_name)
+
+
+def open_mitgcm(
+    path: str | Path,
+    *,
+    delta_t: float | None = None,
+    prefix: Sequence[str] | None = None,
+    geometry: str | None = None,
+    iters: Iterable[int] | None = None,
+    ice_draft_file: str | Path | None = None,
+    cyclic: bool = False,
+) -> Cavity:
+    """A :class:`~icenav.ocean.cavity.Cavity` from an MITgcm run folder.
+
+    Arguments as :func:`read_mitgcm_dataset`; ``cyclic`` marks the record as periodic in time.
+    """
+    ds = read_mitgcm_dataset(path, delta_t=delta_t, prefix=prefix, geometry=geometry,
+                             iters=iters, ice_draft_file=ice_draft_file)
+    ds.attrs["icenav_cyclic"] = int(bool(cyclic))
+    return Cavity(ds, cyclic=cyclic, where=str(path))

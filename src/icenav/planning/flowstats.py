@@ -1,0 +1,200 @@
+"""Empirical flow distribution at every lattice state (paper: "Transitions").
+
+The paper takes the temporal distribution of the modelled velocity at a point as the distribution
+of the velocity a vehicle will meet there. Here it is sampled at the record's snapshots — a
+fraction ``PlannerConfig.sample_fraction`` of them, evenly spaced — at every state of the
+lattice, as horizontal rates in local projected metres per second (``FlowField.rates``
+convention: on spherical grids dx/dt = u · metric factor), so that x + u·δ is the next position.
+
+Memory: the samples are two float32 arrays (n_states, n_samples), 8 bytes per state and sample —
+e.g. 150 000 states × 1752 samples (the paper's 20 % of a year of hourly output) = 2.1 GB,
+150 000 × 12 samples (20 % of a 60-snapshot record) = 14 MB. The record is read one snapshot per
+call (``FlowField.snapshot_velocity``), so a dask-backed record is never loaded whole: memory is
+the sample arrays plus the flow field's snapshot cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from tqdm import tqdm
+
+from icenav.ocean.grid import CavityDataError
+from icenav.planning.lattice import Lattice
+
+FORMAT = "icenav-flow-statistics-1"
+
+
+def sample_indices(n_snapshots: int, fraction: float) -> np.ndarray:
+    """Evenly spaced snapshot indices: round(fraction · n) of them, at least one, starting at 0.
+
+    Index k of m is floor(k · n / m), so fraction 0.2 of 8760 takes every fifth snapshot.
+    """
+    if n_snapshots < 1:
+        raise ValueError(f"need at least one snapshot, got n_snapshots={n_snapshots}")
+    if not 0 < fraction <= 1:
+        raise ValueError(f"sample_fraction must be in (0, 1], got {fraction}")
+    m = min(n_snapshots, max(1, int(round(fraction * n_snapshots))))
+    return np.floor(np.arange(m) * (n_snapshots / m)).astype(np.int64)
+
+
+def _positions_digest(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> str:
+    h = hashlib.sha256()
+    for a in (x, y, z):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True, eq=False)
+class FlowStatistics:
+    """Velocity samples at the lattice states.
+
+    Attributes:
+        u, v: (n_states, n_samples) float32 dx/dt and dy/dt, local projected m/s.
+        snapshot_index: (n_samples,) index of each sample's snapshot in the record.
+        snapshot_time: (n_samples,) time of each sample's snapshot, s.
+        state_x, state_y, state_z: (n_states,) where the samples were taken, m.
+        sample_fraction: the fraction of the record's snapshots used.
+        input_hash: the caller's provenance string for the flow record ("" when not given).
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    snapshot_index: np.ndarray
+    snapshot_time: np.ndarray
+    state_x: np.ndarray
+    state_y: np.ndarray
+    state_z: np.ndarray
+    sample_fraction: float
+    input_hash: str = ""
+
+    def __post_init__(self):
+        u = np.asarray(self.u, dtype=np.float32)
+        v = np.asarray(self.v, dtype=np.float32)
+        n = np.asarray(self.state_x).size
+        if u.ndim != 2 or u.shape != v.shape or u.shape[0] != n or u.shape[1] < 1:
+            raise ValueError(f"FlowStatistics: u and v must be (n_states={n}, n_samples>=1), got "
+                             f"{u.shape} and {v.shape}")
+        if not (np.isfinite(u).all() and np.isfinite(v).all()):
+            raise ValueError("FlowStatistics: u and v must be finite")
+        if np.asarray(self.snapshot_index).size != u.shape[1] or np.asarray(
+                self.snapshot_time).size != u.shape[1]:
+            raise ValueError("FlowStatistics: one snapshot_index and snapshot_time per sample")
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "v", v)
+        for name in ("state_x", "state_y", "state_z", "snapshot_time"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=np.float64))
+        object.__setattr__(self, "snapshot_index",
+                           np.asarray(self.snapshot_index, dtype=np.int64))
+
+    @property
+    def n_states(self) -> int:
+        return int(self.u.shape[0])
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.u.shape[1])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the samples."""
+        return int(self.u.nbytes + self.v.nbytes)
+
+    @property
+    def positions_digest(self) -> str:
+        """Short hash of the sampled positions (ties the samples to a lattice)."""
+        return _positions_digest(self.state_x, self.state_y, self.state_z)
+
+    # ---------------------------------------------------------------- computation
+    @classmethod
+    def compute(cls, lattice: Lattice, flow, sample_fraction: float, *, progress: bool = True,
+                input_hash: str = "") -> FlowStatistics:
+        """Sample ``flow`` (a ``FlowField``) at every state of ``lattice``.
+
+        One vectorised ``flow.snapshot_velocity`` call per sampled snapshot, over all states.
+
+        Raises:
+            CavityDataError: the flow is not finite at some state in some snapshot.
+        """
+        indices = sample_indices(len(flow.times), sample_fraction)
+        x, y, z = lattice.state_positions()
+        u = np.empty((x.size, indices.size), dtype=np.float32)
+        v = np.empty_like(u)
+        for n, index in enumerate(tqdm(indices, desc="flow statistics", unit="snapshot",
+                                       disable=not progress)):
+            dx_dt, dy_dt, _ = flow.snapshot_velocity(x, y, z, int(index))
+            bad = ~(np.isfinite(dx_dt) & np.isfinite(dy_dt))
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise CavityDataError(
+                    f"{getattr(flow, 'where', 'flow')}: non-finite velocity at snapshot {index} "
+                    f"at lattice state (x, y, z) = ({x[k]:.1f}, {y[k]:.1f}, {z[k]:.1f}) m")
+            u[:, n] = dx_dt
+            v[:, n] = dy_dt
+        return cls(u=u, v=v, snapshot_index=indices,
+                   snapshot_time=np.asarray(flow.times, dtype=np.float64)[indices],
+                   state_x=x, state_y=y, state_z=z, sample_fraction=float(sample_fraction),
+                   input_hash=input_hash)
+
+    def check_matches(self, lattice: Lattice) -> None:
+        """Raise ``ValueError`` unless these samples were taken at ``lattice``'s states."""
+        x, y, z = lattice.state_positions()
+        if x.size != self.n_states or _positions_digest(x, y, z) != self.positions_digest:
+            raise ValueError(
+                f"flow statistics were sampled at {self.n_states} positions that are not the "
+                f"{x.size} states of this lattice: recompute them for this lattice (stride, "
+                "depth rating and end regions must be the same)")
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, path: str | Path) -> Path:
+        """Write to NetCDF (a temporary name in the same folder, then renamed)."""
+        path = Path(path)
+        ds = xr.Dataset(
+            {
+                "u": (("state", "sample"), self.u, {"units": "m s-1",
+                                                      "description": "dx/dt, local projected"}),
+                "v": (("state", "sample"), self.v, {"units": "m s-1", "description": "dy/dt"}),
+                "snapshot_index": (("sample",), self.snapshot_index),
+                "snapshot_time": (("sample",), self.snapshot_time, {"units": "s"}),
+                "state_x": (("state",), self.state_x, {"units": "m"}),
+                "state_y": (("state",), self.state_y, {"units": "m"}),
+                "state_z": (("state",), self.state_z, {"units": "m", "positive": "up"}),
+            },
+            attrs={"format": FORMAT, "sample_fraction": self.sample_fraction,
+                   "input_hash": self.input_hash, "positions_digest": self.positions_digest},
+        )
+        return _write_netcdf_atomic(ds, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> FlowStatistics:
+        """Read flow statistics written by :meth:`save`."""
+        path = Path(path)
+        with xr.open_dataset(path) as ds:
+            if ds.attrs.get("format") != FORMAT:
+                raise ValueError(f"{path}: not an icenav flow-statistics file (attribute format="
+                                 f"{ds.attrs.get('format')!r}, expected {FORMAT!r})")
+            ds = ds.load()
+        return cls(u=ds["u"].values, v=ds["v"].values,
+                   snapshot_index=ds["snapshot_index"].values,
+                   snapshot_time=ds["snapshot_time"].values, state_x=ds["state_x"].values,
+                   state_y=ds["state_y"].values, state_z=ds["state_z"].values,
+                   sample_fraction=float(ds.attrs["sample_fraction"]),
+                   input_hash=str(ds.attrs.get("input_hash", "")))
+
+
+def _write_netcdf_atomic(ds: xr.Dataset, path: Path) -> Path:
+    """Write ``ds`` to ``path`` through a temporary file in the same folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        ds.to_netcdf(temporary, engine="netcdf4")
+        os.replace(temporary, path)
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+    return path

@@ -1,0 +1,511 @@
+"""The guidance MDP on the lattice (paper: "Continuous-space MDP" and "ADP Solution").
+
+States are the lattice's ``STATE`` nodes s = (x, y, z). An action is a target level a (index
+into the lattice's z levels) with
+
+    −δ · descent_rate ≤ z_a − z < δ · ascent_rate        (z up positive; a = z, staying, included)
+
+and (x, y, z_a) a state or an end-region node (so a vehicle may aim at the depth of an end
+region in its own column). For each flow sample (u, v) of the state (``FlowStatistics``) the
+next position is s' = (x + u·δ, y + v·δ, z_a), every sample weighing 1 / n_samples
+(paper eqs. 2–3). Its value is interpolated over the lattice (paper eq. 6): because z' = z_a
+lies exactly on a lattice level, the 3-D cell around s' degenerates to the horizontal cell on
+that level, and s' takes the inverse-distance weights λ ∝ 1/‖s' − v‖ of that cell's 4 vertices
+(a point on a vertex takes it whole). A vertex that is an end-region node is worth its region's
+lump reward; a vertex that is neither state nor end node, or an s' outside navigable water
+(``Geometry.navigable(x', y', z_a)`` false) or outside the domain, is failure, worth
+``failure_penalty``. Terminal rewards are lump sums collected on arrival (discounted by γ like
+any next-step value); the terminals absorb with no further reward.
+
+Reward: r(s, a) = −e_h − α_b · max(z_a − z, 0), with e_h = hotel_power_w · δ / 1000 ·
+energy_weight_per_kj and α_b = ascent_energy_j_per_m / 1000 · energy_weight_per_kj.
+
+Structure (no per-action matrices): z' = z_a exactly and the horizontal displacement depends only
+on the current state, so one sparse horizontal kernel K (rows: (state, band) pairs, columns:
+lattice columns) serves every action. A sample's *band* is the range of levels at which its s'
+is navigable — floor(x', y') ≤ z_a ≤ ceiling(x', y') is a contiguous range — and a state's samples
+are grouped by band. With W = Vext − penalty (Vext: the (columns × levels) value field with the
+terminal values filled in, so W = 0 at failure nodes) and Σλ = 1:
+
+    Q(s, a) = r(s, a) + γ · (penalty + Σ_{rows of s whose band holds a} (K @ W)[row, a]),
+
+then infeasible actions are masked (−inf). The compiled backups below evaluate this directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit, prange
+
+from icenav.config import PlannerConfig, VehicleConfig
+from icenav.ocean.geometry import Geometry
+from icenav.planning.flowstats import FlowStatistics
+from icenav.planning.lattice import VERTEX_SNAP_FRACTION, Lattice, NodeKind
+
+#: Samples handled together when building the kernel (bounds the temporary memory to ~100 MB).
+KERNEL_BLOCK_SAMPLES = 1 << 20
+#: States per parallel work item of the compiled backups.
+BACKUP_CHUNK = 256
+
+
+def energy_costs(planner: PlannerConfig, vehicle: VehicleConfig) -> tuple[float, float]:
+    """(e_h, α_b): hotel cost per decision step and ascent cost per metre, reward units."""
+    weight = planner.energy_weight_per_kj
+    hotel = vehicle.hotel_power_w * planner.decision_period_s / 1000.0 * weight
+    ascent = vehicle.ascent_energy_j_per_m / 1000.0 * weight
+    return hotel, ascent
+
+
+# ----------------------------------------------------------------------------- compiled backups
+@njit(cache=True, inline="always")
+def _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a, hi_a, acc):
+    """acc[a] = Σ over rows of s whose band holds a of (K @ W)[row, a], for a in lo_a..hi_a."""
+    for a in range(lo_a, hi_a + 1):
+        acc[a] = 0.0
+    for r in range(state_rows[s], state_rows[s + 1]):
+        lo = max(row_lo[r], lo_a)
+        hi = min(row_hi[r], hi_a)
+        if lo > hi:
+            continue
+        for e in range(indptr[r], indptr[r + 1]):
+            j = indices[e]
+            w = data[e]
+            for a in range(lo, hi + 1):
+                acc[a] += w * w_field[j, a]
+
+
+@njit(cache=True, inline="always")
+def _q_value(a, level, acc, gamma, penalty, hotel, ascent_cost, stride_z):
+    rise = (level - a) * stride_z
+    return -hotel - ascent_cost * max(rise, 0.0) + gamma * (penalty + acc[a])
+
+
+@njit(parallel=True, cache=True)
+def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act_lo, act_hi,
+                  feasible, state_level, gamma, penalty, hotel, ascent_cost, stride_z,
+                  value_out, action_out):
+    """One Bellman backup of every state from the offset field W (parallel over states)."""
+    n = act_lo.size
+    n_levels = w_field.shape[1]
+    n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
+    for c in prange(n_chunks):
+        acc = np.empty(n_levels)
+        for s in range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK)):
+            lo_a, hi_a = act_lo[s], act_hi[s]
+            _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a,
+                        hi_a, acc)
+            best = -np.inf
+            best_a = -1
+            for a in range(lo_a, hi_a + 1):
+                if feasible[s, a]:
+                    q = _q_value(a, state_level[s], acc, gamma, penalty, hotel, ascent_cost,
+                                 stride_z)
+                    if q > best:
+                        best = q
+                        best_a = a
+            value_out[s] = best
+            action_out[s] = best_a
+
+
+@njit(cache=True)
+def sweep_gauss_seidel(order, state_rows, row_lo, row_hi, indptr, indices, data, w_field,
+                       act_lo, act_hi, feasible, state_column, state_level, gamma, penalty,
+                       hotel, ascent_cost, stride_z, value):
+    """One in-place Gauss–Seidel sweep over the states in ``order``; returns ‖ΔV‖∞.
+
+    ``value`` and the state entries of ``w_field`` are updated as each state is backed up, so
+    later states of the sweep see the new values.
+    """
+    n_levels = w_field.shape[1]
+    acc = np.empty(n_levels)
+    residual = 0.0
+    for s in order:
+        lo_a, hi_a = act_lo[s], act_hi[s]
+        _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a, hi_a,
+                    acc)
+        best = -np.inf
+        for a in range(lo_a, hi_a + 1):
+            if feasible[s, a]:
+                q = _q_value(a, state_level[s], acc, gamma, penalty, hotel, ascent_cost,
+                             stride_z)
+                if q > best:
+                    best = q
+        residual = max(residual, abs(best - value[s]))
+        value[s] = best
+        w_field[state_column[s], state_level[s]] = best - penalty
+    return residual
+
+
+@njit(parallel=True, cache=True)
+def q_table(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act_lo, act_hi,
+            feasible, state_level, gamma, penalty, hotel, ascent_cost, stride_z, q_out):
+    """Q(s, a) for every state and level from the offset field W; −inf where infeasible."""
+    n = act_lo.size
+    n_levels = w_field.shape[1]
+    n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
+    for c in prange(n_chunks):
+        acc = np.empty(n_levels)
+        for s in range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK)):
+            lo_a, hi_a = act_lo[s], act_hi[s]
+            _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a,
+                        hi_a, acc)
+            for a in range(n_levels):
+                q_out[s, a] = -np.inf
+            for a in range(lo_a, hi_a + 1):
+                if feasible[s, a]:
+                    q_out[s, a] = _q_value(a, state_level[s], acc, gamma, penalty, hotel,
+                                           ascent_cost, stride_z)
+
+
+# ----------------------------------------------------------------------------- the model
+@dataclass(frozen=True, eq=False)
+class GuidanceMDP:
+    """The compact guidance MDP (see the module docstring).
+
+    Attributes:
+        lattice: the states, end nodes and failure nodes.
+        kernel: (n_rows, n_columns) CSR float64; row r holds, for the samples of state
+            ``row_state[r]`` whose band is ``row_lo[r]..row_hi[r]``, the sum of their vertex
+            weights λ / n_samples on each lattice column.
+        row_state, row_lo, row_hi: (n_rows,) int64 state and band (level indices, inclusive)
+            of each row; rows are sorted by state.
+        state_rows: (n_states + 1,) int64 row pointer: rows of state s are
+            ``state_rows[s]:state_rows[s + 1]``.
+        feasible: (n_states, n_levels) bool, the action sets.
+        action_lo, action_hi: (n_states,) int64 lowest and highest feasible level index.
+        discount: γ.
+        failure_penalty: lump reward of failure (≤ 0).
+        hotel_cost: e_h, reward units per step.
+        ascent_cost_per_m: α_b, reward units per metre of ascent.
+        decision_period_s: δ, s.
+        n_samples: flow samples per state.
+    """
+
+    lattice: Lattice
+    kernel: sp.csr_matrix
+    row_state: np.ndarray
+    row_lo: np.ndarray
+    row_hi: np.ndarray
+    state_rows: np.ndarray
+    feasible: np.ndarray
+    action_lo: np.ndarray
+    action_hi: np.ndarray
+    discount: float
+    failure_penalty: float
+    hotel_cost: float
+    ascent_cost_per_m: float
+    decision_period_s: float
+    n_samples: int
+
+    # ---------------------------------------------------------------- construction
+    @classmethod
+    def build(cls, lattice: Lattice, geometry: Geometry, statistics: FlowStatistics,
+              planner: PlannerConfig, vehicle: VehicleConfig) -> GuidanceMDP:
+        """Action sets, rewards and the horizontal kernel from the flow samples."""
+        statistics.check_matches(lattice)
+        delta = planner.decision_period_s
+        feasible = action_sets(lattice, delta, vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s)
+        levels = np.arange(lattice.n_levels)
+        action_lo = np.where(feasible, levels, lattice.n_levels).min(axis=1)
+        action_hi = np.where(feasible, levels, -1).max(axis=1)
+        kernel, row_state, row_lo, row_hi = horizontal_kernel(lattice, geometry, statistics,
+                                                              delta)
+        state_rows = np.searchsorted(row_state, np.arange(lattice.n_states + 1)).astype(np.int64)
+        hotel, ascent = energy_costs(planner, vehicle)
+        return cls(lattice=lattice, kernel=kernel, row_state=row_state, row_lo=row_lo,
+                   row_hi=row_hi, state_rows=state_rows, feasible=feasible, action_lo=action_lo,
+                   action_hi=action_hi, discount=planner.discount,
+                   failure_penalty=planner.failure_penalty, hotel_cost=hotel,
+                   ascent_cost_per_m=ascent, decision_period_s=delta,
+                   n_samples=statistics.n_samples)
+
+    # ---------------------------------------------------------------- sizes
+    @property
+    def n_states(self) -> int:
+        return self.lattice.n_states
+
+    @property
+    def n_levels(self) -> int:
+        return self.lattice.n_levels
+
+    @property
+    def n_actions(self) -> int:
+        """Feasible (state, action) pairs."""
+        return int(self.feasible.sum())
+
+    def summary(self) -> dict:
+        """JSON-ready sizes of the model."""
+        return {
+            "states": self.n_states,
+            "levels": self.n_levels,
+            "state_action_pairs": self.n_actions,
+            "kernel_rows": int(self.kernel.shape[0]),
+            "kernel_nonzeros": int(self.kernel.nnz),
+            "samples_per_state": self.n_samples,
+            "kernel_bytes": int(self.kernel.data.nbytes + self.kernel.indices.nbytes
+                                + self.kernel.indptr.nbytes),
+            "hotel_cost_per_step": self.hotel_cost,
+            "ascent_cost_per_m": self.ascent_cost_per_m,
+        }
+
+    # ---------------------------------------------------------------- rewards and values
+    def rewards(self) -> np.ndarray:
+        """(n_states, n_levels) r(s, a) = −e_h − α_b · max(z_a − z, 0) (also where infeasible)."""
+        rise = (self.lattice.state_level[:, None] - np.arange(self.n_levels)[None, :]) \
+            * self.lattice.stride_z_m
+        return -self.hotel_cost - self.ascent_cost_per_m * np.maximum(rise, 0.0)
+
+    def offset_field(self, value: np.ndarray) -> np.ndarray:
+        """W = Vext − penalty, (n_columns, n_levels) C-contiguous, for state values ``value``."""
+        lat = self.lattice
+        field = lat.terminal_values(self.failure_penalty) - self.failure_penalty
+        field[lat.state_column, lat.state_level] = np.asarray(value) - self.failure_penalty
+        return np.ascontiguousarray(field)
+
+    def backup_arguments(self) -> tuple:
+        """The model arrays the compiled backups take, in order (up to the value field)."""
+        k = self.kernel
+        return (self.state_rows, self.row_lo, self.row_hi, k.indptr.astype(np.int64),
+                k.indices.astype(np.int64), k.data)
+
+    def scalar_arguments(self) -> tuple:
+        return (float(self.discount), float(self.failure_penalty), float(self.hotel_cost),
+                float(self.ascent_cost_per_m), float(self.lattice.stride_z_m))
+
+    def q_values(self, value: np.ndarray) -> np.ndarray:
+        """Q(s, a) (n_states, n_levels) for state values ``value``; −inf where infeasible."""
+        q = np.empty((self.n_states, self.n_levels))
+        q_table(*self.backup_arguments(), self.offset_field(value), self.action_lo,
+                self.action_hi, self.feasible, self.lattice.state_level,
+                *self.scalar_arguments(), q)
+        return q
+
+    # ---------------------------------------------------------------- explicit transitions
+    def _entries(self):
+        """Kernel entries as flat arrays: (state, band lo, band hi, column, weight)."""
+        coo = self.kernel.tocoo()
+        return (self.row_state[coo.row], self.row_lo[coo.row], self.row_hi[coo.row],
+                coo.col.astype(np.int64), coo.data)
+
+    def _targets(self, columns: np.ndarray, levels: np.ndarray):
+        """State index (−1 if none), kind and terminal value of nodes (column, level)."""
+        lat = self.lattice
+        index = lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels)
+        terminal = lat.terminal_values(self.failure_penalty)
+        return (index[columns, levels], lat.column_kinds()[columns, levels],
+                terminal[columns, levels])
+
+    def policy_system(self, action: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+        """(P_π, c_π) with V_π = r_π + γ · (P_π @ V_π + c_π) for the policy ``action``.
+
+        P_π (n_states × n_states) holds the transition probabilities between states, c_π the
+        expected terminal reward collected on the step (failure and end regions).
+        """
+        action = np.asarray(action, dtype=np.int64)
+        if not self.feasible[np.arange(self.n_states), action].all():
+            raise ValueError("policy_system: the policy takes an infeasible action")
+        state, lo, hi, column, weight = self._entries()
+        a = action[state]
+        keep = (lo <= a) & (a <= hi)
+        state, column, weight, a = state[keep], column[keep], weight[keep], a[keep]
+        target, _, terminal = self._targets(column, a)
+        to_state = target >= 0
+        n = self.n_states
+        p = sp.csr_matrix((weight[to_state], (state[to_state], target[to_state])), shape=(n, n))
+        p.sum_duplicates()
+        end_mass = np.bincount(state[~to_state], weights=weight[~to_state] *
+                               (terminal[~to_state] - self.failure_penalty), minlength=n)
+        # the failure penalty on all mass that does not reach a state; end nodes add R − penalty
+        state_mass = np.asarray(p.sum(axis=1)).ravel()
+        c = self.failure_penalty * (1.0 - state_mass) + end_mass
+        return p, c
+
+    def action_matrices(self) -> tuple[list[sp.csr_matrix], np.ndarray]:
+        """The model as per-action matrices, in the form of mdptoolbox (``hiive.mdptoolbox``).
+
+        Returns ``(P, R)``: P is a list of n_levels CSR matrices ((n_states + 2)²), R is
+        (n_states + 2, n_levels). State ``n_states`` is the failure terminal and ``n_states + 1``
+        the end terminal, both absorbing with zero reward; the lump rewards become expected
+        transition rewards, R(s, a) = r(s, a) + γ · c_a(s). An infeasible action leads to
+        failure with a reward below any attainable value, so a maximiser never takes it.
+        """
+        n, n_levels = self.n_states, self.n_levels
+        fail, end = n, n + 1
+        state, lo, hi, column, weight = self._entries()
+        rewards = self.rewards()
+        worst_step = self.hotel_cost + self.ascent_cost_per_m * self.lattice.stride_z_m * n_levels
+        span = abs(self.failure_penalty) + np.abs(self.lattice.region_rewards).sum()
+        infeasible_reward = -(span + worst_step / (1.0 - self.discount)) * 10.0 - 1.0
+        matrices, reward_table = [], np.zeros((n + 2, n_levels))
+        for a in range(n_levels):
+            ok = self.feasible[:, a]
+            keep = (lo <= a) & (a <= hi) & ok[state]
+            target, kind, terminal = self._targets(column[keep], np.full(int(keep.sum()), a))
+            s, w = state[keep], weight[keep]
+            to_state = target >= 0
+            is_end = kind == NodeKind.END
+            state_mass = np.bincount(s[to_state], weights=w[to_state], minlength=n)
+            end_mass = np.bincount(s[is_end], weights=w[is_end], minlength=n)
+            end_reward = np.bincount(s[is_end], weights=w[is_end] * terminal[is_end],
+                                     minlength=n)
+            fail_mass = np.where(ok, np.maximum(1.0 - state_mass - end_mass, 0.0), 1.0)
+            rows = np.concatenate([s[to_state], np.arange(n), np.arange(n), [fail, end]])
+            cols = np.concatenate([target[to_state], np.full(n, fail), np.full(n, end),
+                                   [fail, end]])
+            vals = np.concatenate([w[to_state], fail_mass, end_mass, [1.0, 1.0]])
+            m = sp.csr_matrix((vals, (rows, cols)), shape=(n + 2, n + 2))
+            m.sum_duplicates()
+            m.eliminate_zeros()
+            matrices.append(m)
+            expected = self.discount * (self.failure_penalty * fail_mass + end_reward)
+            reward_table[:n, a] = np.where(ok, rewards[:, a] + expected, infeasible_reward)
+        return matrices, reward_table
+
+
+def action_sets(lattice: Lattice, decision_period_s: float, ascent_rate_m_s: float,
+                descent_rate_m_s: float) -> np.ndarray:
+    """(n_states, n_levels) feasible target levels (see the module docstring)."""
+    levels = np.arange(lattice.n_levels)
+    rise = (lattice.state_level[:, None] - levels[None, :]) * lattice.stride_z_m
+    within_rates = (rise >= -decision_period_s * descent_rate_m_s) & (
+        rise < decision_period_s * ascent_rate_m_s)
+    target_kind = lattice.column_kinds()[lattice.state_column]
+    return within_rates & (target_kind != NodeKind.OUTSIDE)
+
+
+@njit(cache=True)
+def _kernel_block(xs, ys, valid, lo, hi, n_samples, x0, y0, stride, nx, ny, snap):
+    """CSR pieces of the kernel for a block of states (samples state-major, ``n_samples`` each).
+
+    Per state, the valid samples are grouped by band; each group's 4 vertex weights per sample
+    (inverse distance, paper eq. 6; a sample on a vertex gives it all) are summed per column.
+    Returns (indptr, columns, weights, row_state, row_lo, row_hi) with local state numbers.
+    """
+    n_block = xs.size // n_samples
+    n_valid_total = 0
+    for n in range(valid.size):
+        n_valid_total += valid[n]
+    columns = np.empty(4 * n_valid_total, dtype=np.int64)
+    weights = np.empty(4 * n_valid_total, dtype=np.float64)
+    indptr = np.zeros(n_valid_total + 1, dtype=np.int64)
+    row_state = np.empty(n_valid_total, dtype=np.int64)
+    row_lo = np.empty(n_valid_total, dtype=np.int64)
+    row_hi = np.empty(n_valid_total, dtype=np.int64)
+    scratch = np.zeros(nx * ny)
+    touched = np.empty(4 * n_samples, dtype=np.int64)
+    band_lo = np.empty(n_samples, dtype=np.int64)
+    band_hi = np.empty(n_samples, dtype=np.int64)
+    band_of = np.empty(n_samples, dtype=np.int64)
+    dist = np.empty(4)
+    inv_k = 1.0 / n_samples
+    n_rows = 0
+    count = 0
+    for b in range(n_block):
+        first = b * n_samples
+        n_bands = 0
+        for k in range(n_samples):
+            band_of[k] = -1
+            if not valid[first + k]:
+                continue
+            for g in range(n_bands):
+                if band_lo[g] == lo[first + k] and band_hi[g] == hi[first + k]:
+                    band_of[k] = g
+                    break
+            if band_of[k] < 0:
+                band_lo[n_bands] = lo[first + k]
+                band_hi[n_bands] = hi[first + k]
+                band_of[k] = n_bands
+                n_bands += 1
+        for g in range(n_bands):
+            n_touched = 0
+            for k in range(n_samples):
+                if band_of[k] != g:
+                    continue
+                px = (xs[first + k] - x0) / stride
+                py = (ys[first + k] - y0) / stride
+                i = min(max(int(np.floor(px)), 0), nx - 2)
+                j = min(max(int(np.floor(py)), 0), ny - 2)
+                fx = min(max(px - i, 0.0), 1.0)
+                fy = min(max(py - j, 0.0), 1.0)
+                dist[0] = np.sqrt(fx * fx + fy * fy) * stride
+                dist[1] = np.sqrt((1.0 - fx) ** 2 + fy * fy) * stride
+                dist[2] = np.sqrt(fx * fx + (1.0 - fy) ** 2) * stride
+                dist[3] = np.sqrt((1.0 - fx) ** 2 + (1.0 - fy) ** 2) * stride
+                nearest = 0
+                for v in range(1, 4):
+                    if dist[v] < dist[nearest]:
+                        nearest = v
+                total = 0.0
+                if dist[nearest] <= snap:
+                    for v in range(4):
+                        dist[v] = 1.0 if v == nearest else 0.0
+                    total = 1.0
+                else:
+                    for v in range(4):
+                        dist[v] = 1.0 / dist[v]
+                        total += dist[v]
+                for v in range(4):
+                    w = dist[v] / total * inv_k
+                    if w > 0.0:
+                        c = (j + v // 2) * nx + i + v % 2
+                        if scratch[c] == 0.0:
+                            touched[n_touched] = c
+                            n_touched += 1
+                        scratch[c] += w
+            # insertion sort of the (few) touched columns, then emit and reset
+            for m in range(1, n_touched):
+                c = touched[m]
+                p = m - 1
+                while p >= 0 and touched[p] > c:
+                    touched[p + 1] = touched[p]
+                    p -= 1
+                touched[p + 1] = c
+            for m in range(n_touched):
+                c = touched[m]
+                columns[count] = c
+                weights[count] = scratch[c]
+                scratch[c] = 0.0
+                count += 1
+            row_state[n_rows] = b
+            row_lo[n_rows] = band_lo[g]
+            row_hi[n_rows] = band_hi[g]
+            n_rows += 1
+            indptr[n_rows] = count
+    return (indptr[:n_rows + 1].copy(), columns[:count].copy(), weights[:count].copy(),
+            row_state[:n_rows].copy(), row_lo[:n_rows].copy(), row_hi[:n_rows].copy())
+
+
+def horizontal_kernel(lattice: Lattice, geometry: Geometry, statistics: FlowStatistics,
+                      decision_period_s: float):
+    """The kernel and its rows' (state, band lo, band hi), built in blocks of states."""
+    x, y, _ = lattice.state_positions()
+    n_states, n_samples = statistics.n_states, statistics.n_samples
+    depth = -lattice.z  # increasing
+    block = max(1, KERNEL_BLOCK_SAMPLES // n_samples)
+    snap = VERTEX_SNAP_FRACTION * lattice.stride_xy
+    blocks, row_state, row_lo, row_hi = [], [], [], []
+    for start in range(0, n_states, block):
+        stop = min(n_states, start + block)
+        xs = (x[start:stop, None] + statistics.u[start:stop].astype(np.float64)
+              * decision_period_s).ravel()
+        ys = (y[start:stop, None] + statistics.v[start:stop].astype(np.float64)
+              * decision_period_s).ravel()
+        column_ok, ceiling, floor = geometry.bounds_at(xs, ys)
+        lo = np.searchsorted(depth, -ceiling, side="left").astype(np.int64)
+        hi = (np.searchsorted(depth, -floor, side="right") - 1).astype(np.int64)
+        inside = ((xs >= lattice.x[0]) & (xs <= lattice.x[-1]) & (ys >= lattice.y[0])
+                  & (ys <= lattice.y[-1]))
+        valid = column_ok & inside & (lo <= hi)
+        indptr, columns, weights, states, los, his = _kernel_block(
+            xs, ys, valid, lo, hi, n_samples, float(lattice.x[0]), float(lattice.y[0]),
+            lattice.stride_xy, lattice.x.size, lattice.y.size, snap)
+        blocks.append(sp.csr_matrix((weights, columns, indptr),
+                                    shape=(states.size, lattice.n_columns)))
+        row_state.append(start + states)
+        row_lo.append(los)
+        row_hi.append(his)
+    kernel = sp.vstack(blocks, format="csr")
+    return (kernel, np.concatenate(row_state), np.concatenate(row_lo), np.concatenate(row_hi))

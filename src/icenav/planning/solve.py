@@ -1,0 +1,298 @@
+"""Solving the guidance MDP, and the whole planning pipeline (``plan``).
+
+Methods (all start from V = 0 unless given a start, all return V, Q, a* consistently: Q is
+computed from the last iterate V_k, a* = argmax_a Q and the returned V = Q(s, a*)). Ties: among
+the actions within ``TIE_TOLERANCE`` (relative) of the best, a* is the one nearest the current
+level (staying first, then the smaller move, the shallower of two equal moves), so round-off
+cannot make a vehicle move for nothing.
+
+- ``"value-iteration"``: Jacobi value iteration V ← max_a (r + γ·P_a·V), parallel over states,
+  until the Bellman residual ‖V_{k+1} − V_k‖∞ < tolerance. Then ‖V_{k+1} − V*‖∞ ≤
+  γ·tol/(1 − γ) (and the returned max_a Q is within that bound too).
+- ``"gauss-seidel"``: the same backup updated in place, sweeping the states in an order that
+  follows the flow backwards from the end regions (breadth-first distance from the end-region
+  columns over the kernel's column graph, nearest first), so values reaching an end region
+  propagate upstream within one sweep. The Gauss–Seidel operator is a γ-contraction with the
+  same fixed point, so the same stopping rule and bound hold. Serial (one core).
+- ``"policy-iteration"``: exact policy evaluation by a sparse direct solve of
+  (I − γ·P_π)·V = r_π + γ·c_π, then greedy improvement, until the policy repeats (a change
+  needs an improvement above 1e-12 relative, so near-ties cannot cycle). The residual history
+  holds ‖T·V_π − V_π‖∞ of each evaluated policy.
+
+``DEFAULT_METHOD`` is the one measured fastest by ``benchmarks/bench_solver.py`` (see there).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.linalg import spsolve
+from tqdm import tqdm
+
+from icenav.config import PlannerConfig, VehicleConfig
+from icenav.ocean.regions import Region, grounding_zone
+from icenav.planning.flowstats import FlowStatistics
+from icenav.planning.lattice import Lattice, NodeKind
+from icenav.planning.mdp import GuidanceMDP, backup_jacobi, sweep_gauss_seidel
+from icenav.planning.store import PolicyStore
+
+METHODS = ("gauss-seidel", "value-iteration", "policy-iteration")
+DEFAULT_METHOD = "gauss-seidel"
+#: Relative Q improvement a policy-iteration step needs to change an action.
+POLICY_CHANGE_TOLERANCE = 1e-12
+#: Actions whose Q is within this (relative) of the best count as tied.
+TIE_TOLERANCE = 1e-12
+
+
+@dataclass(frozen=True)
+class Solution:
+    """The solved MDP.
+
+    Attributes:
+        value: (n_states,) V* estimate, reward units.
+        q: (n_states, n_levels) Q*(s, a), −inf where infeasible.
+        action: (n_states,) a*(s), level index.
+        residuals: Bellman residual of every iteration (see the module docstring).
+        iterations: sweeps (value iteration, Gauss–Seidel) or policy evaluations.
+        converged: the residual fell below the tolerance (the policy repeated, for policy
+            iteration) within ``max_iterations``.
+        method: the method used.
+        tolerance: the stopping tolerance, reward units.
+        error_bound: γ · final residual / (1 − γ), a bound on ‖V − V*‖∞.
+        seconds: wall time of the solve.
+    """
+
+    value: np.ndarray
+    q: np.ndarray
+    action: np.ndarray
+    residuals: np.ndarray
+    iterations: int
+    converged: bool
+    method: str
+    tolerance: float
+    error_bound: float
+    seconds: float
+
+    def describe(self) -> dict:
+        return {"method": self.method, "iterations": self.iterations,
+                "converged": self.converged, "tolerance": self.tolerance,
+                "residual": float(self.residuals[-1]) if self.residuals.size else None,
+                "error_bound": self.error_bound, "seconds": self.seconds}
+
+
+def flow_order(mdp: GuidanceMDP) -> np.ndarray:
+    """States ordered by breadth-first distance of their column from the end regions, against
+    the flow (a column's distance is one more than the least distance of the columns its
+    states' samples reach); states that cannot reach an end region come last."""
+    lat = mdp.lattice
+    coo = mdp.kernel.tocoo()
+    source_columns = lat.state_column[mdp.row_state[coo.row]]
+    graph = sp.csr_matrix((np.ones(coo.nnz), (coo.col, source_columns)),
+                          shape=(lat.n_columns, lat.n_columns))
+    end_columns = np.flatnonzero((lat.column_kinds() == NodeKind.END).any(axis=1))
+    if end_columns.size == 0:
+        return np.arange(lat.n_states, dtype=np.int64)
+    distance = dijkstra(graph, directed=True, indices=end_columns, unweighted=True,
+                        min_only=True)
+    return np.argsort(distance[lat.state_column], kind="stable").astype(np.int64)
+
+
+def greedy_actions(q: np.ndarray, state_level: np.ndarray) -> np.ndarray:
+    """argmax_a Q(s, a), ties (``TIE_TOLERANCE``) broken toward the least depth change."""
+    best = q.max(axis=1, keepdims=True)
+    tied = q >= best - TIE_TOLERANCE * (1.0 + np.abs(best))
+    levels = np.arange(q.shape[1])[None, :]
+    move = levels - state_level[:, None]
+    preference = 2 * np.abs(move) + (move > 0)
+    return np.argmin(np.where(tied, preference, np.iinfo(np.int64).max), axis=1)
+
+
+def _finish(mdp: GuidanceMDP, value: np.ndarray, residuals: list[float], converged: bool,
+            method: str, tolerance: float, started: float) -> Solution:
+    q = mdp.q_values(value)
+    action = greedy_actions(q, mdp.lattice.state_level)
+    final = residuals[-1] if residuals else float("inf")
+    gamma = mdp.discount
+    return Solution(value=q[np.arange(mdp.n_states), action], q=q, action=action,
+                    residuals=np.asarray(residuals, dtype=np.float64),
+                    iterations=len(residuals), converged=converged, method=method,
+                    tolerance=tolerance, error_bound=gamma * final / (1.0 - gamma),
+                    seconds=time.perf_counter() - started)
+
+
+def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
+          method: str = DEFAULT_METHOD, initial_value: np.ndarray | None = None,
+          progress: bool = False) -> Solution:
+    """Solve ``mdp`` (see the module docstring for the methods and their stopping rules)."""
+    if method not in METHODS:
+        raise ValueError(f"solve: method {method!r} unknown; allowed: {', '.join(METHODS)}")
+    if not tolerance > 0 or max_iterations < 1:
+        raise ValueError(f"solve: need tolerance > 0 and max_iterations >= 1, got {tolerance}, "
+                         f"{max_iterations}")
+    started = time.perf_counter()
+    value = (np.zeros(mdp.n_states) if initial_value is None
+             else np.array(initial_value, dtype=np.float64))
+    if value.shape != (mdp.n_states,):
+        raise ValueError(f"solve: initial_value must have shape ({mdp.n_states},)")
+    if method == "policy-iteration":
+        return _policy_iteration(mdp, value, tolerance, max_iterations, progress, started)
+    lat = mdp.lattice
+    arrays = mdp.backup_arguments()
+    scalars = mdp.scalar_arguments()
+    w_field = mdp.offset_field(value)
+    residuals: list[float] = []
+    converged = False
+    bar = tqdm(total=max_iterations, desc=f"solve ({method})", disable=not progress)
+    if method == "gauss-seidel":
+        order = flow_order(mdp)
+        for _ in range(max_iterations):
+            residual = sweep_gauss_seidel(order, *arrays, w_field, mdp.action_lo, mdp.action_hi,
+                                          mdp.feasible, lat.state_column, lat.state_level,
+                                          *scalars, value)
+            residuals.append(float(residual))
+            bar.update()
+            bar.set_postfix(residual=f"{residual:.3g}", refresh=False)
+            if residual < tolerance:
+                converged = True
+                break
+    else:
+        new_value = np.empty_like(value)
+        new_action = np.empty(mdp.n_states, dtype=np.int64)
+        for _ in range(max_iterations):
+            backup_jacobi(*arrays, w_field, mdp.action_lo, mdp.action_hi, mdp.feasible,
+                          lat.state_level, *scalars, new_value, new_action)
+            residual = float(np.max(np.abs(new_value - value))) if value.size else 0.0
+            value, new_value = new_value, value
+            w_field[lat.state_column, lat.state_level] = value - mdp.failure_penalty
+            residuals.append(residual)
+            bar.update()
+            bar.set_postfix(residual=f"{residual:.3g}", refresh=False)
+            if residual < tolerance:
+                converged = True
+                break
+    bar.close()
+    if not converged:
+        warnings.warn(f"solve ({method}): residual {residuals[-1]:.3g} still above tolerance "
+                      f"{tolerance:g} after max_iterations={max_iterations} sweeps",
+                      RuntimeWarning, stacklevel=2)
+    return _finish(mdp, value, residuals, converged, method, tolerance, started)
+
+
+def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, tolerance: float,
+                      max_iterations: int, progress: bool, started: float) -> Solution:
+    n = mdp.n_states
+    states = np.arange(n)
+    rewards = mdp.rewards()
+    gamma = mdp.discount
+    action = np.argmax(mdp.q_values(value), axis=1)
+    identity = sp.identity(n, format="csr")
+    residuals: list[float] = []
+    converged = False
+    for _ in tqdm(range(max_iterations), desc="solve (policy-iteration)", disable=not progress):
+        p, c = mdp.policy_system(action)
+        value = spsolve((identity - gamma * p).tocsc(), rewards[states, action] + gamma * c)
+        value = np.atleast_1d(value)
+        q = mdp.q_values(value)
+        best = q.max(axis=1)
+        residuals.append(float(np.max(np.abs(best - value))) if n else 0.0)
+        current = q[states, action]
+        improve = best > current + POLICY_CHANGE_TOLERANCE * (1.0 + np.abs(best))
+        if not improve.any():
+            converged = True
+            break
+        action = np.where(improve, np.argmax(q, axis=1), action)
+    if not converged:
+        warnings.warn(f"solve (policy-iteration): the policy still changed after "
+                      f"max_iterations={max_iterations} evaluations", RuntimeWarning,
+                      stacklevel=3)
+    return _finish(mdp, value, residuals, converged, "policy-iteration", tolerance, started)
+
+
+# ----------------------------------------------------------------------------- the pipeline
+def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
+         vehicle: VehicleConfig, progress: bool = True, *, input_hash: str = "",
+         flow_statistics: FlowStatistics | None = None,
+         flow_statistics_cache: str | Path | None = None,
+         method: str = DEFAULT_METHOD) -> tuple[PolicyStore, dict]:
+    """Lattice → flow statistics → MDP → solve, for ``cavity`` (an ``icenav.ocean.Cavity``).
+
+    Args:
+        cavity: the cavity (geometry and flow field).
+        regions: end regions; ``None`` for the automatic grounding zone
+            (``PlannerConfig.grounding_zone_km``, reward ``PlannerConfig.end_reward``).
+        planner, vehicle: the parameters.
+        progress: show progress bars.
+        input_hash: the caller's hash of the input data and configuration, kept as provenance.
+        flow_statistics: precomputed samples for this lattice (skips that stage).
+        flow_statistics_cache: a NetCDF path: samples are read from it when it holds samples
+            for this lattice, fraction and ``input_hash``, else computed and written there.
+        method: the solver method (``METHODS``).
+
+    Returns:
+        The policy store and a report: time per stage (s), sizes, solver figures.
+    """
+    stages: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        stages[name] = now - clock
+        clock = now
+
+    if regions is None:
+        regions = [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
+    regions = list(regions)
+    if not regions:
+        raise ValueError("plan: give at least one end region (or None for the grounding zone)")
+    lattice = Lattice.build(cavity.geometry, regions, planner.stride_xy_m, planner.stride_z_m,
+                            vehicle.depth_rating_m)
+    lap("lattice")
+    cache_used = False
+    if flow_statistics is None and flow_statistics_cache is not None:
+        cache = Path(flow_statistics_cache)
+        if cache.exists():
+            cached = FlowStatistics.load(cache)
+            try:
+                cached.check_matches(lattice)
+                if cached.input_hash == input_hash and cached.sample_fraction == \
+                        planner.sample_fraction:
+                    flow_statistics, cache_used = cached, True
+            except ValueError:
+                pass
+    if flow_statistics is None:
+        flow_statistics = FlowStatistics.compute(lattice, cavity.flow, planner.sample_fraction,
+                                                 progress=progress, input_hash=input_hash)
+        if flow_statistics_cache is not None:
+            flow_statistics.save(flow_statistics_cache)
+    lap("flow_statistics")
+    mdp = GuidanceMDP.build(lattice, cavity.geometry, flow_statistics, planner, vehicle)
+    lap("mdp")
+    solution = solve(mdp, tolerance=planner.tolerance, max_iterations=planner.max_iterations,
+                     method=method, progress=progress)
+    lap("solve")
+    store = PolicyStore(
+        lattice=lattice, value=solution.value, q=solution.q, action=solution.action,
+        failure_penalty=planner.failure_penalty, discount=planner.discount,
+        parameters={"planner": planner.model_dump(), "vehicle": vehicle.model_dump()},
+        solver=solution.describe(), residuals=solution.residuals, input_hash=input_hash)
+    lap("store")
+    stages["total"] = sum(stages.values())
+    report = {
+        "stages_s": stages,
+        "lattice": lattice.describe(),
+        "flow_statistics": {"samples_per_state": flow_statistics.n_samples,
+                            "snapshots_in_record": int(len(cavity.flow.times)),
+                            "bytes": flow_statistics.nbytes, "from_cache": cache_used},
+        "mdp": mdp.summary(),
+        "solver": solution.describe(),
+        "array_hash": store.array_hash,
+    }
+    return store, report

@@ -1,0 +1,226 @@
+"""The results table of the Monte Carlo experiment: per-policy summary, JSON, text and CSV.
+
+Times are reported in hours, energies in kJ, fractions in [0, 1]. Every summary is JSON-ready:
+plain Python floats and ints, ``None`` where a quantity is undefined (never NaN).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+from scipy.special import ndtri
+
+from icenav.report.atomic import write_text
+from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
+
+#: How the paper's table names the policies.
+POLICY_LABELS = {
+    "uncontrolled": "Uncontrolled",
+    "depth_fraction": "Const. depth fraction",
+    "mdp": "MDP",
+    "qmdp": "QMDP",
+}
+
+#: Columns of the CSV table, in order.
+CSV_COLUMNS = (
+    "policy", "n", "reached", "reached_fraction", "reached_ci95_low", "reached_ci95_high",
+    "median_time_h", "std_time_h", "swept", "swept_fraction", "grounded", "grounded_fraction",
+    "timeout", "timeout_fraction", "running", "mean_energy_kj",
+)
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``successes / n``.
+
+    With p̂ = k/n and z the standard normal quantile at (1 + confidence)/2::
+
+        centre = (p̂ + z²/2n) / (1 + z²/n)
+        half   = z / (1 + z²/n) · sqrt(p̂(1 − p̂)/n + z²/4n²)
+
+    The bounds are exactly 0 when k = 0 and 1 when k = n.
+    """
+    if n < 1:
+        raise ValueError(f"wilson_interval: n must be at least 1, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval: successes must lie in [0, n={n}], got {successes}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"wilson_interval: confidence must lie in (0, 1), got {confidence}")
+    z = float(ndtri(0.5 + confidence / 2))
+    p = successes / n
+    denominator = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z / denominator * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == n else min(1.0, centre + half)
+    return low, high
+
+
+def _fraction(count: int, n: int) -> float | None:
+    return count / n if n else None
+
+
+def summarise(rollouts: Rollouts) -> dict:
+    """Summary of one policy's rollouts (JSON-ready).
+
+    Keys: ``policy``, ``n``, ``counts`` (vehicles per outcome name), ``reached_fraction``,
+    ``reached_ci95`` ([low, high], Wilson score), ``median_time_h`` and ``std_time_h`` (time
+    from release to the end region over the vehicles that reached it; std with ddof = 1),
+    ``swept_fraction``, ``grounded_fraction``, ``timeout_fraction``, ``mean_energy_kj`` (over
+    all vehicles), ``diagnostics`` (the batch's, as given). Undefined quantities are ``None``:
+    fractions and energy when n = 0, the median when no vehicle reached, the std when fewer
+    than two did.
+    """
+    status = np.asarray(rollouts.status)
+    n = int(status.size)
+    unknown = ~np.isin(status, [int(o) for o in Outcome])
+    if unknown.any():
+        raise ValueError(
+            f"summarise: policy {rollouts.policy!r} has status codes "
+            f"{sorted(set(status[unknown].tolist()))} outside Outcome {[int(o) for o in Outcome]}"
+        )
+    counts = {OUTCOME_MEANINGS[o]: int(np.count_nonzero(status == o)) for o in Outcome}
+    reached = status == Outcome.REACHED
+    hours = np.asarray(rollouts.arrival_time_s, dtype=np.float64)[reached] / 3600.0
+    if not np.all(np.isfinite(hours)):
+        raise ValueError(
+            f"summarise: policy {rollouts.policy!r} has {int((~np.isfinite(hours)).sum())} "
+            "vehicles marked REACHED without a finite arrival_time_s"
+        )
+    energy_kj = np.asarray(rollouts.energy_j, dtype=np.float64) / 1000.0
+    if n and not np.all(np.isfinite(energy_kj)):
+        raise ValueError(f"summarise: policy {rollouts.policy!r} has non-finite energy_j")
+    return {
+        "policy": rollouts.policy,
+        "n": n,
+        "counts": counts,
+        "reached_fraction": _fraction(counts["reached"], n),
+        "reached_ci95": list(wilson_interval(counts["reached"], n)) if n else None,
+        "median_time_h": float(np.median(hours)) if hours.size else None,
+        "std_time_h": float(np.std(hours, ddof=1)) if hours.size >= 2 else None,
+        "swept_fraction": _fraction(counts["swept"], n),
+        "grounded_fraction": _fraction(counts["grounded"], n),
+        "timeout_fraction": _fraction(counts["timeout"], n),
+        "mean_energy_kj": float(energy_kj.mean()) if n else None,
+        "diagnostics": jsonable(rollouts.diagnostics),
+    }
+
+
+def summarise_all(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts]) -> dict[str, dict]:
+    """Summaries keyed by policy name, in the given order."""
+    batches = rollouts.values() if isinstance(rollouts, Mapping) else rollouts
+    summaries: dict[str, dict] = {}
+    for batch in batches:
+        if batch.policy in summaries:
+            raise ValueError(f"summarise_all: policy {batch.policy!r} appears twice")
+        summaries[batch.policy] = summarise(batch)
+    return summaries
+
+
+def jsonable(value):
+    """``value`` with numpy scalars/arrays, tuples and paths made plain; NaN/±inf become None."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    raise TypeError(f"jsonable: cannot write {type(value).__name__} {value!r} as JSON")
+
+
+def write_results(path: str | Path, rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], *,
+                  parameters: Mapping, timings_s: Mapping) -> Path:
+    """Write ``results.json``: ``{"policies": {name: summary}, "parameters", "timings_s"}``.
+
+    ``parameters`` (the run's configuration) and ``timings_s`` (stage durations, s) are the
+    caller's; they are made JSON-ready with :func:`jsonable`. The write is atomic.
+    """
+    document = {
+        "policies": summarise_all(rollouts),
+        "parameters": jsonable(parameters),
+        "timings_s": jsonable(timings_s),
+    }
+    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    return write_text(path, text)
+
+
+def read_results(path: str | Path) -> dict:
+    """Read a ``results.json`` written by :func:`write_results`."""
+    path = Path(path)
+    document = json.loads(path.read_text(encoding="utf-8"))
+    missing = [key for key in ("policies", "parameters", "timings_s") if key not in document]
+    if missing:
+        raise ValueError(f"{path}: not an icenav results file (missing keys {missing})")
+    return document
+
+
+def _percent(value: float | None) -> str:
+    return "—" if value is None else f"{100 * value:.1f}%"
+
+
+def _number(value: float | None, digits: int = 0) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+def format_table(summaries: Mapping[str, dict]) -> str:
+    """The results as a readable text table (the paper's Table I, with the loss columns)."""
+    header = ("Policy", "n", "Reached", "95% CI", "Median [h]", "Std [h]", "Swept",
+              "Grounded", "Timeout", "Energy [kJ]")
+    rows = []
+    for name, s in summaries.items():
+        ci = s["reached_ci95"]
+        rows.append((
+            POLICY_LABELS.get(name, name), str(s["n"]), _percent(s["reached_fraction"]),
+            "—" if ci is None else f"{100 * ci[0]:.1f}–{100 * ci[1]:.1f}%",
+            _number(s["median_time_h"]), _number(s["std_time_h"]),
+            _percent(s["swept_fraction"]), _percent(s["grounded_fraction"]),
+            _percent(s["timeout_fraction"]), _number(s["mean_energy_kj"], 1),
+        ))
+    widths = [max(len(r[c]) for r in (header, *rows)) for c in range(len(header))]
+
+    def line(cells):
+        first = cells[0].ljust(widths[0])
+        return "  ".join([first, *(cell.rjust(w) for cell, w in zip(cells[1:], widths[1:]))])
+
+    rule = "-" * len(line(header))
+    return "\n".join([line(header), rule, *(line(r) for r in rows)]) + "\n"
+
+
+def table_csv(summaries: Mapping[str, dict]) -> str:
+    """The results as CSV (columns ``CSV_COLUMNS``; empty cells where undefined)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for name, s in summaries.items():
+        ci = s["reached_ci95"] or (None, None)
+        counts = s["counts"]
+        row = (
+            name, s["n"], counts["reached"], s["reached_fraction"], ci[0], ci[1],
+            s["median_time_h"], s["std_time_h"], counts["swept"], s["swept_fraction"],
+            counts["grounded"], s["grounded_fraction"], counts["timeout"], s["timeout_fraction"],
+            counts["running"], s["mean_energy_kj"],
+        )
+        writer.writerow(["" if v is None else repr(v) if isinstance(v, float) else v
+                         for v in row])
+    return buffer.getvalue()
+
+
+def write_table(folder: str | Path, summaries: Mapping[str, dict],
+                stem: str = "table") -> tuple[Path, Path]:
+    """Write ``<stem>.txt`` (text table) and ``<stem>.csv`` into ``folder`` atomically."""
+    folder = Path(folder)
+    return (write_text(folder / f"{stem}.txt", format_table(summaries)),
+            write_text(folder / f"{stem}.csv", table_csv(summaries)))

@@ -1,0 +1,323 @@
+"""Monte Carlo rollouts: many vehicles advanced together through the cavity's full record.
+
+The simulator evaluates a policy on the *record* (every snapshot, interpolated in time), not on
+the planning statistics. All vehicles of a batch share the elapsed time since their release;
+their model times differ by their start times. The Python loop runs over decisions and internal
+steps only; every operation inside is vectorised over the vehicles still under way.
+
+Per internal step (``integrate.internal_step``) each running vehicle is advanced by the chosen
+integrator, then classified:
+
+1. Inside a navigable column its depth is held within [floor, ceiling] (contact with the ice
+   base or the sea bed stops it there).
+2. REACHED — navigable and inside an end region (the first region listed wins); the arrival
+   time is the end of that step.
+3. SWEPT — horizontally outside the bounding box of the wet columns' centres, or in an
+   ice-free column farther than ``sea_margin_km`` from the ice front (the 'sea'; a geometry
+   without an ice front has no sea).
+4. GROUNDED — carried into a column that is not navigable (a wall, the grounding line).
+5. TIMEOUT — still under way ``horizon_days`` after release.
+
+Records: positions at every decision (elapsed k·δ) and the final position when a rollout ends.
+
+Random draws (start times; the controllers' fix errors) are counter-based per vehicle
+(``guidance.base.VehicleStreams``) from ``ExperimentConfig.seed`` (or the given generator), so a
+vehicle's result depends on its id, never on the batch it runs in: split a run with
+``vehicle_ids`` and the same seed to get identical rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
+from icenav.guidance.base import Controller, Stream, VehicleStreams
+from icenav.ocean.geometry import Geometry
+from icenav.ocean.regions import Region, distance_to_columns
+from icenav.simulation.integrate import internal_step, stepper
+from icenav.simulation.outcomes import Outcome, Rollouts
+from icenav.simulation.vehicle import VehicleDynamics, clip_to_rating, energy_used
+
+SECONDS_PER_DAY = 86400.0
+
+
+class Domain:
+    """Where a vehicle counts as swept out: outside the wet bounding box or out at sea.
+
+    Attributes:
+        box: (xmin, xmax, ymin, ymax) of the wet columns' centres, local m.
+        sea: (ny, nx) ice-free wet columns farther than the margin from the ice front.
+    """
+
+    def __init__(self, geometry: Geometry, sea_margin_km: float):
+        self.geometry = geometry
+        grid = geometry.grid
+        jj, ii = np.nonzero(geometry.wet)
+        self.box = (float(grid.xc[ii.min()]), float(grid.xc[ii.max()]),
+                    float(grid.yc[jj.min()]), float(grid.yc[jj.max()]))
+        if geometry.ice_front.any():
+            distance = distance_to_columns(geometry, geometry.ice_front)
+            self.sea = geometry.wet & ~geometry.ice & (distance > sea_margin_km * 1000.0)
+        else:
+            self.sea = np.zeros_like(geometry.wet)
+
+    def swept(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Whether points (x, y) are outside the wet bounding box or in a sea column."""
+        xmin, xmax, ymin, ymax = self.box
+        outside = (x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)
+        grid = self.geometry.grid
+        i = np.clip(np.searchsorted(grid.xg, x, side="right") - 1, 0, grid.xc.size - 1)
+        j = np.clip(np.searchsorted(grid.yg, y, side="right") - 1, 0, grid.yc.size - 1)
+        return outside | self.sea[j, i]
+
+
+def _start_positions(start_xyz, n: int, geometry: Geometry) -> np.ndarray:
+    start = np.asarray(start_xyz, dtype=np.float64)
+    if start.shape == (3,):
+        start = np.broadcast_to(start, (n, 3))
+    if start.shape != (n, 3):
+        raise ValueError(f"start_xyz must be one (x, y, z) point or an ({n}, 3) array, "
+                         f"got shape {start.shape}")
+    start = np.ascontiguousarray(start)
+    ok = geometry.navigable(start[:, 0], start[:, 1], start[:, 2])
+    if not ok.all():
+        k = int(np.argmax(~ok))
+        _, ceiling, floor = geometry.bounds_at(start[k:k + 1, 0], start[k:k + 1, 1])
+        raise ValueError(
+            f"start_xyz of vehicle {k}, {tuple(float(v) for v in start[k])} (local m), is not in "
+            f"navigable water (there ceiling {float(ceiling[0]):.1f} m, floor "
+            f"{float(floor[0]):.1f} m, or the column is dry/outside the grid)")
+    return start
+
+
+def start_time_window(flow, horizon_s: float) -> tuple[float, float]:
+    """[earliest, latest) release time (s) so a rollout of ``horizon_s`` stays in the record.
+
+    Non-cyclic: [t_start, t_end − horizon]; cyclic: one period from t_start; a steady record
+    (one snapshot): t_start only. A non-cyclic record shorter than the horizon is a ValueError.
+    """
+    if flow.times.size == 1:
+        return flow.t_start, flow.t_start
+    if flow.cyclic:
+        return flow.t_start, flow.t_start + flow.period
+    span = flow.t_end - flow.t_start
+    if span < horizon_s:
+        raise ValueError(
+            f"the velocity record spans {span / SECONDS_PER_DAY:.6g} days "
+            f"({flow.times.size} snapshots), shorter than the rollout horizon of "
+            f"{horizon_s / SECONDS_PER_DAY:.6g} days: loop the record with --cyclic "
+            "(ExperimentConfig.cyclic, Cavity(..., cyclic=True)) or shorten horizon_days")
+    return flow.t_start, flow.t_end - horizon_s
+
+
+def _start_times(flow, horizon_s: float, n: int, streams: VehicleStreams,
+                 start_times) -> np.ndarray:
+    first, last = start_time_window(flow, horizon_s)
+    if start_times is None:
+        u = streams.uniform(Stream.START_TIME, 0, 1)[:, 0]
+        return first + u * (last - first)
+    t0 = np.asarray(start_times, dtype=np.float64)
+    if t0.shape == ():
+        t0 = np.full(n, float(t0))
+    if t0.shape != (n,) or not np.all(np.isfinite(t0)):
+        raise ValueError(f"start_times must be {n} finite times (s), got shape {t0.shape}")
+    if not flow.cyclic and flow.times.size > 1:
+        bad = (t0 < first) | (t0 > last)
+        if bad.any():
+            raise ValueError(
+                f"start_times[{int(np.argmax(bad))}] = {float(t0[bad][0]):.10g} s: a rollout of "
+                f"{horizon_s / SECONDS_PER_DAY:.6g} days must start within [{first:.10g}, "
+                f"{last:.10g}] s to stay in the record (or use a cyclic record)")
+    return t0
+
+
+def simulate(
+    cavity,
+    controller: Controller,
+    *,
+    start_xyz,
+    n: int,
+    regions: Sequence[Region],
+    vehicle: VehicleConfig,
+    planner: PlannerConfig,
+    experiment: ExperimentConfig,
+    rng: np.random.Generator | None = None,
+    start_times=None,
+    progress: bool = True,
+    vehicle_ids=None,
+) -> Rollouts:
+    """Roll out ``n`` vehicles under ``controller`` through the cavity's record.
+
+    Args:
+        cavity: an ``icenav.ocean.Cavity``.
+        controller: the policy (``guidance.base.Controller``).
+        start_xyz: release point (x, y, z) in local m, or one per vehicle (n, 3).
+        n: number of vehicles.
+        regions: end regions; reaching any ends the rollout (index recorded).
+        vehicle: rates, depth rating, energy model, depth-keeping time constant.
+        planner: its ``decision_period_s`` is the time between commands.
+        experiment: horizon, integrator, step resolution, sea margin, seed.
+        rng: if given, the experiment key is drawn from it instead of ``experiment.seed``.
+        start_times: release model times (n,) or one for all, s; default: uniform per vehicle
+            over ``start_time_window``.
+        progress: show a progress bar over decisions.
+        vehicle_ids: (n,) global ids of these vehicles in the experiment (default 0..n−1);
+            give the ids of a slice of a larger run to reproduce its rows exactly.
+
+    Returns:
+        The batch's ``Rollouts`` (positions at every decision and at the end).
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive number of vehicles, got {n!r}")
+    if experiment.cyclic and not cavity.flow.cyclic:
+        raise ValueError("experiment.cyclic is set but the cavity's flow is not cyclic: build "
+                         "the cavity with Cavity(dataset, cyclic=True)")
+    regions = list(regions)
+    geometry, flow = cavity.geometry, cavity.flow
+    horizon = experiment.horizon_days * SECONDS_PER_DAY
+    period = planner.decision_period_s
+    ids = np.arange(n) if vehicle_ids is None else np.asarray(vehicle_ids)
+    if ids.shape != (n,):
+        raise ValueError(f"vehicle_ids must hold {n} ids, got shape {ids.shape}")
+    streams = VehicleStreams.from_seed(experiment.seed if rng is None else rng, ids)
+    start = _start_positions(start_xyz, n, geometry)
+    t0 = _start_times(flow, horizon, n, streams, start_times)
+    domain = Domain(geometry, experiment.sea_margin_km)
+    step = internal_step(cavity, period, experiment.max_cell_fraction,
+                         vehicle.depth_time_constant_s)
+    advance = stepper(experiment.integrator)
+    dynamics = VehicleDynamics(flow, vehicle)
+    t_limit = flow.t_end  # absorbs rounding of t0 + elapsed at the very end of the record
+    controller.reset(n, streams)
+
+    n_decisions = max(1, math.ceil(horizon / period * (1 - 1e-12)))
+    n_obs = n_decisions + 1
+    obs = {name: np.full((n, n_obs), np.nan)
+           for name in ("time", "x", "y", "z", "target")}
+    x, y, z = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
+    ascent = np.zeros(n)
+    target = np.full(n, np.nan)
+    status = np.zeros(n, dtype=np.int8)
+    end_time = np.full(n, np.nan)
+    arrival = np.full(n, np.nan)
+    region_index = np.full(n, -1, dtype=np.int64)
+    _, ceiling, _ = geometry.bounds_at(x, y)
+
+    def classify(px, py, pz):
+        """(outcome, region index, depth held within the column, ceiling) of points."""
+        ok, top, bottom = geometry.bounds_at(px, py)
+        pz = np.where(ok, np.clip(pz, bottom, top), pz)
+        outcome = np.zeros(px.size, dtype=np.int8)
+        index = np.full(px.size, -1, dtype=np.int64)
+        for r, region in enumerate(regions):
+            hit = (outcome == Outcome.RUNNING) & ok
+            hit[hit] = region.contains(geometry, px[hit], py[hit], pz[hit])
+            outcome[hit] = Outcome.REACHED
+            index[hit] = r
+        free = outcome == Outcome.RUNNING
+        outcome[free & domain.swept(px, py)] = Outcome.SWEPT
+        outcome[(outcome == Outcome.RUNNING) & ~ok] = Outcome.GROUNDED
+        return outcome, index, pz, top
+
+    def record(rows, slot, elapsed):
+        obs["time"][rows, slot] = elapsed
+        obs["x"][rows, slot] = x[rows]
+        obs["y"][rows, slot] = y[rows]
+        obs["z"][rows, slot] = z[rows]
+        obs["target"][rows, slot] = target[rows]
+
+    record(np.arange(n), 0, 0.0)
+    outcome, index, _, _ = classify(x, y, z)
+    at_start = outcome == Outcome.REACHED
+    status[at_start] = Outcome.REACHED
+    region_index[at_start] = index[at_start]
+    arrival[at_start] = 0.0
+    end_time[at_start] = t0[at_start]
+
+    run = np.flatnonzero(status == Outcome.RUNNING)
+    bar = tqdm(total=n_decisions, desc=controller.name, unit="decision", disable=not progress,
+               leave=False)
+    for k in range(n_decisions):
+        if run.size == 0:
+            break
+        elapsed0 = k * period
+        length = min(period, horizon - elapsed0)
+        n_steps = max(1, math.ceil(length / step.dt_s * (1 - 1e-12)))
+        h = length / n_steps
+        if k > 0:
+            record(run, k, elapsed0)
+        seen = np.full((3, n), np.nan)
+        seen[:, run] = x[run], y[run], z[run]
+        command = np.asarray(controller.command(seen[0], seen[1], seen[2], t0 + elapsed0),
+                             dtype=np.float64)
+        if command.shape != (n,):
+            raise ValueError(f"controller {controller.name!r} returned shape {command.shape} "
+                             f"for {n} vehicles")
+        target[run] = clip_to_rating(command[run], vehicle)
+        obs["target"][run, k] = target[run]
+
+        wx, wy, wz, wa = x[run], y[run], z[run], ascent[run]
+        wt0, wtarget, wceiling = t0[run], target[run], ceiling[run]
+        for s in range(n_steps):
+            dynamics.target = np.minimum(wtarget, wceiling)  # NaN (uncontrolled) propagates
+            t = np.minimum(wt0 + (elapsed0 + s * h), t_limit)
+            wx, wy, wz, wa = advance(dynamics, t, (wx, wy, wz, wa), h)
+            elapsed = elapsed0 + (s + 1) * h
+            outcome, index, wz, wceiling = classify(wx, wy, wz)
+            ended = outcome != Outcome.RUNNING
+            if ended.any():
+                rows = run[ended]
+                x[rows], y[rows], z[rows], ascent[rows] = wx[ended], wy[ended], wz[ended], \
+                    wa[ended]
+                status[rows] = outcome[ended]
+                end_time[rows] = t0[rows] + elapsed
+                reached = outcome[ended] == Outcome.REACHED
+                arrival[rows[reached]] = elapsed
+                region_index[rows] = index[ended]
+                record(rows, k + 1, elapsed)
+                keep = ~ended
+                run = run[keep]
+                wx, wy, wz, wa = wx[keep], wy[keep], wz[keep], wa[keep]
+                wt0, wtarget, wceiling = wt0[keep], wtarget[keep], wceiling[keep]
+                if run.size == 0:
+                    break
+        x[run], y[run], z[run], ascent[run], ceiling[run] = wx, wy, wz, wa, wceiling
+        bar.update(1)
+        bar.set_postfix(running=int(run.size), refresh=False)
+    bar.close()
+
+    status[run] = Outcome.TIMEOUT
+    end_time[run] = t0[run] + horizon
+    record(run, n_decisions, horizon)
+
+    diagnostics: dict[str, float | int | str] = {
+        "integrator": experiment.integrator,
+        "internal_step_s": step.dt_s,
+        "steps_per_decision": step.steps_per_decision,
+        "decision_period_s": period,
+        "max_horizontal_speed_m_s": step.max_speed_m_s,
+        "smallest_cell_m": step.smallest_cell_m,
+        "depth_time_constant_s": vehicle.depth_time_constant_s,
+    }
+    report = getattr(controller, "diagnostics", None)
+    if callable(report):
+        diagnostics.update({f"controller_{key}": value for key, value in report().items()})
+    return Rollouts(
+        policy=controller.name,
+        status=status,
+        start_time_s=t0,
+        end_time_s=end_time,
+        arrival_time_s=arrival,
+        region_index=region_index,
+        energy_j=energy_used(end_time - t0, ascent, vehicle),
+        obs_time_s=obs["time"],
+        obs_x=obs["x"],
+        obs_y=obs["y"],
+        obs_z=obs["z"],
+        obs_target_z=obs["target"],
+        diagnostics=diagnostics,
+    )

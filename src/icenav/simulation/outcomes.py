@@ -1,0 +1,69 @@
+"""Per-vehicle outcomes as integer status codes, and the record of a batch of rollouts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+
+class Outcome(IntEnum):
+    """How a vehicle's rollout ended (stored as int8 in arrays)."""
+
+    RUNNING = 0
+    REACHED = 1  #: entered an end region
+    SWEPT = 2  #: carried out of the domain or far into open water (to sea)
+    GROUNDED = 3  #: carried into a column that is not navigable (wall, grounding line)
+    TIMEOUT = 4  #: still under way at the horizon
+
+
+OUTCOME_MEANINGS = {o: o.name.lower() for o in Outcome}
+
+
+@dataclass
+class Rollouts:
+    """A batch of simulated vehicles under one policy.
+
+    Attributes:
+        policy: name of the policy.
+        status: (n,) int8 final ``Outcome`` codes.
+        start_time_s: (n,) model time of release, s.
+        end_time_s: (n,) model time the rollout ended (arrival, loss or horizon), s.
+        arrival_time_s: (n,) time from release to reaching an end region, s (NaN if not reached).
+        region_index: (n,) index of the end region reached, −1 if none.
+        energy_j: (n,) energy used (hotel load plus ascent), J.
+        obs_time_s: (n, n_obs) elapsed time since release of each recorded position, s
+            (NaN after the rollout ended).
+        obs_x, obs_y, obs_z: (n, n_obs) recorded positions, local metres, z negative down
+            (NaN after the rollout ended); the last valid entry is the final position.
+        obs_target_z: (n, n_obs) commanded depth at each record, m (NaN when uncontrolled).
+        diagnostics: how the batch was run (integrator, internal step, the controller's own
+            counters such as QMDP fallbacks); JSON-ready scalars.
+    """
+
+    policy: str
+    status: np.ndarray
+    start_time_s: np.ndarray
+    end_time_s: np.ndarray
+    arrival_time_s: np.ndarray
+    region_index: np.ndarray
+    energy_j: np.ndarray
+    obs_time_s: np.ndarray
+    obs_x: np.ndarray
+    obs_y: np.ndarray
+    obs_z: np.ndarray
+    obs_target_z: np.ndarray
+    diagnostics: dict[str, float | int | str] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.status.size)
+
+    def final_positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, z) of each vehicle's last recorded position."""
+        valid = np.isfinite(self.obs_x)
+        last = np.where(valid.any(axis=1), valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1),
+                        0)
+        rows = np.arange(self.n)
+        return self.obs_x[rows, last], self.obs_y[rows, last], self.obs_z[rows, last]

@@ -1,0 +1,374 @@
+"""Guidance policies: counter-based random streams, the belief and fix errors, the baselines,
+MDP and QMDP (against a slow reference implementation, and equal to MDP as σ → 0)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
+from icenav.guidance import (
+    DepthFraction, Drift, FixErrors, GaussHermiteBelief, MDPController, PolicyLookup,
+    QMDPController, Stream, VehicleStreams,
+)
+from icenav.guidance.base import experiment_key, philox4x32_10
+from icenav.ocean.analytic import make_dataset
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.regions import Region
+from icenav.simulation import simulate
+
+DAY = 86400.0
+
+
+# ----------------------------------------------------------------------------- random streams
+@pytest.mark.parametrize(("counter", "key", "expected"), [
+    # Random123 tests/kat_vectors, "philox4x32 10": counter[4] key[2] -> result[4]
+    ((0, 0, 0, 0), (0, 0), (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),
+    ((0xFFFFFFFF,) * 4, (0xFFFFFFFF,) * 2, (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)),
+    ((0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344), (0xA4093822, 0x299F31D0),
+     (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1)),
+])
+def test_philox_known_answers(counter, key, expected):
+    words = philox4x32_10(*(np.uint64(c) for c in counter), *(np.uint64(k) for k in key))
+    assert tuple(int(w) for w in words) == expected
+
+
+def test_streams_depend_on_vehicle_id_not_batch_position():
+    full = VehicleStreams.from_seed(7, np.arange(10))
+    part = VehicleStreams.from_seed(7, np.array([8, 3, 5]))
+    for stream, step in ((Stream.START_TIME, 0), (Stream.FIX_ERROR, 4)):
+        np.testing.assert_array_equal(part.normal(stream, step, 3),
+                                      full.normal(stream, step, 3)[[8, 3, 5]])
+        np.testing.assert_array_equal(full.subset([2, 9]).uniform(stream, step, 5),
+                                      full.uniform(stream, step, 5)[[2, 9]])
+    a = full.normal(Stream.FIX_ERROR, 0, 3)
+    assert not np.array_equal(a, full.normal(Stream.FIX_ERROR, 1, 3))  # next step
+    assert not np.array_equal(a, full.normal(Stream.START_TIME, 0, 3))  # other stream
+    assert not np.array_equal(a, VehicleStreams.from_seed(8, np.arange(10)).normal(1, 0, 3))
+
+
+def test_stream_statistics():
+    streams = VehicleStreams.from_seed(0, np.arange(40_000))
+    u = streams.uniform(Stream.START_TIME, 0, 1)[:, 0]
+    assert 0 < u.min() and u.max() < 1
+    se = 1 / np.sqrt(12 * u.size)
+    assert abs(u.mean() - 0.5) < 4 * se
+    z = streams.normal(Stream.FIX_ERROR, 3, 3)
+    assert np.all(np.abs(z.mean(axis=0)) < 4 / np.sqrt(z.shape[0]))
+    assert np.all(np.abs(z.var(axis=0) - 1) < 4 * np.sqrt(2 / z.shape[0]))
+    assert abs(np.corrcoef(z[:, 0], z[:, 1])[0, 1]) < 4 / np.sqrt(z.shape[0])
+
+
+def test_experiment_key():
+    assert experiment_key(5) == tuple(int(w) for w in
+                                      np.random.SeedSequence(5).generate_state(2, np.uint32))
+    assert experiment_key(np.random.default_rng(1)) == experiment_key(np.random.default_rng(1))
+    with pytest.raises(TypeError, match="seed"):
+        experiment_key(-1)
+    with pytest.raises(ValueError, match="vehicle_ids"):
+        VehicleStreams.from_seed(0, np.array([0.5]))
+
+
+# ----------------------------------------------------------------------------- belief
+def test_gauss_hermite_belief_moments():
+    loc = LocalisationConfig(sigma_x_m=1000.0, sigma_y_m=500.0, sigma_z_m=3.0,
+                             quadrature_points=3)
+    belief = GaussHermiteBelief.from_config(loc)
+    assert belief.size == 27 and belief.points_per_axis == (3, 3, 3)
+    w, d = belief.weights, belief.offsets
+    assert w.sum() == pytest.approx(1.0, abs=1e-15)
+    np.testing.assert_allclose(w @ d, 0.0, atol=1e-9)
+    # 3 nodes integrate polynomials up to degree 5 exactly: E x² = σ², E x⁴ = 3σ⁴, E x²y² = σx²σy²
+    sig = np.array([1000.0, 500.0, 3.0])
+    np.testing.assert_allclose(w @ d**2, sig**2, rtol=1e-12)
+    np.testing.assert_allclose(w @ d**4, 3 * sig**4, rtol=1e-12)
+    assert w @ (d[:, 0] ** 2 * d[:, 1] ** 2) == pytest.approx(sig[0] ** 2 * sig[1] ** 2, rel=1e-12)
+    px, py, pz = belief.points(np.array([1.0, 2.0]), np.array([3.0, 4.0]), np.array([-5.0, -6.0]))
+    assert px.shape == (2, 27)
+    np.testing.assert_allclose(pz[1] - (-6.0), d[:, 2])
+
+
+def test_point_belief_has_one_point():
+    loc = LocalisationConfig(sigma_x_m=0.0, sigma_y_m=0.0, sigma_z_m=0.0, quadrature_points=5)
+    belief = GaussHermiteBelief.from_config(loc)
+    assert belief.size == 1 and np.all(belief.offsets == 0) and belief.weights[0] == 1.0
+    flat = GaussHermiteBelief.from_config(LocalisationConfig(sigma_z_m=0.0, quadrature_points=4))
+    assert flat.points_per_axis == (4, 4, 1) and flat.size == 16
+
+
+def test_independent_fix_errors():
+    loc = LocalisationConfig(noise_model="independent")
+    errors = FixErrors(loc)
+    n = 20_000
+    errors.reset(VehicleStreams.from_seed(2, np.arange(n)))
+    first = errors.next(np.arange(n), np.zeros(n))
+    second = errors.next(np.arange(n), np.full(n, 3600.0))
+    sig = np.array([loc.sigma_x_m, loc.sigma_y_m, loc.sigma_z_m])
+    np.testing.assert_allclose(first.std(axis=0) / sig, 1.0, atol=4 * np.sqrt(0.5 / n))
+    for axis in range(3):
+        assert abs(np.corrcoef(first[:, axis], second[:, axis])[0, 1]) < 4 / np.sqrt(n)
+
+
+def test_correlated_fix_errors_are_a_stationary_autoregression():
+    loc = LocalisationConfig(noise_model="correlated", correlation_time_s=DAY)
+    errors = FixErrors(loc)
+    n = 20_000
+    errors.reset(VehicleStreams.from_seed(3, np.arange(n)))
+    dt = 4 * 3600.0
+    fixes = [errors.next(np.arange(n), np.full(n, k * dt)) for k in range(3)]
+    rho = np.exp(-dt / DAY)
+    sig = np.array([loc.sigma_x_m, loc.sigma_y_m, loc.sigma_z_m])
+    for axis in range(3):
+        assert np.corrcoef(fixes[1][:, axis], fixes[2][:, axis])[0, 1] == pytest.approx(
+            rho, abs=4 * (1 - rho**2) / np.sqrt(n))
+        assert fixes[2][:, axis].std() / sig[axis] == pytest.approx(1.0, abs=4 * np.sqrt(0.5 / n))
+
+
+# ----------------------------------------------------------------------------- baselines
+def stepped_cavity() -> Cavity:
+    """Ice base at −20 m; sea bed −200 m west of x = 10 km, −160 m east; a wall at x ≥ 18 km."""
+    shape = (10, 10, 20)
+    hfac = np.ones(shape)
+    hfac[0] = 0.0
+    hfac[8:, :, 10:] = 0.0
+    hfac[:, :, 18:] = 0.0
+    return Cavity(make_dataset(shape=shape, spacing=(20.0, 1000.0, 1000.0), hfac_c=hfac))
+
+
+def test_depth_fraction_targets_three_quarters_of_the_local_column():
+    geometry = stepped_cavity().geometry
+    policy = DepthFraction(geometry, 0.75)
+    x = np.array([5500.0, 15500.0, 10000.0, 19500.0])  # column centres, midway, in the wall
+    y = np.full(4, 5500.0)
+    target = policy.command(x, y, np.full(4, -50.0), np.zeros(4))
+    np.testing.assert_allclose(target[:3], [-20 - 0.75 * 180, -20 - 0.75 * 140,
+                                            -20 - 0.75 * 160])
+    assert np.isnan(target[3])
+    with pytest.raises(ValueError, match="depth fraction"):
+        DepthFraction(geometry, 1.5)
+
+
+def test_drift_is_uncontrolled():
+    assert np.isnan(Drift().command(np.zeros(3), np.zeros(3), np.zeros(3), 0.0)).all()
+
+
+# ----------------------------------------------------------------------------- MDP / QMDP
+class FakePolicy:
+    """States at given positions with given Q rows (−inf = infeasible); nearest state by brute
+    force (Euclidean metres), like ``planning.PolicyStore``."""
+
+    def __init__(self, positions: np.ndarray, q: np.ndarray, levels: np.ndarray):
+        self.positions, self.q, self.levels = positions, q, levels
+
+    def _nearest(self, x, y, z):
+        p = np.column_stack([np.ravel(x), np.ravel(y), np.ravel(z)])
+        d2 = ((p[:, None, :] - self.positions[None, :, :]) ** 2).sum(axis=2)
+        return np.argmin(d2, axis=1)
+
+    def target_depth(self, x, y, z):
+        return self.levels[np.argmax(self.q[self._nearest(x, y, z)], axis=1)]
+
+    def q_at(self, x, y, z):
+        q = self.q[self._nearest(x, y, z)]
+        return q, np.isfinite(q)
+
+
+def random_policy(geometry, seed=0, stride=1000.0, infeasible=0.3) -> FakePolicy:
+    rng = np.random.default_rng(seed)
+    grid = geometry.grid
+    levels = np.arange(-30.0, -200.0, -25.0)
+    xs = np.arange(grid.xc[0], grid.xc[-1] + 1, stride)
+    ys = np.arange(grid.yc[0], grid.yc[-1] + 1, stride)
+    zz, yy, xx = np.meshgrid(levels, ys, xs, indexing="ij")
+    ok = geometry.navigable(xx, yy, zz)
+    positions = np.column_stack([xx[ok], yy[ok], zz[ok]])
+    q = rng.normal(size=(len(positions), levels.size))
+    q[rng.random(q.shape) < infeasible] = -np.inf
+    q[np.arange(len(q)), rng.integers(0, levels.size, len(q))] = rng.normal(size=len(q))
+    return FakePolicy(positions, q, levels)
+
+
+def test_fake_policy_satisfies_the_lookup_protocol():
+    assert isinstance(random_policy(stepped_cavity().geometry), PolicyLookup)
+
+
+def test_mdp_controller_takes_the_nearest_state_action():
+    geometry = stepped_cavity().geometry
+    policy = random_policy(geometry)
+    rng = np.random.default_rng(1)
+    x, y, z = rng.uniform(1000, 17000, 50), rng.uniform(1000, 9000, 50), rng.uniform(-150, -30, 50)
+    x[3] = np.nan  # an ended rollout
+    controller = MDPController(policy)
+    target = controller.command(x, y, z, np.zeros(50))
+    live = np.isfinite(x)
+    np.testing.assert_array_equal(target[live], policy.target_depth(x[live], y[live], z[live]))
+    assert np.isnan(target[3])
+
+
+def reference_qmdp(policy, geometry, belief, ex, ey, ez, depth_rating=np.inf):
+    """Paper eq. 7, one vehicle and one belief point at a time."""
+    actions = []
+    for e in zip(ex, ey, ez):
+        probs, qs, feas = [], [], []
+        for w, off in zip(belief.weights, belief.offsets):
+            p = np.array(e) + off
+            ok = bool(geometry.navigable(p[:1], p[1:2], p[2:])[0]) and p[2] >= -depth_rating
+            q, f = policy.q_at(p[:1], p[1:2], p[2:])
+            probs.append(w if ok else 0.0)
+            qs.append(q[0])
+            feas.append(f[0])
+        probs = np.array(probs)
+        if probs.sum() == 0:
+            actions.append(policy.target_depth(*(np.array([v]) for v in e))[0])
+            continue
+        probs /= probs.sum()
+        allowed = np.ones(policy.levels.size, bool)
+        for p, f in zip(probs, feas):
+            if p > 0:
+                allowed &= f
+        if not allowed.any():
+            actions.append(policy.target_depth(*(np.array([v]) for v in e))[0])
+            continue
+        best, best_value = None, -np.inf
+        for a in np.flatnonzero(allowed):
+            value = sum(p * q[a] for p, q in zip(probs, qs) if p > 0)
+            if value > best_value:
+                best, best_value = a, value
+        actions.append(policy.levels[best])
+    return np.array(actions)
+
+
+@pytest.mark.parametrize("quadrature_points", [2, 3])
+def test_qmdp_matches_the_reference_implementation(quadrature_points):
+    geometry = stepped_cavity().geometry
+    policy = random_policy(geometry, seed=4, infeasible=0.15)
+    loc = LocalisationConfig(sigma_x_m=700.0, sigma_y_m=700.0, sigma_z_m=10.0,
+                             quadrature_points=quadrature_points)
+    controller = QMDPController(policy, geometry, loc, depth_rating_m=180.0)
+    rng = np.random.default_rng(5)
+    n = 60
+    ex, ey = rng.uniform(1000, 18000, n), rng.uniform(1000, 9000, n)  # some near the wall
+    ez = rng.uniform(-170, -30, n)
+    controller.reset(n, VehicleStreams.from_seed(0, np.arange(n)))
+    got = controller.select(ex, ey, ez)
+    expected = reference_qmdp(policy, geometry, controller.belief, ex, ey, ez, 180.0)
+    np.testing.assert_array_equal(got, expected)
+    d = controller.diagnostics()
+    assert d["belief_points"] == quadrature_points**3 and d["decisions"] == n
+    assert 0 < d["fallback_decisions"] < n  # both branches exercised
+
+
+def test_qmdp_truncates_the_belief_to_navigable_water_and_falls_back():
+    geometry = stepped_cavity().geometry
+    levels = np.array([-50.0, -100.0])
+    # two states: west one allows only level 0, east one (beyond the wall) only level 1
+    positions = np.array([[16500.0, 5500.0, -50.0], [19500.0, 5500.0, -50.0]])
+    q = np.array([[1.0, -np.inf], [-np.inf, 5.0]])
+    policy = FakePolicy(positions, q, levels)
+    loc = LocalisationConfig(sigma_x_m=1500.0, sigma_y_m=0.0, sigma_z_m=0.0)
+    controller = QMDPController(policy, geometry, loc)
+    controller.reset(1, VehicleStreams.from_seed(0, [0]))
+    # belief points at 16.5 km ± 2.6 km: the east one is in the wall and carries no probability
+    assert controller.select(np.array([16500.0]), np.array([5500.0]), np.array([-50.0]))[0] == -50
+    assert controller.fallback_decisions == 0
+    # wide open water: now both states are believed possible, their feasible sets are disjoint
+    wide = FakePolicy(np.array([[5500.0, 5500.0, -50.0], [9500.0, 5500.0, -50.0]]), q, levels)
+    controller = QMDPController(wide, geometry, loc)
+    controller.reset(1, VehicleStreams.from_seed(0, [0]))
+    assert controller.select(np.array([8000.0]), np.array([5500.0]), np.array([-50.0]))[0] == -100
+    assert controller.fallback_decisions == 1  # the estimate's nearest state (east) decides
+
+
+@pytest.mark.parametrize("sigma", [0.0, 1e-6])
+def test_qmdp_equals_mdp_as_sigma_goes_to_zero(sigma):
+    geometry = stepped_cavity().geometry
+    policy = random_policy(geometry, seed=2)
+    loc = LocalisationConfig(sigma_x_m=sigma, sigma_y_m=sigma, sigma_z_m=sigma)
+    qmdp = QMDPController(policy, geometry, loc)
+    mdp = MDPController(policy)
+    rng = np.random.default_rng(3)
+    n = 200
+    x, y, z = rng.uniform(600, 17400, n), rng.uniform(600, 9400, n), rng.uniform(-150, -30, n)
+    for controller in (qmdp, mdp):
+        controller.reset(n, VehicleStreams.from_seed(0, np.arange(n)))
+    np.testing.assert_array_equal(qmdp.command(x, y, z, np.zeros(n)),
+                                  mdp.command(x, y, z, np.zeros(n)))
+    assert qmdp.fallback_decisions == 0
+
+
+# ----------------------------------------------------------------------------- with the planner
+@functools.lru_cache(maxsize=None)
+def planned():
+    """A small cavity whose eastward current is fastest near the ice, with a solved policy for
+    a box in the east."""
+    from icenav.planning.solve import plan
+
+    shape = (8, 10, 16)
+    hfac = np.ones(shape)
+    hfac[0] = 0.0
+    ds = make_dataset(
+        shape=shape, spacing=(20.0, 1000.0, 1000.0), times=np.arange(0, 6 * DAY, 6 * 3600.0),
+        u=lambda x, y, z, t: 0.03 + 0.0005 * (z + 80) + 0.01 * np.cos(t / DAY) + 0 * y,
+        v=lambda x, y, z, t: 0.0003 * (z + 80) * np.sin(t / (2 * DAY)) + 0 * x,
+        hfac_c=hfac)
+    cavity = Cavity(ds)
+    region = Region("east", 100.0, box=(9000.0, 1e9, -1e9, 1e9))
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=20.0)
+    store, _ = plan(cavity, [region], planner, VehicleConfig(), progress=False)
+    return cavity, region, planner, store
+
+
+def rollouts(controller, n=8, seed=1, vehicle_ids=None, start=(2500.0, 5000.0, -60.0)):
+    cavity, region, planner, _ = planned()
+    experiment = ExperimentConfig(horizon_days=2.0, seed=seed)
+    return simulate(cavity, controller, start_xyz=start, n=n, regions=[region],
+                    vehicle=VehicleConfig(), planner=planner, experiment=experiment,
+                    progress=False, vehicle_ids=vehicle_ids)
+
+
+def test_controllers_accept_the_planning_store():
+    cavity, _, _, store = planned()
+    assert isinstance(store, PolicyLookup)
+    rng = np.random.default_rng(0)
+    x, y, z = rng.uniform(1000, 12000, 30), rng.uniform(1000, 9000, 30), rng.uniform(-140, -30, 30)
+    mdp = MDPController(store)
+    np.testing.assert_array_equal(mdp.command(x, y, z, 0.0), store.target_depth(x, y, z))
+    qmdp = QMDPController(store, cavity.geometry, LocalisationConfig(sigma_x_m=0.0,
+                                                                       sigma_y_m=0.0,
+                                                                       sigma_z_m=0.0))
+    qmdp.reset(30, VehicleStreams.from_seed(0, np.arange(30)))
+    np.testing.assert_array_equal(qmdp.command(x, y, z, np.zeros(30)), mdp.command(x, y, z, 0.0))
+
+
+def test_qmdp_rollouts_equal_mdp_rollouts_for_a_point_belief():
+    cavity, _, _, store = planned()
+    point = LocalisationConfig(sigma_x_m=0.0, sigma_y_m=0.0, sigma_z_m=0.0)
+    a = rollouts(MDPController(store))
+    b = rollouts(QMDPController(store, cavity.geometry, point))
+    for name in ("status", "end_time_s", "energy_j", "obs_x", "obs_z", "obs_target_z"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert b.diagnostics["controller_fallback_decisions"] == 0
+    assert b.diagnostics["controller_belief_points"] == 1
+
+
+def test_noisy_qmdp_rollouts_reproduce_and_split():
+    cavity, _, _, store = planned()
+    loc = LocalisationConfig(noise_model="correlated", correlation_time_s=DAY)
+
+    def qmdp():
+        return QMDPController(store, cavity.geometry, loc)
+
+    whole = rollouts(qmdp(), n=6, seed=9)
+    again = rollouts(qmdp(), n=6, seed=9)
+    parts = [rollouts(qmdp(), n=ids.size, seed=9, vehicle_ids=ids)
+             for ids in (np.array([0, 1]), np.arange(2, 6))]
+    other = rollouts(qmdp(), n=6, seed=10)
+    for name in ("status", "start_time_s", "energy_j", "obs_x", "obs_y", "obs_z",
+                 "obs_target_z"):
+        np.testing.assert_array_equal(getattr(whole, name), getattr(again, name))
+        np.testing.assert_array_equal(getattr(whole, name),
+                                      np.concatenate([getattr(p, name) for p in parts]))
+    assert not np.array_equal(whole.obs_target_z, other.obs_target_z, equal_nan=True)
+    assert whole.diagnostics["controller_quadrature"] == "Gauss-Hermite 3 x 3 x 3"

@@ -1,0 +1,297 @@
+"""The guidance MDP: flow statistics, action sets, rewards and transitions against a slow,
+obviously correct reference built here with loops (paper eqs. 2–3 and 6).
+
+The helpers ``random_problem`` and ``dense_model`` are shared with ``test_solve.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import dask.array as da
+import numpy as np
+import pytest
+
+from icenav.config import PlannerConfig, VehicleConfig
+from icenav.ocean.analytic import make_dataset
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.geometry import Geometry
+from icenav.ocean.grid import CGrid
+from icenav.ocean.regions import Region
+from icenav.planning.flowstats import FlowStatistics, sample_indices
+from icenav.planning.lattice import Lattice, NodeKind
+from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
+
+
+@dataclass
+class Problem:
+    lattice: Lattice
+    geometry: Geometry
+    statistics: FlowStatistics
+    planner: PlannerConfig
+    vehicle: VehicleConfig
+    mdp: GuidanceMDP
+
+
+def random_problem(seed: int, *, end_reward: float = 20.0, n_samples: int = 5,
+                   discount: float = 0.9, **planner_overrides) -> Problem:
+    """A small random cavity (ice draft, sea bed, a dry column, partial cells), a lattice that
+    does not match the model grid (700 m x 7 m on 1 km x 10 m cells) and random flow samples."""
+    rng = np.random.default_rng(seed)
+    nz, ny, nx = 6, 5, 7
+    hfac = np.ones((nz, ny, nx))
+    top = rng.integers(0, 2, size=(ny, nx))
+    bottom = nz - 1 - rng.integers(0, 2, size=(ny, nx))
+    for j in range(ny):
+        for i in range(nx):
+            hfac[:top[j, i], j, i] = 0.0
+            hfac[top[j, i], j, i] = rng.uniform(0.3, 1.0) if top[j, i] else 1.0
+            hfac[bottom[j, i] + 1:, j, i] = 0.0
+            hfac[bottom[j, i], j, i] = rng.uniform(0.3, 1.0)
+    hfac[:, rng.integers(1, ny - 1), rng.integers(1, nx - 2)] = 0.0
+    ds = make_dataset(shape=(nz, ny, nx), spacing=(10.0, 1000.0, 1000.0), hfac_c=hfac)
+    geometry = Geometry(CGrid.from_dataset(ds))
+    planner = PlannerConfig(decision_period_s=3600.0, discount=discount, stride_xy_m=700.0,
+                            stride_z_m=7.0, failure_penalty=-30.0, energy_weight_per_kj=0.5,
+                            **planner_overrides)
+    vehicle = VehicleConfig(ascent_rate_m_s=0.004, descent_rate_m_s=0.003, depth_rating_m=55.0)
+    lattice = Lattice.build(geometry, [Region("east", end_reward, box=(5200.0, 1e9, -1e9, 1e9))],
+                            planner.stride_xy_m, planner.stride_z_m, vehicle.depth_rating_m)
+    n = lattice.n_states
+    x, y, z = lattice.state_positions()
+    statistics = FlowStatistics(
+        u=rng.normal(0.15, 0.12, size=(n, n_samples)), v=rng.normal(0.0, 0.1, size=(n, n_samples)),
+        snapshot_index=np.arange(n_samples), snapshot_time=3600.0 * np.arange(n_samples),
+        state_x=x, state_y=y, state_z=z, sample_fraction=1.0)
+    mdp = GuidanceMDP.build(lattice, geometry, statistics, planner, vehicle)
+    return Problem(lattice, geometry, statistics, planner, vehicle, mdp)
+
+
+def dense_model(problem: Problem):
+    """(P, R, feasible) by a slow obvious loop over states, actions, samples and vertices.
+
+    P: (n_levels, n, n + 2) with column n the failure terminal and n + 1 the end terminal;
+    R: (n, n_levels) immediate reward plus the discounted expected lump reward of the step.
+    """
+    lat, geometry = problem.lattice, problem.geometry
+    planner, vehicle, stats = problem.planner, problem.vehicle, problem.statistics
+    delta, gamma = planner.decision_period_s, planner.discount
+    hotel = vehicle.hotel_power_w * delta / 1000.0 * planner.energy_weight_per_kj
+    alpha = vehicle.ascent_energy_j_per_m / 1000.0 * planner.energy_weight_per_kj
+    n, n_levels, k_samples = lat.n_states, lat.n_levels, stats.n_samples
+    xs, ys, zs = lat.state_positions()
+    fail, end = n, n + 1
+    P = np.zeros((n_levels, n, n + 2))
+    R = np.zeros((n, n_levels))
+    feasible = np.zeros((n, n_levels), dtype=bool)
+    for s in range(n):
+        i_s = int(np.argmin(np.abs(lat.x - xs[s])))
+        j_s = int(np.argmin(np.abs(lat.y - ys[s])))
+        for a in range(n_levels):
+            change = lat.z[a] - zs[s]
+            ok = (-delta * vehicle.descent_rate_m_s <= change < delta * vehicle.ascent_rate_m_s
+                  and lat.kind[a, j_s, i_s] != NodeKind.OUTSIDE)
+            feasible[s, a] = ok
+            if not ok:
+                continue
+            lump = 0.0
+            for k in range(k_samples):
+                x1 = xs[s] + float(stats.u[s, k]) * delta
+                y1 = ys[s] + float(stats.v[s, k]) * delta
+                inside = lat.x[0] <= x1 <= lat.x[-1] and lat.y[0] <= y1 <= lat.y[-1]
+                if not (inside and geometry.navigable(x1, y1, lat.z[a])):
+                    P[a, s, fail] += 1.0 / k_samples
+                    lump += planner.failure_penalty / k_samples
+                    continue
+                i = min(int(np.searchsorted(lat.x, x1, side="right")) - 1, lat.x.size - 2)
+                j = min(int(np.searchsorted(lat.y, y1, side="right")) - 1, lat.y.size - 2)
+                vertices = [(i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)]
+                dist = [np.hypot(x1 - lat.x[vi], y1 - lat.y[vj]) for vi, vj in vertices]
+                if min(dist) < 1e-6:
+                    lam = [1.0 if d == min(dist) else 0.0 for d in dist]
+                else:
+                    lam = [(1.0 / d) / sum(1.0 / e for e in dist) for d in dist]
+                for (vi, vj), weight in zip(vertices, lam):
+                    p = weight / k_samples
+                    kind = lat.kind[a, vj, vi]
+                    if kind == NodeKind.STATE:
+                        P[a, s, lat.state_index[a, vj, vi]] += p
+                    elif kind == NodeKind.END:
+                        P[a, s, end] += p
+                        lump += p * lat.region_rewards[lat.region[a, vj, vi]]
+                    else:
+                        P[a, s, fail] += p
+                        lump += p * planner.failure_penalty
+            R[s, a] = -hotel - alpha * max(change, 0.0) + gamma * lump
+    return P, R, feasible
+
+
+@pytest.fixture(scope="module")
+def problem() -> Problem:
+    return random_problem(3)
+
+
+@pytest.fixture(scope="module")
+def reference(problem):
+    return dense_model(problem)
+
+
+def test_random_problem_exercises_every_case(problem, reference):
+    P, _, feasible = reference
+    lat = problem.lattice
+    assert lat.n_states > 60 and (lat.kind == NodeKind.END).any()
+    assert (P[..., -2][feasible.T] > 0).any() and (P[..., -1][feasible.T] > 0).any()
+    assert not feasible.all() and feasible.sum(axis=1).min() >= 1
+    # some state has samples whose s' is navigable at some levels only (several bands)
+    assert np.any(np.diff(problem.mdp.state_rows) > 1)
+
+
+def test_action_sets_respect_rates_and_navigability(problem, reference):
+    _, _, feasible = reference
+    assert np.array_equal(problem.mdp.feasible, feasible)
+    lat = problem.lattice
+    s = np.arange(lat.n_states)
+    assert np.all(problem.mdp.feasible[s, lat.state_level])  # staying is always allowed
+
+
+def test_action_set_edges_strict_for_ascent_inclusive_for_descent():
+    """δ·rate exactly two strides: descending two levels is allowed, ascending two is not."""
+    ds = make_dataset(shape=(4, 3, 3), spacing=(25.0, 1000.0, 1000.0))
+    geometry = Geometry(CGrid.from_dataset(ds))
+    lat = Lattice.build(geometry, [], 1000.0, 25.0, 2000.0)
+    feasible = action_sets(lat, decision_period_s=1000.0, ascent_rate_m_s=0.05,
+                           descent_rate_m_s=0.05)
+    middle = np.flatnonzero(lat.state_level == 2)[0]
+    assert list(np.flatnonzero(feasible[middle])) == [1, 2, 3, 4]
+
+
+def test_energy_costs_follow_the_configuration():
+    planner = PlannerConfig(decision_period_s=7200.0, energy_weight_per_kj=0.2)
+    vehicle = VehicleConfig(hotel_power_w=0.5, ascent_energy_j_per_m=30.0)
+    hotel, ascent = energy_costs(planner, vehicle)
+    assert hotel == pytest.approx(0.5 * 7200 / 1000 * 0.2)
+    assert ascent == pytest.approx(30.0 / 1000 * 0.2)
+
+
+def test_exported_transitions_match_the_loop_reference_and_rows_sum_to_one(problem, reference):
+    P_ref, R_ref, feasible = reference
+    matrices, rewards = problem.mdp.action_matrices()
+    n = problem.lattice.n_states
+    for a, m in enumerate(matrices):
+        dense = m.toarray()
+        assert np.all(dense >= 0)
+        assert np.allclose(dense.sum(axis=1), 1.0, atol=1e-12)           # every row sums to 1
+        rows = feasible[:, a]
+        assert np.allclose(dense[:n][rows], P_ref[a][rows], atol=1e-12)
+        assert np.allclose(rewards[:n, a][rows], R_ref[rows, a], atol=1e-12)
+        assert np.all(dense[:n][~rows, n] == 1.0)                        # infeasible: failure
+        assert dense[n, n] == 1.0 and dense[n + 1, n + 1] == 1.0         # absorbing terminals
+    # reference rows sum to one too
+    assert np.allclose(P_ref.sum(axis=2)[feasible.T], 1.0, atol=1e-12)
+
+
+def test_structured_backup_equals_dense_backup(problem, reference):
+    P_ref, R_ref, feasible = reference
+    rng = np.random.default_rng(0)
+    value = rng.normal(0.0, 10.0, problem.lattice.n_states)
+    q = problem.mdp.q_values(value)
+    terminal_zero = np.concatenate([value, [0.0, 0.0]])       # lump rewards are in R_ref
+    q_ref = R_ref + problem.planner.discount * np.einsum("asj,j->sa", P_ref, terminal_zero)
+    assert np.allclose(q[feasible], q_ref[feasible], atol=1e-10)
+    assert np.all(np.isneginf(q[~feasible]))
+
+
+def test_policy_system_matches_dense(problem, reference):
+    P_ref, R_ref, feasible = reference
+    rng = np.random.default_rng(1)
+    n = problem.lattice.n_states
+    action = np.array([rng.choice(np.flatnonzero(row)) for row in feasible])
+    p, c = problem.mdp.policy_system(action)
+    s = np.arange(n)
+    assert np.allclose(p.toarray(), P_ref[action, s, :n], atol=1e-12)
+    gamma = problem.planner.discount
+    r = problem.mdp.rewards()[s, action]
+    assert np.allclose(r + gamma * c, R_ref[s, action], atol=1e-12)
+    bad = action.copy()
+    state = int(np.flatnonzero((~feasible).any(axis=1))[0])
+    bad[state] = int(np.flatnonzero(~feasible[state])[0])
+    with pytest.raises(ValueError, match="infeasible"):
+        problem.mdp.policy_system(bad)
+
+
+def test_band_is_exactly_where_the_next_position_is_navigable(problem):
+    """Each kernel row's band equals the levels at which geometry.navigable holds for the
+    samples grouped in it (checked for every sample, every level)."""
+    mdp, lat, stats = problem.mdp, problem.lattice, problem.statistics
+    delta = problem.planner.decision_period_s
+    xs, ys, _ = lat.state_positions()
+    for s in range(lat.n_states):
+        x1 = xs[s] + stats.u[s].astype(np.float64) * delta
+        y1 = ys[s] + stats.v[s].astype(np.float64) * delta
+        inside = (x1 >= lat.x[0]) & (x1 <= lat.x[-1]) & (y1 >= lat.y[0]) & (y1 <= lat.y[-1])
+        nav = np.array([problem.geometry.navigable(x1, y1, np.full_like(x1, z)) & inside
+                        for z in lat.z]).T
+        bands = {(int(np.flatnonzero(r)[0]), int(np.flatnonzero(r)[-1])) for r in nav if r.any()}
+        for r in nav[nav.any(axis=1)]:
+            assert np.all(r[np.flatnonzero(r)[0]:np.flatnonzero(r)[-1] + 1])  # contiguous
+        rows = range(mdp.state_rows[s], mdp.state_rows[s + 1])
+        assert {(int(mdp.row_lo[r]), int(mdp.row_hi[r])) for r in rows} == bands
+        mass = sum(mdp.kernel[r].sum() for r in rows)
+        assert mass == pytest.approx(nav.any(axis=1).mean(), abs=1e-12)
+
+
+def test_statistics_for_another_lattice_are_rejected(problem):
+    other = random_problem(4)
+    with pytest.raises(ValueError, match="not the .* states of this lattice"):
+        GuidanceMDP.build(problem.lattice, problem.geometry, other.statistics, problem.planner,
+                          problem.vehicle)
+
+
+# ----------------------------------------------------------------------------- flow statistics
+def test_sample_indices_are_evenly_spaced():
+    assert list(sample_indices(8760, 0.2)[:4]) == [0, 5, 10, 15]
+    assert sample_indices(8760, 0.2).size == 1752
+    assert list(sample_indices(12, 0.2)) == [0, 6]
+    assert list(sample_indices(3, 0.01)) == [0]
+    assert list(sample_indices(5, 1.0)) == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="sample_fraction"):
+        sample_indices(5, 0.0)
+
+
+def _linear_flow_dataset(chunked: bool):
+    """u, v linear in x, y, z and t (the flow interpolator is exact for them)."""
+    times = 3600.0 * np.arange(10)
+    ds = make_dataset(shape=(5, 6, 8), spacing=(20.0, 1000.0, 1000.0), times=times,
+                      u=lambda x, y, z, t: 0.1 + 1e-5 * x - 2e-4 * z + 1e-6 * t,
+                      v=lambda x, y, z, t: -0.05 + 2e-6 * y + 3e-6 * t + 0 * x,
+                      mask_closed_faces=False)
+    if chunked:
+        for name in ("U", "V", "W"):
+            ds[name] = ds[name].copy(data=da.from_array(ds[name].values, chunks=(1, -1, -1, -1)))
+    return ds
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_flow_statistics_sample_the_record_at_the_states(chunked):
+    ds = _linear_flow_dataset(chunked)
+    cavity = Cavity(ds)
+    lat = Lattice.build(cavity.geometry, [], 900.0, 15.0, 2000.0)
+    stats = FlowStatistics.compute(lat, cavity.flow, 0.3, progress=False)
+    assert list(stats.snapshot_index) == [0, 3, 6]
+    assert stats.u.dtype == np.float32 and stats.u.shape == (lat.n_states, 3)
+    x, y, z = lat.state_positions()
+    t = ds["time"].values[stats.snapshot_index]
+    # states between the outer faces and level centres (the interpolator closes the outer faces
+    # and holds the end levels' values above / below them)
+    g = cavity.grid
+    interior = ((x >= g.xg[1]) & (x <= g.xg[-1]) & (y >= g.yg[1]) & (y <= g.yg[-1])
+                & (z <= g.zc[0]) & (z >= g.zc[-1]))
+    assert interior.sum() > 50
+    u_exact = 0.1 + 1e-5 * x[:, None] - 2e-4 * z[:, None] + 1e-6 * t[None, :]
+    v_exact = -0.05 + 2e-6 * y[:, None] + 3e-6 * t[None, :]
+    assert np.allclose(stats.u[interior], u_exact[interior], atol=1e-6)
+    assert np.allclose(stats.v[interior], v_exact[interior], atol=1e-6)
+    if chunked:
+        info = cavity.flow.cache_info()
+        assert not info.whole_record and info.loads == 3   # read snapshot by snapshot
+    stats.check_matches(lat)

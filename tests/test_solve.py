@@ -1,0 +1,176 @@
+"""Solving the guidance MDP: hand-solvable channel, dense linear solve of the returned policy,
+mdptoolbox-hiive's value iteration, the stopping bound, and monotonicity in the end reward."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hiive.mdptoolbox.mdp import ValueIteration
+from test_mdp import dense_model, random_problem
+
+from icenav.config import PlannerConfig, VehicleConfig
+from icenav.ocean.analytic import make_dataset
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.regions import Region
+from icenav.planning.lattice import NodeKind
+from icenav.planning.solve import METHODS, flow_order, plan, solve
+
+TIGHT = 1e-11
+
+
+@pytest.fixture(scope="module")
+def problems():
+    return [random_problem(seed) for seed in (11, 12)]
+
+
+@pytest.fixture(scope="module")
+def references(problems):
+    return [dense_model(p) for p in problems]
+
+
+# ----------------------------------------------------------------------------- known answer
+def channel_cavity(stride: float, delta: float) -> Cavity:
+    """A 12 km x 3 km x 100 m open channel with uniform eastward u such that u·δ = one stride."""
+    speed = stride / delta
+    ds = make_dataset(shape=(4, 3, 12), spacing=(25.0, 1000.0, 1000.0),
+                      times=3600.0 * np.arange(6),
+                      u=lambda x, y, z, t: speed + 0 * x, mask_closed_faces=False)
+    return Cavity(ds)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_uniform_channel_flow_has_the_hand_computed_values(method):
+    """u·δ = one stride: a state n strides before the end region reaches it in n steps, with
+    V = γ^n·R − e_h·(1 − γ^n)/(1 − γ); staying at its depth is optimal (ascent costs)."""
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, tolerance=1e-10,
+                            discount=0.95, end_reward=50.0)
+    vehicle = VehicleConfig()
+    cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
+    end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
+    store, report = plan(cavity, [end], planner, vehicle, progress=False, method=method)
+    lat = store.lattice
+    x, _, _ = lat.state_positions()
+    gamma, reward = planner.discount, 50.0
+    hotel = vehicle.hotel_power_w * planner.decision_period_s / 1000 * planner.energy_weight_per_kj
+    steps = np.rint((9500.0 - x) / 1000.0)
+    expected = gamma ** steps * reward - hotel * (1 - gamma ** steps) / (1 - gamma)
+    # the first node (x = 500 m) lies in the half cell by the closed west face, where the model
+    # flow slows to 0: it is not uniform there
+    uniform = x > 1000.0
+    assert uniform.sum() == 8 * 3 * lat.n_levels
+    assert np.allclose(store.value[uniform], expected[uniform], atol=1e-8)
+    assert np.array_equal(store.action[uniform], lat.state_level[uniform])
+    assert report["solver"]["converged"] and report["mdp"]["states"] == lat.n_states
+    assert set(report["stages_s"]) == {"lattice", "flow_statistics", "mdp", "solve", "store",
+                                       "total"}
+
+
+# ----------------------------------------------------------------------------- references
+@pytest.mark.parametrize("method", METHODS)
+def test_returned_policy_value_solves_the_dense_linear_system(problems, references, method):
+    for problem, (P, R, feasible) in zip(problems, references):
+        sol = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method=method)
+        n = problem.lattice.n_states
+        s = np.arange(n)
+        assert np.all(feasible[s, sol.action])
+        gamma = problem.planner.discount
+        p_pi = P[sol.action, s, :n]
+        v_pi = np.linalg.solve(np.eye(n) - gamma * p_pi, R[s, sol.action])
+        assert np.max(np.abs(sol.value - v_pi)) < 1e-6
+        # and V is a fixed point of the dense Bellman operator
+        q = np.where(feasible, R + gamma * np.einsum("asj,j->sa", P[:, :, :n], sol.value),
+                     -np.inf)
+        assert np.max(np.abs(q.max(axis=1) - sol.value)) < 1e-6
+        assert np.allclose(sol.q[feasible], q[feasible], atol=1e-6)
+        assert np.all(np.isneginf(sol.q[~feasible]))
+
+
+def test_value_iteration_agrees_with_mdptoolbox_hiive(problems, references):
+    for problem, (P, R, feasible) in zip(problems, references):
+        n, n_levels = R.shape
+        gamma = problem.planner.discount
+        # mdptoolbox form: absorbing zero-reward failure and end states; infeasible actions
+        # lead to failure with a reward no policy would accept
+        matrices = []
+        for a in range(n_levels):
+            m = np.zeros((n + 2, n + 2))
+            m[:n] = np.where(feasible[:, a:a + 1], P[a], 0.0)
+            m[:n, n] += ~feasible[:, a]
+            m[n, n] = m[n + 1, n + 1] = 1.0
+            matrices.append(m)
+        rewards = np.zeros((n + 2, n_levels))
+        rewards[:n] = np.where(feasible, R, -1e6)
+        tool = ValueIteration(np.array(matrices), rewards, gamma, epsilon=1e-10,
+                              max_iter=100_000)
+        tool.run()
+        ours = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method="value-iteration")
+        assert np.max(np.abs(np.asarray(tool.V)[:n] - ours.value)) < 1e-6
+        # same policy wherever the best action is not tied to within 1e-6
+        q = ours.q
+        gap = np.sort(q, axis=1)[:, -1] - np.sort(q, axis=1)[:, -2]
+        clear = gap > 1e-6
+        assert clear.mean() > 0.5
+        assert np.array_equal(np.asarray(tool.policy)[:n][clear], ours.action[clear])
+        s = np.arange(n)
+        assert np.all(q[s, np.asarray(tool.policy)[:n]] >= ours.value - 1e-6)
+
+
+def test_all_methods_agree(problems):
+    problem = problems[0]
+    solutions = [solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method=m)
+                 for m in METHODS]
+    for other in solutions[1:]:
+        assert np.max(np.abs(other.value - solutions[0].value)) < 1e-8
+        assert np.allclose(other.q[np.isfinite(other.q)],
+                           solutions[0].q[np.isfinite(solutions[0].q)], atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- properties
+@pytest.mark.parametrize("method", ["value-iteration", "gauss-seidel"])
+def test_stated_error_bound_holds(problems, method):
+    problem = problems[1]
+    exact = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method="policy-iteration")
+    for tolerance in (1.0, 1e-1, 1e-3):
+        sol = solve(problem.mdp, tolerance=tolerance, max_iterations=5000, method=method)
+        gamma = problem.planner.discount
+        assert sol.converged and sol.residuals[-1] < tolerance
+        assert sol.error_bound == pytest.approx(gamma * sol.residuals[-1] / (1 - gamma))
+        assert np.max(np.abs(sol.value - exact.value)) <= sol.error_bound
+        assert sol.error_bound <= gamma * tolerance / (1 - gamma)
+
+
+def test_jacobi_residuals_contract_by_gamma(problems):
+    problem = problems[0]
+    sol = solve(problem.mdp, tolerance=1e-8, max_iterations=5000, method="value-iteration")
+    r = sol.residuals
+    assert np.all(r[1:] <= problem.planner.discount * r[:-1] * (1 + 1e-9) + 1e-13)
+
+
+def test_value_grows_with_the_end_reward():
+    low = random_problem(21, end_reward=10.0)
+    high = random_problem(21, end_reward=25.0)
+    v_low = solve(low.mdp, tolerance=TIGHT, max_iterations=5000).value
+    v_high = solve(high.mdp, tolerance=TIGHT, max_iterations=5000).value
+    assert np.all(v_high >= v_low - 1e-8)
+    assert np.any(v_high > v_low + 1.0)
+
+
+def test_flow_order_puts_states_next_to_the_end_region_first(problems):
+    problem = problems[0]
+    lat = problem.lattice
+    order = flow_order(problem.mdp)
+    assert np.array_equal(np.sort(order), np.arange(lat.n_states))
+    # the first states in the order have kernel mass on a column holding end nodes
+    end_columns = (lat.column_kinds() == NodeKind.END).any(axis=1)
+    mdp = problem.mdp
+    first = order[0]
+    rows = slice(mdp.state_rows[first], mdp.state_rows[first + 1])
+    assert end_columns[mdp.kernel[rows].indices].any()
+
+
+def test_bad_arguments_are_rejected(problems):
+    with pytest.raises(ValueError, match="allowed: gauss-seidel"):
+        solve(problems[0].mdp, tolerance=1e-3, max_iterations=10, method="magic")
+    with pytest.warns(RuntimeWarning, match="still above tolerance"):
+        sol = solve(problems[0].mdp, tolerance=1e-12, max_iterations=2, method="value-iteration")
+    assert not sol.converged and sol.iterations == 2
