@@ -150,9 +150,9 @@ def main() -> None:
                                   cyclic=cavity.flow.cyclic)
     step = internal_step(cavity, planner.decision_period_s, experiment.max_cell_fraction,
                          vehicle.depth_time_constant_s)
-    print(f"internal step {step.dt_s:.1f} s ({step.steps_per_decision} per {planner.decision_period_s:g} s "
-          f"decision), max current {step.max_speed_m_s:.3f} m/s, smallest cell "
-          f"{step.smallest_cell_m:.0f} m, integrator {experiment.integrator}")
+    print(f"internal step {step.dt_s:.1f} s ({step.steps_per_decision} per "
+          f"{planner.decision_period_s:g} s decision), max current {step.max_speed_m_s:.3f} m/s, "
+          f"smallest cell {step.smallest_cell_m:.0f} m, integrator {experiment.integrator}")
 
     from icenav.experiment import choose_start
     from icenav.planning.solve import plan

@@ -190,12 +190,17 @@ def test_time_outside_record_raises_naming_time_and_span(linear_dataset):
     flow = flow_of(linear_dataset, where="run/output.nc")
     assert (flow.t_start, flow.t_end) == (0.0, 600.0)
     x, y, z = interior_points(flow.grid, 3, seed=5)
-    for t in (-1.0, 600.5, np.array([10.0, 700.0, 20.0]), np.nan):
+    for t in (-1.0, 600.5, np.array([10.0, 700.0, 20.0])):
         with pytest.raises(FlowTimeError) as caught:
             flow.velocity(x, y, z, t)
         message = str(caught.value)
         assert message.startswith("run/output.nc: ")
         assert "[0, 600] s" in message and "cyclic=True" in message and "--cyclic" in message
+    for cyclic in (False, True):
+        flow.cyclic = cyclic
+        with pytest.raises(FlowTimeError, match="t = nan s, which is not a finite time"):
+            flow.velocity(x, y, z, np.nan)
+    flow.cyclic = False
     with pytest.raises(FlowTimeError, match="t = 700 s"):
         flow.velocity(x, y, z, np.array([10.0, 700.0, 20.0]))
     assert issubclass(FlowTimeError, CavityDataError)

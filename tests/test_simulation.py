@@ -259,6 +259,33 @@ def test_start_inside_a_region_is_reached_at_once():
     assert r.energy_j[0] == 0.0 and np.isnan(r.obs_x[0, 1:]).all()
 
 
+def test_without_an_ice_front_open_water_is_not_sea():
+    open_water = Cavity(make_dataset(shape=(10, 30, 30), spacing=(20.0, 1000.0, 1000.0),
+                                     times=np.array([0.0, 2 * DAY])))
+    assert not open_water.geometry.ice.any()
+    r = run(open_water, start=(5000.0, 15000.0, -90.0), horizon_days=0.25)
+    assert r.status[0] == Outcome.TIMEOUT
+
+
+def test_bad_arguments_are_named():
+    cavity = ice_cavity()
+    with pytest.raises(ValueError, match="experiment.cyclic"):
+        simulate(cavity, Drift(), start_xyz=(5000.0, 15000.0, -90.0), n=1, regions=[],
+                 vehicle=VehicleConfig(), planner=PlannerConfig(),
+                 experiment=ExperimentConfig(horizon_days=1.0, cyclic=True), progress=False)
+    with pytest.raises(ValueError, match="start_xyz must be"):
+        run(cavity, start=np.zeros((2, 3)), n=3)
+    with pytest.raises(ValueError, match=r"start_times\[0\]"):
+        run(cavity, start=(5000.0, 15000.0, -90.0), start_times=9.5 * DAY)
+
+    class Broken(ConstantTarget):
+        def command(self, x, y, z, t):
+            return np.zeros(1)
+
+    with pytest.raises(ValueError, match="controller 'constant' returned shape"):
+        run(cavity, Broken(-50.0), start=(5000.0, 15000.0, -90.0), n=2)
+
+
 def test_start_outside_navigable_water_is_an_error():
     with pytest.raises(ValueError, match="start_xyz of vehicle 0.*not in navigable water"):
         run(ice_cavity(), start=(5000.0, 15000.0, -5.0))  # inside the ice

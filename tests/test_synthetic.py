@@ -13,7 +13,7 @@ import pytest
 import xarray as xr
 from scipy import ndimage
 
-from icenav.config import ExperimentConfig, SyntheticConfig
+from icenav.config import PlannerConfig, SyntheticConfig
 from icenav.ocean.geometry import GROUNDING_LINE_THIN_FRACTION, Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.synthetic import make_synthetic_dataset, synthetic_cavity
@@ -140,7 +140,7 @@ def test_open_shelf_in_front_of_the_ice(default, geometry):
     # open water from the west wall up to the ice front, deep enough to tell "swept to sea"
     assert shelf[main_rows, 1:front[0]].all()
     open_depth_m = xc[front[0]] - xc[1]
-    assert open_depth_m >= 3 * ExperimentConfig().sea_margin_km * 1000.0
+    assert open_depth_m >= 3 * PlannerConfig().sea_margin_km * 1000.0
     assert np.nonzero(shelf.any(axis=1))[0].size > main_rows.size
     # the shelf has a free surface and a 1000-1100 m deep sea bed
     assert np.all(geometry.ceiling[shelf] == 0.0)

@@ -1,6 +1,14 @@
-"""The ``icenav`` command line: parses arguments and calls the library (no science here).
+"""The ``icenav`` command line: parses arguments, loads the mission, calls the library (no
+science here).
 
-Exit codes: 0 success, 2 bad input (data, parameters, paths), 1 internal error.
+Every command reads a mission (:mod:`icenav.mission`): the file of ``--config FILE`` (default:
+all defaults), then the ``--set key.path=value`` overrides in order (the value a TOML value),
+then the command's dedicated options (``--data``, ``--rollouts``, ``--start``, ...), which are
+overrides of key paths too. The whole mission is checked before anything runs.
+
+Exit codes: 0 success; 2 bad input (mission, command-line value, data, output folder in use),
+with a message and no traceback; 1 internal error, with its traceback; 130 interrupted (the
+finished stages stay cached: rerun the same command to resume).
 """
 
 from __future__ import annotations
@@ -9,24 +17,31 @@ import argparse
 import json
 import logging
 import sys
+import warnings
 from pathlib import Path
 
 from pydantic import ValidationError
 
 from icenav import __version__
+from icenav.mission import InputError, load_mission, target_region
 
 log = logging.getLogger("icenav")
 
-EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+#: Dedicated options and the mission key each one sets.
+OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
+               "rollouts": "experiment.rollouts", "seed": "experiment.seed",
+               "horizon_days": "experiment.horizon_days"}
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """A command-line value that cannot be used (bad input, exit code 2)."""
 
 
-def _floats(text: str, counts: tuple[int, ...], option: str) -> tuple[float, ...]:
+def _floats(text: str, counts: tuple[int, ...], option: str) -> list[float]:
     try:
-        values = tuple(float(v) for v in text.split(","))
+        values = [float(v) for v in text.split(",")]
     except ValueError:
         raise UsageError(f"{option}: expected comma-separated numbers, got {text!r}") from None
     if len(values) not in counts:
@@ -35,94 +50,127 @@ def _floats(text: str, counts: tuple[int, ...], option: str) -> tuple[float, ...
     return values
 
 
-def _add_data_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", metavar="PATH", type=Path,
-                   help="MITgcm output folder (.data/.meta), or a NetCDF (.nc) / Zarr (.zarr) "
-                        "cavity file; default: the built-in synthetic Pine-Island-like cavity")
-    p.add_argument("--delta-t", metavar="SECONDS", type=float,
-                   help="MITgcm model time step, to turn iteration numbers into times "
-                        "(default: deltaT from the folder's `data` namelist)")
-    p.add_argument("--cyclic", action="store_true",
-                   help="treat the record as periodic (loop a record shorter than the horizon)")
+def _overrides(args: argparse.Namespace) -> dict:
+    """The mission key paths the dedicated options set."""
+    overrides = {}
+    for option, key in OPTION_KEYS.items():
+        value = getattr(args, option, None)
+        if value is not None:
+            overrides[key] = str(value.absolute()) if isinstance(value, Path) else value
+    if getattr(args, "cyclic", False):
+        overrides["data.cyclic"] = True
+    if getattr(args, "start", None):
+        overrides["start.position"] = _floats(args.start, (3,), "--start")
+    if getattr(args, "target", None):
+        overrides["end_regions"] = [target_region(_floats(args.target, (4, 6), "--target"))]
+    return overrides
 
 
-def _load_cavity(path: Path | None, delta_t: float | None, cyclic: bool):
-    """The cavity at ``path`` (default: the built-in one, which is cyclic by construction);
-    ``cyclic`` forces a periodic record, otherwise the source decides."""
-    if path is None:
-        from icenav.ocean.synthetic import synthetic_cavity
+def _mission(args: argparse.Namespace):
+    return load_mission(args.config, sets=args.set or (), overrides=_overrides(args))
 
-        return synthetic_cavity()
-    from icenav.ocean.files import open_any
 
-    return open_any(path, delta_t=delta_t, cyclic=True if cyclic else None)
+def _source(args: argparse.Namespace) -> str:
+    return str(args.config) if args.config else "mission (defaults and command line)"
 
 
 # ------------------------------------------------------------------------ commands
-def cmd_inspect(args: argparse.Namespace) -> int:
-    from icenav.ocean.summary import describe, format_summary
+def cmd_init(args: argparse.Namespace) -> int:
+    from icenav.mission import render_mission, write_mission
 
-    cavity = _load_cavity(args.path, args.delta_t, args.cyclic)
-    info = describe(cavity)
+    mission = _mission(args)
+    if str(args.file) == "-":
+        sys.stdout.write(render_mission(mission))
+        return EXIT_OK
+    write_mission(args.file, mission, overwrite=args.force)
+    print(f"wrote {args.file}: every key with its default, unit and meaning; edit it and run "
+          f"`icenav run --config {args.file}`")
+    return EXIT_OK
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from icenav.mission import inspect_data
+    from icenav.ocean.summary import format_summary
+
+    info = inspect_data(_mission(args), _source(args))
     print(json.dumps(info, indent=2) if args.json else format_summary(info))
     return EXIT_OK
 
 
-def _experiment_inputs(args: argparse.Namespace) -> dict:
-    from icenav.config import ExperimentConfig
-
-    experiment_fields: dict = {}
-    for name in ("rollouts", "seed", "horizon_days"):
-        value = getattr(args, name, None)
-        if value is not None:
-            experiment_fields[name] = value
-    if getattr(args, "cyclic", False):
-        experiment_fields["cyclic"] = True
-    return {
-        "experiment": ExperimentConfig(**experiment_fields),
-        "start": _floats(args.start, (3,), "--start") if getattr(args, "start", None) else None,
-        "target": (_floats(args.target, (4, 6), "--target")
-                   if getattr(args, "target", None) else None),
-    }
-
-
 def cmd_solve(args: argparse.Namespace) -> int:
-    from icenav.experiment import solve_guidance
+    from icenav.mission import solve
 
-    cavity = _load_cavity(args.data, args.delta_t, args.cyclic)
-    inputs = _experiment_inputs(args)
-    summary = solve_guidance(cavity, out_dir=args.out, target=inputs["target"],
-                             progress=not args.quiet)
-    print(summary)
+    print(solve(_mission(args), args.out, progress=not args.quiet, source=_source(args)))
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from icenav.experiment import run_experiment
+    from icenav.mission import run
 
-    cavity = _load_cavity(args.data, args.delta_t, args.cyclic)
-    inputs = _experiment_inputs(args)
-    result = run_experiment(cavity, out_dir=args.out, experiment=inputs["experiment"],
-                            start=inputs["start"], target=inputs["target"],
-                            progress=not args.quiet)
+    result = run(_mission(args), args.out, progress=not args.quiet, source=_source(args))
     print(result.table_text)
     print(f"\nOutputs written to {args.out}")
     return EXIT_OK
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from icenav.experiment import redraw_report
+    from icenav.mission import report
 
-    print(redraw_report(args.out_dir))
+    print(report(args.out_dir, config=args.config, sets=args.set or (),
+                 overrides=_overrides(args)))
     return EXIT_OK
 
 
 # ------------------------------------------------------------------------ parser
+def _add_common(p: argparse.ArgumentParser, *, mission_help: str = "") -> None:
+    p.add_argument("--config", metavar="FILE", type=Path,
+                   help="mission file (TOML; `icenav init` writes one with every key) "
+                        + (mission_help or "(default: all defaults)"))
+    p.add_argument("--set", metavar="KEY.PATH=VALUE", action="append",
+                   help="override one mission key, e.g. planner.discount=0.99 or "
+                        "end_regions[0].reward=50 (the value a TOML value; repeatable)")
+    verbosity = p.add_mutually_exclusive_group()
+    verbosity.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                           help="only results and errors (no progress bars)")
+    verbosity.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                           help="more detail")
+
+
+def _add_data_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", metavar="PATH", type=Path,
+                   help="MITgcm output folder (.data/.meta), or a NetCDF (.nc) / Zarr (.zarr) "
+                        "cavity file (data.path; default: the built-in synthetic "
+                        "Pine-Island-like cavity)")
+    _add_time_options(p)
+
+
+def _add_time_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--delta-t", metavar="SECONDS", type=float,
+                   help="MITgcm model time step, to turn iteration numbers into times "
+                        "(data.delta_t_s; default: deltaT from the folder's `data` namelist)")
+    p.add_argument("--cyclic", action="store_true",
+                   help="treat the record as periodic (data.cyclic = true): loop a record "
+                        "shorter than the horizon")
+
+
+def _add_out(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("icenav-output"), metavar="DIR",
+                   help="output folder (default: icenav-output); one run at a time per folder")
+
+
+def _add_target(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--target", metavar="XMIN,XMAX,YMIN,YMAX[,ZMIN,ZMAX]",
+                   help="one box end region in the dataset's horizontal coordinates (degrees "
+                        "on a spherical grid, metres on a Cartesian one), z in m negative "
+                        "down; replaces the mission's end_regions (default: the grounding zone)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="icenav",
         description="Guidance of buoyancy-controlled vehicles under ice shelves using ocean "
                     "currents (stochastic MDP + QMDP, Rossi et al.).",
+        epilog="Exit codes: 0 success, 2 bad input, 1 internal error, 130 interrupted.",
     )
     parser.add_argument("--version", action="version", version=f"icenav {__version__}")
     verbosity = parser.add_mutually_exclusive_group()
@@ -130,43 +178,65 @@ def build_parser() -> argparse.ArgumentParser:
     verbosity.add_argument("-v", "--verbose", action="store_true", help="more detail")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    p = sub.add_parser("init", help="write a mission file with every key, its default, unit "
+                                    "and meaning")
+    p.add_argument("file", nargs="?", type=Path, default=Path("mission.toml"), metavar="FILE",
+                   help="where to write it (default: mission.toml; '-' for standard output)")
+    p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    _add_common(p, mission_help="to start from (default: all defaults)")
+    p.set_defaults(func=cmd_init)
+
     p = sub.add_parser("inspect", help="summarise a cavity (grid, geometry, record, speeds)")
-    p.add_argument("path", nargs="?", type=Path,
-                   help="MITgcm folder or .nc/.zarr file (default: the built-in cavity)")
-    p.add_argument("--delta-t", metavar="SECONDS", type=float,
-                   help="MITgcm model time step (default: deltaT from the `data` namelist)")
-    p.add_argument("--cyclic", action="store_true", help="treat the record as periodic")
+    p.add_argument("data", nargs="?", type=Path, metavar="PATH",
+                   help="MITgcm folder or .nc/.zarr file (data.path; default: the mission's "
+                        "data, the built-in cavity)")
+    _add_time_options(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _add_common(p)
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("solve", help="build and solve the guidance MDP, write the policy store")
     _add_data_options(p)
-    p.add_argument("--out", type=Path, default=Path("icenav-output"), metavar="DIR",
-                   help="output folder (default: icenav-output)")
-    p.add_argument("--target", metavar="XMIN,XMAX,YMIN,YMAX[,ZMIN,ZMAX]",
-                   help="end region in the dataset's horizontal coordinates (degrees on a "
-                        "spherical grid, metres on a Cartesian one), z in m negative down "
-                        "(default: the grounding zone)")
+    _add_out(p)
+    _add_target(p)
+    _add_common(p)
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("run", help="the paper's Monte Carlo guidance experiment (main job)")
     _add_data_options(p)
-    p.add_argument("--out", type=Path, default=Path("icenav-output"), metavar="DIR",
-                   help="output folder (default: icenav-output)")
-    p.add_argument("--rollouts", type=int, metavar="N", help="vehicles per policy (default 500)")
-    p.add_argument("--seed", type=int, help="random seed (default 0)")
-    p.add_argument("--horizon-days", type=float, metavar="D", help="time limit (default 90)")
+    _add_out(p)
+    p.add_argument("--rollouts", type=int, metavar="N",
+                   help="vehicles per policy (experiment.rollouts)")
+    p.add_argument("--seed", type=int, help="random seed (experiment.seed)")
+    p.add_argument("--horizon-days", type=float, metavar="D",
+                   help="time limit of each rollout (experiment.horizon_days)")
     p.add_argument("--start", metavar="X,Y,Z",
                    help="release point in the dataset's horizontal coordinates, z in m "
-                        "(default: the strongest inflow at the ice front)")
-    p.add_argument("--target", metavar="XMIN,XMAX,YMIN,YMAX[,ZMIN,ZMAX]",
-                   help="end region (default: the grounding zone)")
+                        "(start.position; default: the strongest inflow at the ice front)")
+    _add_target(p)
+    _add_common(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("report", help="re-draw the table and figures of a finished run")
+    p = sub.add_parser("report", help="re-draw the table and figures of a finished run "
+                                      "(no recomputation)")
     p.add_argument("out_dir", type=Path, metavar="DIR", help="output folder of `icenav run`")
+    _add_data_options(p)
+    _add_common(p, mission_help="(default: DIR/mission.toml, the run's own)")
     p.set_defaults(func=cmd_report)
     return parser
+
+
+def _is_user_error(error: BaseException) -> bool:
+    """Bad input rather than a bug: the input-error family, and data errors of the readers
+    (their module is loaded whenever one can have been raised)."""
+    grid = sys.modules.get("icenav.ocean.grid")
+    data_error = (grid.CavityDataError,) if grid is not None else ()
+    return isinstance(error, (InputError, ValidationError, FileNotFoundError,
+                              NotADirectoryError, *data_error))
+
+
+def _log_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    log.warning("icenav: warning: %s", message)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -177,19 +247,18 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.WARNING if args.quiet else (logging.DEBUG if args.verbose else logging.INFO),
         format="%(message)s",
     )
-    from icenav.ocean.grid import CavityDataError
-
+    warnings.showwarning = _log_warning
     try:
         return args.func(args)
-    except (CavityDataError, UsageError, ValidationError, FileNotFoundError,
-            NotADirectoryError, ValueError) as error:
-        print(f"icenav: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("icenav: interrupted; finished stages are cached, rerun to resume", file=sys.stderr)
-        return 130
-    except Exception:  # internal error: show the traceback, exit 1
-        log.exception("icenav: internal error")
+        print("icenav: interrupted; finished stages are cached, rerun the same command to "
+              "resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:
+        if _is_user_error(error):
+            print(f"icenav: error: {error}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        log.exception("icenav: internal error (a bug; please report it with this traceback)")
         return EXIT_INTERNAL
 
 

@@ -54,7 +54,9 @@ class PlannerConfig(_Strict):
     Attributes:
         decision_period_s: δ, time between depth commands, s. 4 h makes a typical 5 cm/s
             current move the vehicle about one paper-stride (720 m) per step.
-        discount: γ per decision step, in (0, 1).
+        discount: γ per decision step, in (0, 1). 0.998 gives an effective horizon
+            1/(1 − γ) = 500 steps ≈ 83 days at δ = 4 h, about the paper's 3-month limit; a
+            much smaller γ makes a distant grounding zone worth less than the hotel load.
         stride_xy_m: horizontal lattice spacing, m (paper: 840 m).
         stride_z_m: vertical lattice spacing, m (paper: 25 m).
         sample_fraction: fraction of the record's snapshots, evenly spaced, whose velocities
@@ -68,10 +70,13 @@ class PlannerConfig(_Strict):
         max_iterations: hard cap on value-iteration sweeps.
         grounding_zone_km: the automatic end region is navigable water within this distance of
             the grounding line.
+        sea_margin_km: open (ice-free) water farther than this from the ice front is the open
+            sea: a vehicle there is swept out of the cavity and lost, in the MDP (failure
+            terminal) and in the rollouts alike.
     """
 
     decision_period_s: float = Field(4 * 3600.0, gt=0)
-    discount: float = Field(0.99, gt=0, lt=1)
+    discount: float = Field(0.998, gt=0, lt=1)
     stride_xy_m: float = Field(1000.0, gt=0)
     stride_z_m: float = Field(25.0, gt=0)
     sample_fraction: float = Field(0.2, gt=0, le=1)
@@ -81,6 +86,7 @@ class PlannerConfig(_Strict):
     tolerance: float = Field(1e-4, gt=0)
     max_iterations: int = Field(20_000, gt=0)
     grounding_zone_km: float = Field(5.0, gt=0)
+    sea_margin_km: float = Field(5.0, ge=0)
 
 
 class LocalisationConfig(_Strict):
@@ -122,8 +128,6 @@ class ExperimentConfig(_Strict):
         max_cell_fraction: the internal step moves a vehicle at most this fraction of a model
             cell at the fastest current of the record.
         cyclic: loop a record shorter than the horizon.
-        sea_margin_km: a vehicle in open (ice-free) water farther than this from the ice front
-            counts as swept to sea.
     """
 
     rollouts: int = Field(500, gt=0)
@@ -134,7 +138,6 @@ class ExperimentConfig(_Strict):
     integrator: Literal["rk4", "euler"] = "rk4"
     max_cell_fraction: float = Field(0.25, gt=0, le=1)
     cyclic: bool = False
-    sea_margin_km: float = Field(5.0, ge=0)
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:

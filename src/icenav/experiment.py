@@ -9,16 +9,32 @@ random numbers), so their differences are the policies' and not the draws'.
 Stage cache: the flow statistics and the solved policy are stored under ``<out>/cache`` with
 names that carry a hash of everything they depend on (the data's fingerprint, the lattice, the
 end regions, the planner and vehicle parameters); a rerun with the same inputs loads them, any
-changed input gives a new hash and recomputes.
+changed input gives a new hash and recomputes. So a run stopped by Ctrl-C or a kill resumes
+from its last finished stage when rerun; every output is written under a temporary name and
+renamed into place, so no final name ever holds a truncated file.
+
+Output folder: a run holds the folder's exclusive lock (``.icenav.lock``, ``fcntl.flock``) from
+start to end, so a second run into the same folder stops with :class:`OutputFolderBusy`
+instead of mixing its files with the first's; the lock dies with its process. Each run records
+``provenance.json`` (icenav version, data source and fingerprint) and, given the mission text,
+the resolved mission as ``mission.toml``.
 """
 
 from __future__ import annotations
 
+import fcntl
+import functools
 import hashlib
+import inspect
 import json
 import logging
+import os
+import socket
 import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -29,34 +45,27 @@ from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, V
 from icenav.guidance.baselines import DepthFraction, Drift
 from icenav.guidance.mdp import MDPController
 from icenav.guidance.qmdp import QMDPController
+from icenav.mission import InputError, MissionError, OutputFolderBusy
 from icenav.ocean.cavity import Cavity
+from icenav.ocean.files import validate_record
 from icenav.ocean.regions import Region, grounding_zone
-from icenav.planning import PolicyStore, plan
+from icenav.planning import FlowStatistics, GuidanceMDP, NodeKind, PolicyStore, plan
+from icenav.report.atomic import write_text
 from icenav.report.figures import write_figures, write_policy_maps
 from icenav.report.table import format_table, read_results, summarise_all, write_results, \
     write_table
-from icenav.report.trajectories import read_trajectories, write_trajectories
+from icenav.report.trajectories import read_trajectories, read_trajectory_parameters, \
+    write_trajectories
 from icenav.simulation.montecarlo import simulate
 
 log = logging.getLogger("icenav")
 
 
 # ----------------------------------------------------------------------------- inputs
-def resolve_regions(cavity: Cavity, planner: PlannerConfig,
-                    target: tuple[float, ...] | None = None) -> list[Region]:
-    """The end region: ``target`` (XMIN, XMAX, YMIN, YMAX[, ZMIN, ZMAX] in the dataset's own
-    horizontal coordinates, z in m) or, without it, the automatic grounding zone."""
-    if target is None:
-        return [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
-    xmin, xmax, ymin, ymax = target[:4]
-    zmin, zmax = (target[4], target[5]) if len(target) == 6 else (-np.inf, np.inf)
-    if xmin >= xmax or ymin >= ymax or zmin >= zmax:
-        raise ValueError(f"--target {','.join(f'{v:g}' for v in target)}: need XMIN < XMAX, "
-                         "YMIN < YMAX (and ZMIN < ZMAX)")
-    (x0, x1), (y0, y1) = cavity.grid.to_local([xmin, xmax], [ymin, ymax])
-    box = (float(x0), float(x1), float(y0), float(y1))
-    return [Region(name="target", reward=planner.end_reward, box=box, zmin=zmin, zmax=zmax,
-                   description=f"target box {list(target)} (dataset coordinates)")]
+def default_regions(cavity: Cavity, planner: PlannerConfig) -> list[Region]:
+    """The automatic end region: the grounding zone (``PlannerConfig.grounding_zone_km``, reward
+    ``PlannerConfig.end_reward``); missions give theirs with ``icenav.mission.build_region``."""
+    return [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
 
 
 def choose_start(cavity: Cavity, regions: list[Region],
@@ -72,8 +81,9 @@ def choose_start(cavity: Cavity, regions: list[Region],
 
     geo, g = cavity.geometry, cavity.grid
     if not geo.ice_front.any():
-        raise ValueError("this geometry has no ice front (no open water next to the ice), so no "
-                         "inlet to start from: give the release point with --start X,Y,Z")
+        raise MissionError(["start.position: this geometry has no ice front (no open water "
+                            "next to the ice), so no inlet to start from: give the release "
+                            "point (start.position = [x, y, z], or --start X,Y,Z)"])
     open_water = geo.wet & ~geo.ice
     faces = []  # (variable, j, i, sign, x, y): sign turns the face velocity into inflow
     jj, ii = np.nonzero(geo.ice_front)
@@ -111,8 +121,9 @@ def choose_start(cavity: Cavity, regions: list[Region],
     for r in regions:
         usable &= ~r.contains(geo, candidates[:, 1], candidates[:, 2], candidates[:, 3])
     if not usable.any():
-        raise ValueError("no navigable ice-front face with inflow found for an automatic start: "
-                         "give the release point with --start X,Y,Z")
+        raise MissionError(["start.position: no navigable ice-front face with inflow found "
+                            "for an automatic start: give the release point (start.position "
+                            "= [x, y, z], or --start X,Y,Z)"])
     best = candidates[np.argmax(usable)]
     speed, x, y, z = (float(v) for v in best)
     xn, yn = cavity.grid.to_native(x, y)
@@ -131,16 +142,179 @@ def _start_from_native(cavity: Cavity, start: tuple[float, float, float],
         where = (f"the water column there spans z = {float(floor):.1f} .. {float(ceiling):.1f} m"
                  if ok else "that column is outside the navigable domain (rock, or within half "
                             "a cell of the model's edge)")
-        raise ValueError(f"--start {start[0]:g},{start[1]:g},{z:g} is not in navigable water: "
-                         f"{where}")
+        raise MissionError([f"start.position = [{start[0]:g}, {start[1]:g}, {z:g}] is not in "
+                            f"navigable water: {where}"])
     if any(r.contains(geo, x, y, z) for r in regions):
-        raise ValueError(f"--start {start[0]:g},{start[1]:g},{z:g} lies inside the end region")
+        raise MissionError([f"start.position = [{start[0]:g}, {start[1]:g}, {z:g}] lies inside "
+                            "an end region"])
     return x, y, z
 
 
 def _hash(*parts) -> str:
     text = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------- output folder
+LOCK_NAME = ".icenav.lock"
+_held_locks: dict[Path, list] = {}  # folder -> [open lock file, nesting depth]
+
+
+@contextmanager
+def output_lock(out_dir: str | Path) -> Iterator[Path]:
+    """Hold the exclusive lock of output folder ``out_dir`` (created) for the block.
+
+    Re-entrant within a process. The lock is ``fcntl.flock`` on ``<out>/.icenav.lock``, which
+    names its holder; the operating system drops it when the holder exits, killed or not.
+
+    Raises:
+        OutputFolderBusy: another process holds the lock.
+        InputError: the folder cannot be created.
+    """
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"cannot use {out} as the output folder: {error.strerror}") from None
+    key = out.resolve()
+    if key in _held_locks:
+        _held_locks[key][1] += 1
+        try:
+            yield out
+        finally:
+            _held_locks[key][1] -= 1
+        return
+    handle = open(out / LOCK_NAME, "a+", encoding="utf-8")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise OutputFolderBusy(
+            f"{out} is in use by another icenav run ({holder}); wait for it to finish or "
+            "choose another output folder (--out)") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} on {socket.gethostname()} since "
+                 f"{datetime.now(timezone.utc).isoformat(timespec='seconds')}\n")
+    handle.flush()
+    _held_locks[key] = [handle, 1]
+    try:
+        yield out
+    finally:
+        del _held_locks[key]
+        handle.close()
+
+
+def write_provenance(out_dir: Path, cavity: Cavity, mission_text: str | None) -> None:
+    """Record what a run is made of: ``provenance.json`` (icenav version, data source and
+    fingerprint, time) and, when given, the resolved mission as ``mission.toml``."""
+    out = Path(out_dir)
+    data = {"source": cavity.source, "fingerprint": cavity.fingerprint,
+            "geometry": cavity.grid.geometry, "cyclic": cavity.flow.cyclic,
+            "snapshots": int(cavity.flow.times.size)}
+    record = {"icenav_version": __version__, "data": data,
+              "written": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    write_text(out / "provenance.json", json.dumps(record, indent=2) + "\n")
+    if mission_text is not None:
+        header = (f"# The mission of this output folder, as run by icenav {__version__} on data "
+                  f"{cavity.source}\n# (fingerprint sha256 {cavity.fingerprint}).\n"
+                  "# Rerun it with: icenav run --config mission.toml --out <folder>\n\n")
+        write_text(out / "mission.toml", header + mission_text)
+
+
+def recorded_fingerprint(out_dir: Path) -> str | None:
+    """The data fingerprint an output folder recorded (``provenance.json``), if any."""
+    path = Path(out_dir) / "provenance.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))["data"]["fingerprint"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def check_record(cavity: Cavity, cache_dir: Path) -> None:
+    """Scan the whole record for NaN or Inf in wet cells (``validate_record``, chunk by chunk,
+    so memory stays bounded), once per data fingerprint: a marker in the stage cache skips the
+    scan on reruns.
+
+    Raises:
+        CavityDataError: naming the variable, snapshot and cell.
+    """
+    marker = Path(cache_dir) / f"record-ok-{cavity.fingerprint[:16]}.json"
+    if marker.exists():
+        return
+    clock = time.perf_counter()
+    validate_record(cavity)
+    log.info("record scanned for NaN/Inf: clean (%d snapshots, %.1f s)",
+             cavity.flow.times.size, time.perf_counter() - clock)
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    write_text(marker, json.dumps({"source": cavity.source, "fingerprint": cavity.fingerprint,
+                                   "snapshots": int(cavity.flow.times.size)}) + "\n")
+
+
+def reaches_end_region(mdp: GuidanceMDP, state: int) -> bool:
+    """Whether some policy reaches an end region from ``state`` with positive probability.
+
+    A breadth-first search forward over the MDP's graph: from a state, every feasible action
+    a whose band holds the level of a flow sample leads to the lattice node (column, a) of each
+    vertex that sample weighs (``GuidanceMDP.kernel``); end nodes stop the search, failure
+    nodes are dead ends. Each state is expanded once.
+    """
+    lat = mdp.lattice
+    kinds = lat.column_kinds()
+    index = lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels)
+    kernel = mdp.kernel
+    seen = np.zeros(lat.n_states, dtype=bool)
+    seen[state] = True
+    frontier = np.array([state], dtype=np.int64)
+    while frontier.size:
+        first, last = mdp.state_rows[frontier], mdp.state_rows[frontier + 1]
+        counts = last - first
+        rows = np.repeat(first - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        block = kernel[rows].tocoo()
+        entry_rows = rows[block.row[block.data > 0]]
+        columns = block.col[block.data > 0].astype(np.int64)
+        lo, hi = mdp.row_lo[entry_rows], mdp.row_hi[entry_rows]
+        widths = np.maximum(hi - lo + 1, 0)
+        entry = np.repeat(np.arange(entry_rows.size), widths)
+        level = lo[entry] + np.arange(widths.sum()) - np.repeat(np.cumsum(widths) - widths,
+                                                                 widths)
+        ok = mdp.feasible[mdp.row_state[entry_rows][entry], level]
+        node_column, node_level = columns[entry][ok], level[ok]
+        if np.any(kinds[node_column, node_level] == NodeKind.END):
+            return True
+        targets = index[node_column, node_level]
+        targets = np.unique(targets[targets >= 0])
+        frontier = targets[~seen[targets]]
+        seen[frontier] = True
+    return False
+
+
+def start_outlook(cavity: Cavity, store: PolicyStore, statistics_path: Path,
+                  start_local: tuple[float, float, float], planner: PlannerConfig,
+                  vehicle: VehicleConfig) -> dict:
+    """Whether an end region is reachable from the lattice state nearest the start (see
+    ``reaches_end_region``; the MDP is rebuilt from the cached flow statistics), with V* there.
+    """
+    state, distance = store.nearest_state(*start_local)
+    statistics = FlowStatistics.load(statistics_path)
+    mdp = GuidanceMDP.build(store.lattice, cavity.geometry, statistics, planner, vehicle)
+    return {"start_state": int(state[0]), "nearest_state_distance_m": float(distance[0]),
+            "v_star_at_start": float(store.value[int(state[0])]),
+            "reaches_end_region": reaches_end_region(mdp, int(state[0]))}
+
+
+def _holding_output_lock(function):
+    """Run ``function`` holding the lock of its ``out_dir`` argument (see ``output_lock``)."""
+    signature = inspect.signature(function)
+
+    @functools.wraps(function)
+    def locked(*args, **kwargs):
+        with output_lock(signature.bind(*args, **kwargs).arguments["out_dir"]):
+            return function(*args, **kwargs)
+
+    return locked
 
 
 # ----------------------------------------------------------------------------- planning
@@ -157,15 +331,23 @@ def solve_cached(cavity: Cavity, regions: list[Region], planner: PlannerConfig,
                       planner.stride_z_m, planner.sample_fraction, vehicle.depth_rating_m)
     policy_key = _hash("policy", stats_key, planner.model_dump(), vehicle.model_dump())
     policy_path = cache_dir / f"policy-{policy_key}.nc"
-    if policy_path.exists():
-        store = PolicyStore.load(policy_path)
-        log.info("policy loaded from the stage cache (%s)", policy_path.name)
-        return store, {"stages_s": {}, "from_cache": True, "path": str(policy_path)}, True
+    statistics_path = cache_dir / f"flowstats-{stats_key}.nc"
+    if policy_path.exists() and statistics_path.exists():
+        try:
+            store = PolicyStore.load(policy_path)
+        except (OSError, ValueError, KeyError) as error:
+            log.warning("the cached policy %s cannot be used (%s); solving again",
+                        policy_path, error)
+        else:
+            log.info("policy loaded from the stage cache (%s)", policy_path.name)
+            return store, {"stages_s": {}, "from_cache": True, "path": str(policy_path),
+                           "flow_statistics_path": str(statistics_path)}, True
     store, report = plan(cavity, regions, planner, vehicle, progress=progress,
                          input_hash=policy_key,
-                         flow_statistics_cache=cache_dir / f"flowstats-{stats_key}.nc")
+                         flow_statistics_cache=statistics_path)
     store.save(policy_path)
     report["path"] = str(policy_path)
+    report["flow_statistics_path"] = str(statistics_path)
     return store, report, False
 
 
@@ -183,18 +365,24 @@ def _planning_summary(report: dict) -> str:
     )
 
 
-def solve_guidance(cavity: Cavity, *, out_dir: Path, target=None,
+@_holding_output_lock
+def solve_guidance(cavity: Cavity, *, out_dir: Path, regions: Sequence[Region] | None = None,
                    planner: PlannerConfig | None = None, vehicle: VehicleConfig | None = None,
-                   progress: bool = True) -> str:
-    """``icenav solve``: build and solve the MDP, keep the policy store; returns a summary."""
+                   mission_text: str | None = None, progress: bool = True) -> str:
+    """``icenav solve``: build and solve the MDP, keep the policy store; returns a summary.
+
+    ``regions``: the end regions (None: the grounding zone); ``mission_text``: the resolved
+    mission, recorded as ``mission.toml``. Holds the output folder's lock.
+    """
     planner = planner or PlannerConfig()
     vehicle = vehicle or VehicleConfig()
-    regions = resolve_regions(cavity, planner, target)
+    regions = list(regions) if regions is not None else default_regions(cavity, planner)
     for r in regions:
         log.info("end region: %s", r.description)
-    store, report, _ = solve_cached(cavity, regions, planner, vehicle, Path(out_dir) / "cache",
-                                    progress)
     out = Path(out_dir)
+    write_provenance(out, cavity, mission_text)
+    check_record(cavity, out / "cache")
+    store, report, _ = solve_cached(cavity, regions, planner, vehicle, out / "cache", progress)
     write_policy_maps(out, store, cavity, regions=regions)
     return _planning_summary(report) + f"\nmaps: {out / 'value_map.png'}, {out / 'policy_map.png'}"
 
@@ -228,11 +416,13 @@ def build_controllers(cavity: Cavity, store: PolicyStore, experiment: Experiment
     return {name: factories[name]() for name in experiment.policies}
 
 
+@_holding_output_lock
 def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfig | None = None,
                    planner: PlannerConfig | None = None, vehicle: VehicleConfig | None = None,
                    localisation: LocalisationConfig | None = None,
                    start: tuple[float, float, float] | None = None,
-                   target: tuple[float, ...] | None = None,
+                   regions: Sequence[Region] | None = None,
+                   mission_text: str | None = None,
                    progress: bool = True) -> ExperimentResult:
     """Run the paper's protocol on ``cavity`` and write every output into ``out_dir``.
 
@@ -241,8 +431,13 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
         out_dir: output folder (created); the stage cache lives in ``out_dir/cache``.
         experiment, planner, vehicle, localisation: parameters (defaults: ``icenav.config``).
         start: release point in the dataset's coordinates (x, y, z), or None for automatic.
-        target: end-region box in the dataset's coordinates, or None for the grounding zone.
+        regions: the end regions (local metres), or None for the grounding zone.
+        mission_text: the resolved mission, recorded as ``mission.toml``.
         progress: show progress bars.
+
+    Holds the output folder's lock throughout; scans the record for NaN/Inf once per data
+    fingerprint; warns (and records in ``results.json``) when the solved policy expects no
+    arrival from the start (``start_outlook``).
     """
     experiment = experiment or ExperimentConfig()
     planner = planner or PlannerConfig()
@@ -252,11 +447,12 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
         raise ValueError("--cyclic was given but the cavity was opened without it")
     experiment = experiment.model_copy(update={"cyclic": cavity.flow.cyclic})
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
+    write_provenance(out, cavity, mission_text)
+    check_record(cavity, out / "cache")
 
-    regions = resolve_regions(cavity, planner, target)
+    regions = list(regions) if regions is not None else default_regions(cavity, planner)
     for r in regions:
         log.info("end region: %s", r.description)
     if start is None:
@@ -272,6 +468,15 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
                                               progress)
     timings["planning"] = time.perf_counter() - clock
     log.info(_planning_summary(plan_report))
+    outlook = start_outlook(cavity, store, Path(plan_report["flow_statistics_path"]),
+                            start_local, planner, vehicle)
+    warning = None
+    if not outlook["reaches_end_region"]:
+        warning = (f"warning: no end region is reachable from the start: on this lattice no "
+                   f"sequence of depth commands leads from the state nearest the start (V* = "
+                   f"{outlook['v_star_at_start']:.4g}, the value of never arriving) to an end "
+                   "region; every vehicle will time out or fail")
+        log.warning(warning)
 
     controllers = build_controllers(cavity, store, experiment, vehicle, localisation)
     rollouts = {}
@@ -303,10 +508,14 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
         "policy_store": {"path": plan_report["path"], "from_cache": cached,
                          "input_hash": store.input_hash, "array_hash": store.array_hash,
                          "solver": store.solver},
+        "stages_from_cache": {
+            "flow_statistics": cached or plan_report["flow_statistics"]["from_cache"],
+            "policy": cached},
+        "start_outlook": outlook,
         "controller_diagnostics": diagnostics,
     }
     summaries = summarise_all(rollouts)
-    table_text = format_table(summaries)
+    table_text = format_table(summaries) + (f"\n\n{warning}" if warning else "")
     write_trajectories(out / "trajectories.nc", rollouts, parameters=parameters,
                        grid=cavity.grid, regions=regions)
     write_table(out, summaries)
@@ -319,14 +528,32 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
                             out_dir=out)
 
 
-def redraw_report(out_dir: Path) -> str:
-    """``icenav report``: re-draw the table and trajectory figures of a finished run."""
+@_holding_output_lock
+def redraw_report(out_dir: Path, *, cavity: Cavity | None = None,
+                  regions: Sequence[Region] = ()) -> str:
+    """``icenav report``: re-draw the table, the trajectory figures and, from the cached policy
+    store, the value and policy maps of a finished run, without recomputing anything.
+
+    ``cavity`` draws the cavity background (None: tracks and maps alone) and ``regions`` the
+    end-region outlines. Returns the table, with a note when the maps could not be re-drawn.
+    """
     out = Path(out_dir)
     path = out / "trajectories.nc"
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no trajectories here; is {out} an `icenav run` output?")
+        raise InputError(f"{path}: no trajectories here; is {out} an `icenav run` output?")
     rollouts = read_trajectories(path)
     summaries = summarise_all(rollouts)
     write_table(out, summaries)
-    write_figures(out, rollouts, None)
-    return format_table(summaries)
+    write_figures(out, rollouts, cavity, regions=regions)
+    lines = [format_table(summaries)]
+    parameters = read_trajectory_parameters(path)
+    store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
+    try:
+        store = PolicyStore.load(store_path)
+    except (OSError, ValueError, KeyError) as error:
+        lines.append(f"value and policy maps not re-drawn: the policy store {store_path} "
+                     f"cannot be read ({error})")
+    else:
+        write_policy_maps(out, store, cavity, regions=regions,
+                          start_xy=tuple(parameters["start"]["local_m"][:2]))
+    return "\n".join(lines)

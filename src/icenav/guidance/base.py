@@ -3,7 +3,8 @@
 A controller maps what a vehicle knows to a commanded depth, for many vehicles at once. The
 simulator calls ``reset`` once per batch and ``command`` at every decision (every
 ``PlannerConfig.decision_period_s`` of elapsed time), always with the same ``n`` vehicles in the
-same order (vehicles whose rollout has ended included; their commands are ignored).
+same order; a vehicle whose rollout has ended is passed with NaN position (its command is
+ignored; return NaN for it).
 
 Random numbers are counter-based (Philox4x32-10, Salmon et al. 2011, "Parallel random numbers:
 as easy as 1, 2, 3"): each number is a pure function of (experiment key, vehicle id, stream,

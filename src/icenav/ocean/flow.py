@@ -35,7 +35,9 @@ not dask-backed and fit ``cache_bytes`` are read whole on first use (no copy whe
 already); otherwise only the snapshots a query needs are loaded, validated and kept in a cache
 of snapshot slots (least recently used evicted) bounded by ``cache_bytes``. Each loaded
 snapshot is checked: NaN or Inf in a wet cell raises :class:`CavityDataError`. The compiled
-kernel (numba, parallel over points) computes in float64.
+kernel (numba, parallel over ranges of points) computes in float64; the per-point helpers are
+inlined into the serial range loop (inlining them into the parallel loop itself multiplies the
+compile time).
 """
 
 from __future__ import annotations
@@ -55,6 +57,9 @@ DEFAULT_CACHE_BYTES = 2 * 1024**3
 
 #: Fewer points than this are evaluated on one thread (waking threads costs more than it saves).
 PARALLEL_MIN_POINTS = 4096
+
+#: Ranges the parallel kernel splits the points into (a few per thread balances the load).
+KERNEL_CHUNKS = 64
 
 #: Largest read from the dataset in one go (snapshots are read in batches of this many bytes).
 READ_BATCH_BYTES = 256 * 1024**2
@@ -95,7 +100,7 @@ class FlowCacheInfo(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- compiled kernel
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _bracket(nodes, q):
     """Index i and fraction f of q between increasing ``nodes[i]`` and ``nodes[i + 1]``.
 
@@ -117,7 +122,7 @@ def _bracket(nodes, q):
     return lo, (q - nodes[lo]) / (nodes[lo + 1] - nodes[lo])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _free_slip_column(values, open_, sa, sb, ft, k0, k1, fz, j, i):
     """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip."""
     open0 = open_[k0, j, i]
@@ -136,7 +141,7 @@ def _free_slip_column(values, open_, sa, sb, ft, k0, k1, fz, j, i):
     return (1.0 - ft) * va + ft * vb
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
     """W of column (j, i) between faces k0, k1 (k = nz is the sea bed), time-interpolated."""
     va = 0.0
@@ -150,7 +155,7 @@ def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
     return (1.0 - ft) * va + ft * vb
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _point_velocity(p, q, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
                     open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out):
     """u, v, w of point p (time entry q) into ``out[:, p]``; see ``_interpolate_parallel``."""
@@ -199,6 +204,17 @@ def _point_velocity(p, q, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w
     out[2, p] = (1.0 - gc) * ((1.0 - fc) * w00 + fc * w10) + gc * ((1.0 - fc) * w01 + fc * w11)
 
 
+@njit(cache=True)
+def _interpolate_range(lo, hi, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
+                       open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out):
+    """Points lo..hi-1 into ``out``; see ``_interpolate_parallel``."""
+    time_step = 1 if slot_a.shape[0] > 1 else 0  # 0: one time shared by all points
+    for p in range(lo, hi):
+        _point_velocity(p, p * time_step, x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
+                        w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f,
+                        out)
+
+
 @njit(parallel=True, cache=True)
 def _interpolate_parallel(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
                           open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f):
@@ -207,13 +223,15 @@ def _interpolate_parallel(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w
     ``slot_a``, ``slot_b``, ``t_weight`` hold each point's two block slots and the weight of the
     second (length N, or length 1 for one time shared by all points). ``x_u``/``y_v`` are the
     U/V face positions including the closed east/north face; depths are -z (increasing).
+    The points are split in ``KERNEL_CHUNKS`` ranges run in parallel.
     """
-    time_step = 1 if slot_a.shape[0] > 1 else 0  # 0: one time shared by all points
-    out = np.empty((3, x.shape[0]))
-    for p in prange(x.shape[0]):
-        _point_velocity(p, p * time_step, x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
-                        w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f,
-                        out)
+    n = x.shape[0]
+    out = np.empty((3, n))
+    size = (n + KERNEL_CHUNKS - 1) // KERNEL_CHUNKS
+    for chunk in prange(KERNEL_CHUNKS):
+        _interpolate_range(chunk * size, min(n, (chunk + 1) * size), x, y, z, slot_a, slot_b,
+                           t_weight, u_block, v_block, w_block, open_u, open_v, open_w, x_u,
+                           x_c, y_c, y_v, depth_c, depth_f, out)
     return out
 
 
@@ -221,12 +239,9 @@ def _interpolate_parallel(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w
 def _interpolate_serial(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
                         open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f):
     """As ``_interpolate_parallel``, on one thread (for few points)."""
-    time_step = 1 if slot_a.shape[0] > 1 else 0
     out = np.empty((3, x.shape[0]))
-    for p in range(x.shape[0]):
-        _point_velocity(p, p * time_step, x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
-                        w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f,
-                        out)
+    _interpolate_range(0, x.shape[0], x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
+                       w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out)
     return out
 
 
@@ -410,7 +425,7 @@ class FlowField:
         parts = [self._variables[name].variable[index] for index in indices
                  for name in COMPONENTS]
         lazy = [k for k, part in enumerate(parts) if part.chunks is not None]
-        arrays = [None if k in lazy else np.asarray(part.values) for k, part in enumerate(parts)]
+        arrays = [None if part.chunks is not None else np.asarray(part.values) for part in parts]
         for k, values in zip(lazy, dask.compute(*(parts[k].data for k in lazy))):
             arrays[k] = np.asarray(values)
         n = len(COMPONENTS)
@@ -427,6 +442,9 @@ class FlowField:
         bad = ~np.isfinite(t) if self.cyclic else ~((t >= t0) & (t <= t1))
         if bad.any():
             t_bad = float(t[np.argmax(bad)])
+            if not np.isfinite(t_bad):
+                raise FlowTimeError(f"{self.where}: flow requested at t = {t_bad} s, which is "
+                                    "not a finite time")
             raise FlowTimeError(
                 f"{self.where}: flow requested at t = {t_bad:.10g} s, outside the velocity "
                 f"record [{t0:.10g}, {t1:.10g}] s ({nt} snapshots, every "
@@ -454,15 +472,13 @@ class FlowField:
             return self._run_kernel(x, y, z, i0, i1, weight, needed)
         # More snapshots than the cache holds: process the points in groups of time intervals.
         out = tuple(np.empty(x.size) for _ in COMPONENTS)
-        groups: list[list[int]] = []
+        groups: list[list[int]] = [[]]
         members: set[int] = set()
         for first in np.flatnonzero(np.bincount(i0, minlength=nt)):
             pair = {int(first), int((first + 1) % nt)}
-            if len(members | pair) > self._capacity:
+            if groups[-1] and len(members | pair) > self._capacity:
                 groups.append([])
                 members = set()
-            if not groups:
-                groups.append([])
             groups[-1].append(int(first))
             members |= pair
         for group in groups:
@@ -486,7 +502,7 @@ class FlowField:
 
     @staticmethod
     def _flat_points(x, y, z, t=None):
-        """Broadcast shape and flat float64 x, y, z (and t unless it is a scalar or None)."""
+        """Broadcast shape and flat float64 copies of x, y, z (and t, when given)."""
         arrays = [np.asarray(a, dtype=np.float64) for a in (x, y, z)]
         if t is not None:
             arrays.append(np.asarray(t, dtype=np.float64))

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from icenav.ocean.grid import CavityDataError, CGrid
 
@@ -169,6 +170,35 @@ class Geometry:
         ok, ceiling, floor = self.bounds_at(x, y)
         z = np.asarray(z, dtype=np.float64)
         return ok & (z <= ceiling) & (z >= floor)
+
+    def column_of(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """(j, i) of the model column containing each point (clipped to the grid)."""
+        g = self.grid
+        i = np.clip(np.searchsorted(g.xg, np.asarray(x, dtype=np.float64), side="right") - 1,
+                    0, g.xc.size - 1)
+        j = np.clip(np.searchsorted(g.yg, np.asarray(y, dtype=np.float64), side="right") - 1,
+                    0, g.yc.size - 1)
+        return j, i
+
+    # ---------------------------------------------------------------- column masks
+    def distance_to(self, mask: np.ndarray) -> np.ndarray:
+        """Horizontal distance (m) from every column centre to the nearest centre in ``mask``."""
+        g = self.grid
+        dx, dy = np.diff(g.xc), np.diff(g.yc)
+        if np.allclose(dx, dx[0], rtol=1e-6) and np.allclose(dy, dy[0], rtol=1e-6):
+            return ndimage.distance_transform_edt(~mask, sampling=(dy[0], dx[0]))
+        # non-uniform spacing: brute force over the (usually few) feature columns
+        yy, xx = np.meshgrid(g.yc, g.xc, indexing="ij")
+        fx, fy = xx[mask], yy[mask]
+        d2 = (xx.ravel()[:, None] - fx[None, :]) ** 2 + (yy.ravel()[:, None] - fy[None, :]) ** 2
+        return np.sqrt(d2.min(axis=1)).reshape(mask.shape)
+
+    def sea(self, margin_m: float) -> np.ndarray:
+        """(ny, nx) open-water columns farther than ``margin_m`` from the ice front: the open sea,
+        where a vehicle counts as swept out of the cavity (none without an ice front)."""
+        if not self.ice_front.any():
+            return np.zeros_like(self.wet)
+        return self.wet & ~self.ice & (self.distance_to(self.ice_front) > margin_m)
 
     # ---------------------------------------------------------------- summaries
     def navigable_volume(self) -> float:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
+from matplotlib.path import Path as PolygonPath
 
 from icenav.ocean.geometry import Geometry
 
@@ -23,6 +23,8 @@ class Region:
         name: label used in outputs.
         reward: lump reward for reaching it (reward units).
         box: (xmin, xmax, ymin, ymax) in local metres, or ``None`` for no box limit.
+        polygon: ((x, y), ...) vertices of a simple polygon in local metres (closed
+            implicitly; at least 3), or ``None`` for no polygon limit.
         zmin, zmax: depth range, m (negative downward); ``-inf``/``+inf`` for none.
         column_distance_m: when given, a (ny, nx) array of each water column's horizontal
             distance to a feature (m) and ``max_distance_m`` its limit; points inherit the
@@ -33,6 +35,7 @@ class Region:
     name: str
     reward: float
     box: tuple[float, float, float, float] | None = None
+    polygon: tuple[tuple[float, float], ...] | None = None
     zmin: float = -np.inf
     zmax: float = np.inf
     column_distance_m: np.ndarray | None = field(default=None, repr=False)
@@ -48,10 +51,12 @@ class Region:
         if self.box is not None:
             xmin, xmax, ymin, ymax = self.box
             inside &= (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+        if self.polygon is not None:
+            px, py = np.broadcast_arrays(x, y)
+            points = np.column_stack([px.ravel(), py.ravel()])
+            inside &= PolygonPath(self.polygon).contains_points(points).reshape(px.shape)
         if self.column_distance_m is not None:
-            g = geometry.grid
-            i = np.clip(np.searchsorted(g.xg, x, side="right") - 1, 0, g.xc.size - 1)
-            j = np.clip(np.searchsorted(g.yg, y, side="right") - 1, 0, g.yc.size - 1)
+            j, i = geometry.column_of(x, y)
             inside &= self.column_distance_m[j, i] <= self.max_distance_m
         return inside
 
@@ -61,25 +66,13 @@ class Region:
             "name": self.name,
             "reward": self.reward,
             "box_local_m": list(self.box) if self.box is not None else None,
+            "polygon_local_m": ([list(v) for v in self.polygon] if self.polygon is not None
+                                else None),
             "zmin": None if np.isinf(self.zmin) else self.zmin,
             "zmax": None if np.isinf(self.zmax) else self.zmax,
             "max_distance_m": None if np.isinf(self.max_distance_m) else self.max_distance_m,
             "description": self.description,
         }
-
-
-def distance_to_columns(geometry: Geometry, mask: np.ndarray) -> np.ndarray:
-    """Horizontal distance (m) from every column centre to the nearest centre in ``mask``."""
-    g = geometry.grid
-    # Distances on a rectilinear grid: exact Euclidean transform with per-axis sampling when the
-    # spacing is uniform; otherwise brute force over the (usually few) feature columns.
-    dx, dy = np.diff(g.xc), np.diff(g.yc)
-    if np.allclose(dx, dx[0], rtol=1e-6) and np.allclose(dy, dy[0], rtol=1e-6):
-        return ndimage.distance_transform_edt(~mask, sampling=(dy[0], dx[0]))
-    yy, xx = np.meshgrid(g.yc, g.xc, indexing="ij")
-    fx, fy = xx[mask], yy[mask]
-    d2 = (xx.ravel()[:, None] - fx[None, :]) ** 2 + (yy.ravel()[:, None] - fy[None, :]) ** 2
-    return np.sqrt(d2.min(axis=1)).reshape(mask.shape)
 
 
 def grounding_zone(geometry: Geometry, distance_km: float, reward: float) -> Region:
@@ -107,7 +100,7 @@ def grounding_zone(geometry: Geometry, distance_km: float, reward: float) -> Reg
             "cannot place a grounding zone automatically: no ice-covered water column meets "
             "rock in this geometry; give the end region explicitly (--target)"
         )
-    distance = distance_to_columns(geometry, feature)
+    distance = geometry.distance_to(feature)
     return Region(
         name="grounding_zone", reward=reward, column_distance_m=distance,
         max_distance_m=distance_km * 1000.0, description=how,

@@ -70,11 +70,12 @@ def _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, l
         hi = min(row_hi[r], hi_a)
         if lo > hi:
             continue
+        target = acc[lo:hi + 1]
         for e in range(indptr[r], indptr[r + 1]):
-            j = indices[e]
             w = data[e]
-            for a in range(lo, hi + 1):
-                acc[a] += w * w_field[j, a]
+            source = w_field[indices[e], lo:hi + 1]
+            for t in range(target.size):  # slices from 0: the compiler vectorises this loop
+                target[t] += w * source[t]
 
 
 @njit(cache=True, inline="always")

@@ -37,7 +37,7 @@ from tqdm.auto import tqdm
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.guidance.base import Controller, Stream, VehicleStreams
 from icenav.ocean.geometry import Geometry
-from icenav.ocean.regions import Region, distance_to_columns
+from icenav.ocean.regions import Region
 from icenav.simulation.integrate import internal_step, stepper
 from icenav.simulation.outcomes import Outcome, Rollouts
 from icenav.simulation.vehicle import VehicleDynamics, clip_to_rating, energy_used
@@ -59,19 +59,13 @@ class Domain:
         jj, ii = np.nonzero(geometry.wet)
         self.box = (float(grid.xc[ii.min()]), float(grid.xc[ii.max()]),
                     float(grid.yc[jj.min()]), float(grid.yc[jj.max()]))
-        if geometry.ice_front.any():
-            distance = distance_to_columns(geometry, geometry.ice_front)
-            self.sea = geometry.wet & ~geometry.ice & (distance > sea_margin_km * 1000.0)
-        else:
-            self.sea = np.zeros_like(geometry.wet)
+        self.sea = geometry.sea(sea_margin_km * 1000.0)
 
     def swept(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Whether points (x, y) are outside the wet bounding box or in a sea column."""
         xmin, xmax, ymin, ymax = self.box
         outside = (x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)
-        grid = self.geometry.grid
-        i = np.clip(np.searchsorted(grid.xg, x, side="right") - 1, 0, grid.xc.size - 1)
-        j = np.clip(np.searchsorted(grid.yg, y, side="right") - 1, 0, grid.yc.size - 1)
+        j, i = self.geometry.column_of(x, y)
         return outside | self.sea[j, i]
 
 
@@ -186,7 +180,7 @@ def simulate(
     streams = VehicleStreams.from_seed(experiment.seed if rng is None else rng, ids)
     start = _start_positions(start_xyz, n, geometry)
     t0 = _start_times(flow, horizon, n, streams, start_times)
-    domain = Domain(geometry, experiment.sea_margin_km)
+    domain = Domain(geometry, planner.sea_margin_km)
     step = internal_step(cavity, period, experiment.max_cell_fraction,
                          vehicle.depth_time_constant_s)
     advance = stepper(experiment.integrator)

@@ -1,0 +1,165 @@
+"""Planning pipeline figures: time and peak memory per stage, solver methods, and icenav's value
+iteration against mdptoolbox-hiive's on the same MDP.
+
+Scales (both on the built-in synthetic Pine-Island-like cavity, 80 km x 48 km, 37 levels,
+480 snapshots; 20 % of them sampled, i.e. 96 samples per state):
+
+- ``default``: ``PlannerConfig()`` as shipped (1000 m x 25 m stride);
+- ``pig``: a 600 m x 25 m stride, ≥ 150 000 states (the paper's Pine Island problem size).
+
+For each scale it builds lattice → flow statistics → MDP, solves with every method, writes and
+reads the policy store, then exports the MDP as mdptoolbox's per-action sparse matrices (plus
+absorbing failure / end states; ``GuidanceMDP.action_matrices``) and runs
+``hiive.mdptoolbox.mdp.ValueIteration`` on it with the same tolerance as icenav's
+``value-iteration`` (hiive stops when span(V_k+1 − V_k) < ε(1 − γ)/γ, so ε = tol·γ/(1 − γ)),
+starting both from V = 0, and checks the two policies agree. hiive's constructor computes an
+iteration bound (``_boundIter``) by slicing every column of every P_a in Python — hours at this
+size — so it is skipped (``max_iter`` given explicitly); its check of P and R (which densifies)
+is skipped with ``skip_check=True``. Only ``run()`` is timed.
+
+Memory: "traced" is the peak of Python/numpy allocations during the stage (tracemalloc; numba's
+and SuperLU's own allocations are not traced); "max RSS" is the process's high-water mark after
+the stage (resource.getrusage), which includes everything.
+
+Usage: python benchmarks/bench_solver.py [--scales default pig] [--gamma 0.99] [--no-toolbox]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import resource
+import tempfile
+import time
+import tracemalloc
+
+import numba
+import numpy as np
+from hiive.mdptoolbox.mdp import ValueIteration
+
+from icenav.config import PlannerConfig, VehicleConfig
+from icenav.ocean.regions import grounding_zone
+from icenav.ocean.synthetic import synthetic_cavity
+from icenav.planning import METHODS, FlowStatistics, GuidanceMDP, Lattice, PolicyStore, solve
+
+SCALES = {"default": {}, "pig": {"stride_xy_m": 600.0}}
+
+
+class _ToolboxValueIteration(ValueIteration):
+    """hiive's value iteration without its Python-loop iteration bound (see the docstring)."""
+
+    def _boundIter(self, epsilon):  # noqa: N802 (hiive's name)
+        pass
+
+
+@contextlib.contextmanager
+def stage(name: str, rows: list):
+    tracemalloc.reset_peak()
+    start = time.perf_counter()
+    info: dict = {}
+    yield info
+    seconds = time.perf_counter() - start
+    peak = tracemalloc.get_traced_memory()[1]
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    rows.append((name, seconds, peak, rss, info.get("note", "")))
+    print(f"  {name:<34s} {seconds:9.2f} s  traced {peak / 2**20:8.1f} MiB  "
+          f"max RSS {rss / 2**20:8.1f} MiB  {info.get('note', '')}", flush=True)
+
+
+def run_scale(label: str, cavity, gamma: float, toolbox: bool) -> None:
+    planner = PlannerConfig(discount=gamma, **SCALES[label])
+    vehicle = VehicleConfig()
+    print(f"\n== scale {label!r}: stride {planner.stride_xy_m:g} x {planner.stride_z_m:g} m, "
+          f"γ = {gamma}, tolerance {planner.tolerance:g}, numba threads "
+          f"{numba.get_num_threads()}", flush=True)
+    rows: list = []
+    regions = [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
+    with stage("lattice", rows) as info:
+        lattice = Lattice.build(cavity.geometry, regions, planner.stride_xy_m,
+                                planner.stride_z_m, vehicle.depth_rating_m)
+        info["note"] = (f"{lattice.n_states} states, nodes {lattice.shape}, "
+                        f"{int((lattice.kind == 2).sum())} end nodes")
+    with stage("flow statistics", rows) as info:
+        stats = FlowStatistics.compute(lattice, cavity.flow, planner.sample_fraction,
+                                       progress=False)
+        info["note"] = (f"{stats.n_samples} samples/state, {stats.nbytes / 2**20:.1f} MiB of "
+                        "samples")
+    with stage("mdp build", rows) as info:
+        mdp = GuidanceMDP.build(lattice, cavity.geometry, stats, planner, vehicle)
+        s = mdp.summary()
+        info["note"] = (f"{s['state_action_pairs']} (s, a) pairs, kernel {s['kernel_rows']} "
+                        f"rows x {lattice.n_columns} columns, {s['kernel_nonzeros']} non-zeros")
+    solutions = {}
+    for method in METHODS:
+        with stage(f"solve {method}", rows) as info:
+            sol = solve(mdp, tolerance=planner.tolerance, max_iterations=planner.max_iterations,
+                        method=method)
+            solutions[method] = sol
+            info["note"] = (f"{sol.iterations} iterations, residual {sol.residuals[-1]:.2e}, "
+                            f"bound {sol.error_bound:.2e}")
+    reference = solutions["policy-iteration"]
+    for method, sol in solutions.items():
+        print(f"    {method:<17s} max |V − V_PI| = {np.max(np.abs(sol.value - reference.value)):.2e}"
+              f"  (bound {sol.error_bound:.2e}); same action at "
+              f"{np.mean(sol.action == reference.action) * 100:.2f} % of states")
+    best = solutions["policy-iteration"]
+    with tempfile.TemporaryDirectory() as folder, stage("policy store save + load", rows) as info:
+        store = PolicyStore(lattice=lattice, value=best.value, q=best.q, action=best.action,
+                            failure_penalty=planner.failure_penalty, discount=gamma,
+                            parameters={"planner": planner.model_dump(),
+                                        "vehicle": vehicle.model_dump()},
+                            solver=best.describe(), residuals=best.residuals)
+        path = store.save(os.path.join(folder, "policy.nc"))
+        PolicyStore.load(path)
+        info["note"] = f"{os.path.getsize(path) / 2**20:.1f} MiB NetCDF"
+    if not toolbox:
+        return
+    with stage("mdptoolbox export", rows) as info:
+        matrices, rewards = mdp.action_matrices()
+        nnz = sum(m.nnz for m in matrices)
+        info["note"] = f"{len(matrices)} actions, {nnz} non-zeros in all"
+    epsilon = planner.tolerance * gamma / (1.0 - gamma)
+    with stage("mdptoolbox ValueIteration.run", rows) as info:
+        tool = _ToolboxValueIteration(matrices, rewards, gamma, epsilon=epsilon,
+                                      max_iter=planner.max_iterations, skip_check=True)
+        start = time.perf_counter()
+        tool.run()
+        tool_seconds = time.perf_counter() - start
+        info["note"] = f"{tool.iter} iterations"
+    ours = solutions["value-iteration"]
+    n = mdp.n_states
+    tool_v, tool_a = np.asarray(tool.V)[:n], np.asarray(tool.policy)[:n]
+    same = tool_a == ours.action
+    loss = ours.value - ours.q[np.arange(n), tool_a]
+    print(f"    speed: icenav value-iteration {ours.seconds:.2f} s ({ours.iterations} sweeps) vs "
+          f"mdptoolbox {tool_seconds:.2f} s ({tool.iter} sweeps): "
+          f"{tool_seconds / ours.seconds:.1f}x faster per solve, "
+          f"{(tool_seconds / tool.iter) / (ours.seconds / ours.iterations):.1f}x per sweep; "
+          f"fastest icenav method ({min(solutions, key=lambda m: solutions[m].seconds)}): "
+          f"{tool_seconds / min(s.seconds for s in solutions.values()):.1f}x")
+    print(f"    policy: same action at {same.mean() * 100:.3f} % of states; where they differ, "
+          f"the toolbox action loses at most {loss.max():.2e} in icenav's Q (error bound "
+          f"{ours.error_bound:.2e}); max |V_icenav − V_toolbox| = "
+          f"{np.max(np.abs(tool_v - ours.value)):.2e}", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scales", nargs="+", choices=list(SCALES), default=list(SCALES))
+    parser.add_argument("--gamma", type=float, default=PlannerConfig().discount)
+    parser.add_argument("--no-toolbox", action="store_true", help="skip mdptoolbox-hiive")
+    args = parser.parse_args()
+    tracemalloc.start()
+    start = time.perf_counter()
+    cavity = synthetic_cavity()
+    print(f"synthetic cavity: grid {cavity.grid.shape}, {len(cavity.flow.times)} snapshots, "
+          f"built in {time.perf_counter() - start:.1f} s; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
+    for label in args.scales:
+        run_scale(label, cavity, args.gamma, not args.no_toolbox)
+    print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
