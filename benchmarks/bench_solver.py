@@ -21,13 +21,18 @@ Memory: "traced" is the peak of Python/numpy allocations during the stage (trace
 and SuperLU's own allocations are not traced); "max RSS" is the process's high-water mark after
 the stage (resource.getrusage), which includes everything.
 
-Usage: python benchmarks/bench_solver.py [--scales default pig] [--gamma 0.99] [--no-toolbox]
+The toolbox comparison can use its own discount (``--toolbox-gamma``, default: the planner's):
+mdptoolbox needs as many sweeps as icenav's value iteration, thousands at γ = 0.998.
+
+Usage: python benchmarks/bench_solver.py [--scales default pig] [--gamma G]
+                                         [--toolbox-gamma default=G pig=0.99] [--no-toolbox]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import os
 import resource
 import tempfile
@@ -67,7 +72,7 @@ def stage(name: str, rows: list):
           f"max RSS {rss / 2**20:8.1f} MiB  {info.get('note', '')}", flush=True)
 
 
-def run_scale(label: str, cavity, gamma: float, toolbox: bool) -> None:
+def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> None:
     planner = PlannerConfig(discount=gamma, **SCALES[label])
     vehicle = VehicleConfig()
     print(f"\n== scale {label!r}: stride {planner.stride_xy_m:g} x {planner.stride_z_m:g} m, "
@@ -96,8 +101,10 @@ def run_scale(label: str, cavity, gamma: float, toolbox: bool) -> None:
             sol = solve(mdp, tolerance=planner.tolerance, max_iterations=planner.max_iterations,
                         method=method)
             solutions[method] = sol
-            info["note"] = (f"{sol.iterations} iterations, residual {sol.residuals[-1]:.2e}, "
-                            f"bound {sol.error_bound:.2e}")
+            info["note"] = (f"{sol.iterations} backups"
+                            + (f" + {sol.evaluation_sweeps} evaluation sweeps"
+                               if sol.evaluation_sweeps else "")
+                            + f", residual {sol.residuals[-1]:.2e}, bound {sol.error_bound:.2e}")
     reference = solutions["policy-iteration"]
     for method, sol in solutions.items():
         print(f"    {method:<17s} max |V − V_PI| = {np.max(np.abs(sol.value - reference.value)):.2e}"
@@ -113,8 +120,22 @@ def run_scale(label: str, cavity, gamma: float, toolbox: bool) -> None:
         path = store.save(os.path.join(folder, "policy.nc"))
         PolicyStore.load(path)
         info["note"] = f"{os.path.getsize(path) / 2**20:.1f} MiB NetCDF"
-    if not toolbox:
+    fastest = min(solutions, key=lambda m: solutions[m].seconds)
+    print(f"    fastest: {fastest} ({solutions[fastest].seconds:.2f} s); "
+          + ", ".join(f"{m} {s.seconds / solutions[fastest].seconds:.1f}x slower"
+                      for m, s in solutions.items() if m != fastest))
+    if toolbox_gamma is None:
         return
+    if toolbox_gamma != gamma:
+        mdp = dataclasses.replace(mdp, discount=toolbox_gamma)
+        print(f"  -- mdptoolbox comparison at γ = {toolbox_gamma} (same MDP otherwise)")
+        with stage(f"solve value-iteration γ={toolbox_gamma}", rows) as info:
+            ours = solve(mdp, tolerance=planner.tolerance,
+                         max_iterations=planner.max_iterations, method="value-iteration")
+            info["note"] = f"{ours.iterations} backups"
+    else:
+        ours = solutions["value-iteration"]
+    gamma = toolbox_gamma
     with stage("mdptoolbox export", rows) as info:
         matrices, rewards = mdp.action_matrices()
         nnz = sum(m.nnz for m in matrices)
@@ -127,7 +148,6 @@ def run_scale(label: str, cavity, gamma: float, toolbox: bool) -> None:
         tool.run()
         tool_seconds = time.perf_counter() - start
         info["note"] = f"{tool.iter} iterations"
-    ours = solutions["value-iteration"]
     n = mdp.n_states
     tool_v, tool_a = np.asarray(tool.V)[:n], np.asarray(tool.policy)[:n]
     same = tool_a == ours.action
@@ -135,9 +155,7 @@ def run_scale(label: str, cavity, gamma: float, toolbox: bool) -> None:
     print(f"    speed: icenav value-iteration {ours.seconds:.2f} s ({ours.iterations} sweeps) vs "
           f"mdptoolbox {tool_seconds:.2f} s ({tool.iter} sweeps): "
           f"{tool_seconds / ours.seconds:.1f}x faster per solve, "
-          f"{(tool_seconds / tool.iter) / (ours.seconds / ours.iterations):.1f}x per sweep; "
-          f"fastest icenav method ({min(solutions, key=lambda m: solutions[m].seconds)}): "
-          f"{tool_seconds / min(s.seconds for s in solutions.values()):.1f}x")
+          f"{(tool_seconds / tool.iter) / (ours.seconds / ours.iterations):.1f}x per sweep")
     print(f"    policy: same action at {same.mean() * 100:.3f} % of states; where they differ, "
           f"the toolbox action loses at most {loss.max():.2e} in icenav's Q (error bound "
           f"{ours.error_bound:.2e}); max |V_icenav − V_toolbox| = "
@@ -148,8 +166,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scales", nargs="+", choices=list(SCALES), default=list(SCALES))
     parser.add_argument("--gamma", type=float, default=PlannerConfig().discount)
+    parser.add_argument("--toolbox-gamma", nargs="*", default=["pig=0.99"],
+                        help="SCALE=GAMMA discount of the mdptoolbox comparison per scale")
     parser.add_argument("--no-toolbox", action="store_true", help="skip mdptoolbox-hiive")
     args = parser.parse_args()
+    toolbox_gamma = {label: args.gamma for label in SCALES}
+    toolbox_gamma.update({k: float(v) for k, v in (item.split("=") for item in args.toolbox_gamma)})
     tracemalloc.start()
     start = time.perf_counter()
     cavity = synthetic_cavity()
@@ -157,7 +179,7 @@ def main() -> None:
           f"built in {time.perf_counter() - start:.1f} s; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
     for label in args.scales:
-        run_scale(label, cavity, args.gamma, not args.no_toolbox)
+        run_scale(label, cavity, args.gamma, None if args.no_toolbox else toolbox_gamma[label])
     print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
 
 

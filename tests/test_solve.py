@@ -12,8 +12,7 @@ from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from icenav.planning.lattice import NodeKind
-from icenav.planning.solve import METHODS, flow_order, plan, solve
+from icenav.planning.solve import METHODS, plan, solve
 
 TIGHT = 1e-11
 
@@ -126,7 +125,8 @@ def test_all_methods_agree(problems):
 
 
 # ----------------------------------------------------------------------------- properties
-@pytest.mark.parametrize("method", ["value-iteration", "gauss-seidel"])
+@pytest.mark.parametrize("method", ["value-iteration", "gauss-seidel",
+                                    "modified-policy-iteration"])
 def test_stated_error_bound_holds(problems, method):
     problem = problems[1]
     exact = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method="policy-iteration")
@@ -155,21 +155,21 @@ def test_value_grows_with_the_end_reward():
     assert np.any(v_high > v_low + 1.0)
 
 
-def test_flow_order_puts_states_next_to_the_end_region_first(problems):
-    problem = problems[0]
-    lat = problem.lattice
-    order = flow_order(problem.mdp)
-    assert np.array_equal(np.sort(order), np.arange(lat.n_states))
-    # the first states in the order have kernel mass on a column holding end nodes
-    end_columns = (lat.column_kinds() == NodeKind.END).any(axis=1)
-    mdp = problem.mdp
-    first = order[0]
-    rows = slice(mdp.state_rows[first], mdp.state_rows[first + 1])
-    assert end_columns[mdp.kernel[rows].indices].any()
+def test_lower_bound_start_of_modified_policy_iteration(problems):
+    """L = value_lower_bound satisfies T·L ≥ L and L ≤ V*, so modified policy iteration rises
+    monotonically to V*."""
+    mdp = problems[0].mdp
+    low = np.full(mdp.n_states, mdp.value_lower_bound())
+    assert np.all(mdp.q_values(low).max(axis=1) >= low)
+    exact = solve(mdp, tolerance=TIGHT, max_iterations=100, method="policy-iteration")
+    assert np.all(low <= exact.value)
+    sol = solve(mdp, tolerance=1e-9, max_iterations=5000, method="modified-policy-iteration")
+    assert sol.evaluation_sweeps > sol.iterations
+    assert np.max(np.abs(sol.value - exact.value)) <= sol.error_bound
 
 
 def test_bad_arguments_are_rejected(problems):
-    with pytest.raises(ValueError, match="allowed: gauss-seidel"):
+    with pytest.raises(ValueError, match="allowed: modified-policy-iteration"):
         solve(problems[0].mdp, tolerance=1e-3, max_iterations=10, method="magic")
     with pytest.warns(RuntimeWarning, match="still above tolerance"):
         sol = solve(problems[0].mdp, tolerance=1e-12, max_iterations=2, method="value-iteration")

@@ -14,6 +14,7 @@ finished stages stay cached: rerun the same command to resume).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import sys
@@ -90,9 +91,10 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     from icenav.mission import inspect_data
-    from icenav.ocean.summary import format_summary
 
     info = inspect_data(_mission(args), _source(args))
+    from icenav.ocean.summary import format_summary
+
     print(json.dumps(info, indent=2) if args.json else format_summary(info))
     return EXIT_OK
 
@@ -167,7 +169,7 @@ def _add_target(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="icenav",
+        prog="icenav", allow_abbrev=False,
         description="Guidance of buoyancy-controlled vehicles under ice shelves using ocean "
                     "currents (stochastic MDP + QMDP, Rossi et al.).",
         epilog="Exit codes: 0 success, 2 bad input, 1 internal error, 130 interrupted.",
@@ -176,13 +178,16 @@ def build_parser() -> argparse.ArgumentParser:
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("-q", "--quiet", action="store_true", help="only results and errors")
     verbosity.add_argument("-v", "--verbose", action="store_true", help="more detail")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=functools.partial(argparse.ArgumentParser,
+                                                               allow_abbrev=False))
 
     p = sub.add_parser("init", help="write a mission file with every key, its default, unit "
                                     "and meaning")
     p.add_argument("file", nargs="?", type=Path, default=Path("mission.toml"), metavar="FILE",
                    help="where to write it (default: mission.toml; '-' for standard output)")
     p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    _add_data_options(p)
     _add_common(p, mission_help="to start from (default: all defaults)")
     p.set_defaults(func=cmd_init)
 

@@ -328,7 +328,8 @@ def solve_cached(cavity: Cavity, regions: list[Region], planner: PlannerConfig,
     cache_dir.mkdir(parents=True, exist_ok=True)
     region_record = [r.describe() for r in regions]
     stats_key = _hash("flowstats", cavity.fingerprint, region_record, planner.stride_xy_m,
-                      planner.stride_z_m, planner.sample_fraction, vehicle.depth_rating_m)
+                      planner.stride_z_m, planner.sample_fraction, planner.sea_margin_km,
+                      vehicle.depth_rating_m)
     policy_key = _hash("policy", stats_key, planner.model_dump(), vehicle.model_dump())
     policy_path = cache_dir / f"policy-{policy_key}.nc"
     statistics_path = cache_dir / f"flowstats-{stats_key}.nc"

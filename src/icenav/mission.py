@@ -460,11 +460,12 @@ def _error_text(prefix: list[str | int], error: dict) -> str:
     if kind == "extra_forbidden":
         return _check_key_path(parts) or f"{path}: unknown key"
     message = error["msg"].removeprefix("Value error, ")
-    if kind == "missing":
-        return f"{path}: missing (required)"
-    shown = error.get("input")
-    value = "" if kind in ("value_error", "assertion_error") else f" = {_shown(shown)}"
     found = _field_at(parts)
+    if kind == "missing":
+        message, value = "missing (required)", ""
+    else:
+        value = "" if kind in ("value_error", "assertion_error") else \
+            f" = {_shown(error.get('input'))}"
     if found is None or kind in ("value_error", "assertion_error"):
         return f"{path}{value}: {message}"
     model, name = found
@@ -588,12 +589,19 @@ def load_mission(path: str | Path | None = None, *, sets: Sequence[str] = (),
         sets: ``key.path=value`` assignments (``--set``), the value a TOML value.
         overrides: key path -> value, applied last (the dedicated command-line options).
 
+    Setting ``data.path`` (``--data``) replaces the file's data source, so its
+    ``[data.synthetic]`` no longer applies and is dropped.
+
     Raises:
         MissionError: listing every problem found.
     """
     document = read_document(path) if path is not None else {}
     source = str(path) if path is not None else "mission (defaults and command line)"
     problems = []
+    assigned = [a.partition("=")[0].strip() for a in sets] + list(overrides or {})
+    data = document.get("data")
+    if "data.path" in assigned and isinstance(data, dict):
+        data.pop("synthetic", None)  # a new data path replaces the built-in scenario
     for assignment in sets:
         key, sign, text = assignment.partition("=")
         if not sign or not key.strip():
@@ -684,7 +692,8 @@ def render_mission(mission: Mission, *, comments: bool = True) -> str:
         if name == "data" and mission.data.path is None:
             synthetic = []
             if comments:
-                synthetic.extend(_comment(f"[data.synthetic] {field_docs(DataConfig)['synthetic']}"))
+                synthetic.extend(_comment(
+                    f"[data.synthetic] {field_docs(DataConfig)['synthetic']}"))
             synthetic.extend(_table_lines(mission.data.synthetic, "data.synthetic", comments,
                                           set()))
             blocks.append(synthetic)
@@ -707,14 +716,14 @@ def write_mission(path: str | Path, mission: Mission | None = None, *,
     Raises:
         InputError: ``path`` exists and ``overwrite`` is false, or its folder is missing.
     """
-    from icenav.report.atomic import write_text
-
     path = Path(path)
     if path.exists() and not overwrite:
         raise InputError(f"{path} exists already; remove it or choose another file name "
                          "(or pass --force to replace it)")
     if not path.parent.is_dir():
         raise InputError(f"cannot write {path}: folder {path.parent} does not exist")
+    from icenav.report.atomic import write_text
+
     return write_text(path, render_mission(mission or Mission()))
 
 
@@ -762,13 +771,13 @@ def open_data(data: DataConfig) -> Cavity:
         MissionError: a path or format problem, naming the key.
         CavityDataError: the data themselves are at fault (naming the file and variable).
     """
+    kind = _data_format(data) if data.path is not None else "synthetic"
     from icenav.ocean.cavity import Cavity
 
-    if data.path is None:
+    if kind == "synthetic":
         from icenav.ocean.synthetic import make_synthetic_dataset
 
         return Cavity(make_synthetic_dataset(data.synthetic), cyclic=data.cyclic)
-    kind = _data_format(data)
     if kind == "mitgcm":
         from icenav.ocean.mitgcm import open_mitgcm
 
@@ -830,14 +839,24 @@ def build_region(cavity: Cavity, spec: EndRegionConfig, planner: PlannerConfig) 
     return dataclasses.replace(region, description="; ".join(words) + f"; reward {reward:g}")
 
 
+#: Points per axis laid over a box or polygon's extent when looking for its water.
+REGION_SAMPLES = 17
+
+
 def _region_water(cavity: Cavity, region: Region) -> tuple[float, float] | None:
     """(shallowest, deepest) z (m) of the region's navigable water, sampled at cell centres
-    and faces on every level centre and face; None when it holds none."""
+    and faces (and ``REGION_SAMPLES`` points per axis across a box or polygon) on every level
+    centre and face; None when it holds none."""
     import numpy as np
 
     g = cavity.grid
-    xs = np.sort(np.concatenate([g.xc, g.xg[1:]]))
-    ys = np.sort(np.concatenate([g.yc, g.yg[1:]]))
+    xs, ys = [g.xc, g.xg[1:]], [g.yc, g.yg[1:]]
+    corners = np.array(region.polygon) if region.polygon is not None else (
+        np.array(region.box).reshape(2, 2).T if region.box is not None else None)
+    if corners is not None:
+        xs.append(np.linspace(corners[:, 0].min(), corners[:, 0].max(), REGION_SAMPLES))
+        ys.append(np.linspace(corners[:, 1].min(), corners[:, 1].max(), REGION_SAMPLES))
+    xs, ys = np.unique(np.concatenate(xs)), np.unique(np.concatenate(ys))
     zs = np.sort(np.concatenate([g.zc, g.zf]))[::-1]
     zz, yy, xx = np.meshgrid(zs, ys, xs, indexing="ij")
     inside = region.contains(cavity.geometry, xx, yy, zz)
@@ -846,12 +865,11 @@ def _region_water(cavity: Cavity, region: Region) -> tuple[float, float] | None:
     return float(zz[inside].max()), float(zz[inside].min())
 
 
-def _data_problems(resolved_mission: Mission, cavity: Cavity,
+def _data_problems(mission: Mission, cavity: Cavity,
                    purpose: str) -> tuple[list[str], tuple[Region, ...]]:
     """Every problem of the mission against the opened data, and the end regions."""
     from icenav.planning.lattice import Lattice
 
-    mission = resolved_mission
     problems: list[str] = []
     g, geo = cavity.grid, cavity.geometry
     planner, vehicle = mission.planner, mission.vehicle
@@ -895,7 +913,7 @@ def _data_problems(resolved_mission: Mission, cavity: Cavity,
     if purpose in ("solve", "run") and not problems:
         try:
             Lattice.build(geo, regions, planner.stride_xy_m, planner.stride_z_m,
-                          vehicle.depth_rating_m)
+                          vehicle.depth_rating_m, sea_margin_m=planner.sea_margin_km * 1000.0)
         except ValueError as error:
             problems.append(f"end_regions / planner.stride_xy_m, stride_z_m: {error}")
     if purpose == "run":
@@ -940,13 +958,15 @@ def resolve(mission: Mission, purpose: Literal["data", "regions", "solve", "run"
     Raises:
         MissionError: listing every problem found (data errors under ``data.path``).
     """
-    from icenav.ocean.grid import CavityDataError
-
     try:
         cavity = open_data(mission.data)
     except MissionError as error:
         raise MissionError(error.problems, source) from None
-    except CavityDataError as error:
+    except ValueError as error:
+        from icenav.ocean.grid import CavityDataError
+
+        if not isinstance(error, CavityDataError):
+            raise
         raise MissionError([f"data.path: {error}"], source) from None
     if purpose == "data":
         return ResolvedMission(mission, cavity)
@@ -959,9 +979,10 @@ def resolve(mission: Mission, purpose: Literal["data", "regions", "solve", "run"
 # ----------------------------------------------------------------------------- commands
 def inspect_data(mission: Mission, source: str = "mission") -> dict:
     """``icenav inspect``: the summary of the mission's data source."""
+    cavity = resolve(mission, "data", source).cavity
     from icenav.ocean.summary import describe
 
-    return describe(resolve(mission, "data", source).cavity)
+    return describe(cavity)
 
 
 def solve(mission: Mission, out_dir: str | Path, *, progress: bool = True,
@@ -1004,12 +1025,12 @@ def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Seque
     still opens and has the fingerprint the run recorded; otherwise the figures are drawn
     without it and the returned text says why.
     """
-    from icenav.experiment import output_lock, recorded_fingerprint, redraw_report
-
     out = Path(out_dir)
     if not (out / "trajectories.nc").is_file():
         raise InputError(f"{out}: no trajectories.nc here; is it the output folder of a "
                          "finished `icenav run`?")
+    from icenav.experiment import output_lock, recorded_fingerprint, redraw_report
+
     mission_file = Path(config) if config is not None else out / "mission.toml"
     notes = []
     cavity, regions = None, ()

@@ -15,7 +15,8 @@ Every node is one of three kinds:
 - ``END``: navigable, within the rating and inside an end region (``Region.contains``) — a
   terminal node worth the region's lump reward. A node inside several regions belongs to the
   first of them in the list given;
-- ``OUTSIDE``: anything else (ice, rock, outside the domain, too deep) — reaching it is failure.
+- ``OUTSIDE``: anything else (ice, rock, outside the domain, too deep, out at sea) — reaching it
+  is failure.
 
 Nodes are indexed (level, row, column) like the model arrays; the horizontal lattice column
 ``c = j * nx + i`` groups a node's vertical line, and states are numbered column by column,
@@ -176,7 +177,8 @@ class Lattice:
     # ---------------------------------------------------------------- construction
     @classmethod
     def build(cls, geometry: Geometry, regions: Sequence[Region], stride_xy_m: float,
-              stride_z_m: float, depth_rating_m: float) -> Lattice:
+              stride_z_m: float, depth_rating_m: float,
+              sea_margin_m: float | None = None) -> Lattice:
         """Lay the lattice over ``geometry``'s navigable domain and classify its nodes.
 
         Args:
@@ -184,6 +186,9 @@ class Lattice:
             regions: end regions; nodes inside one are terminal with its reward.
             stride_xy_m, stride_z_m: horizontal and vertical spacing, m (PlannerConfig).
             depth_rating_m: nodes deeper than ``-depth_rating_m`` are not states (VehicleConfig).
+            sea_margin_m: nodes over the open sea (``Geometry.sea``: open water farther than
+                this from the ice front, PlannerConfig.sea_margin_km) are failure nodes, as a
+                vehicle swept out there is lost; ``None`` keeps the open water as states.
 
         Raises:
             ValueError: a non-positive stride, no state at all, or an end region that holds no
@@ -216,6 +221,8 @@ class Lattice:
         z = z_top - stride_z_m * np.arange(nz)
         zz, yy, xx = np.meshgrid(z, y, x, indexing="ij")
         usable = geometry.navigable(xx, yy, zz) & (zz >= -depth_rating_m)
+        if sea_margin_m is not None:
+            usable &= ~geometry.sea(sea_margin_m)[geometry.column_of(xx, yy)]
         region = np.full(usable.shape, -1, dtype=np.int16)
         for index, r in enumerate(regions):
             inside = usable & (region < 0) & r.contains(geometry, xx, yy, zz)

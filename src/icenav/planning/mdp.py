@@ -112,10 +112,10 @@ def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, w_field, ac
 
 
 @njit(cache=True)
-def sweep_gauss_seidel(order, state_rows, row_lo, row_hi, indptr, indices, data, w_field,
-                       act_lo, act_hi, feasible, state_column, state_level, gamma, penalty,
-                       hotel, ascent_cost, stride_z, value):
-    """One in-place Gauss–Seidel sweep over the states in ``order``; returns ‖ΔV‖∞.
+def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act_lo,
+                       act_hi, feasible, state_column, state_level, gamma, penalty, hotel,
+                       ascent_cost, stride_z, value):
+    """One in-place Gauss–Seidel Bellman sweep over the states in order; returns ‖ΔV‖∞.
 
     ``value`` and the state entries of ``w_field`` are updated as each state is backed up, so
     later states of the sweep see the new values.
@@ -123,7 +123,7 @@ def sweep_gauss_seidel(order, state_rows, row_lo, row_hi, indptr, indices, data,
     n_levels = w_field.shape[1]
     acc = np.empty(n_levels)
     residual = 0.0
-    for s in order:
+    for s in range(act_lo.size):
         lo_a, hi_a = act_lo[s], act_hi[s]
         _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a, hi_a,
                     acc)
@@ -137,6 +137,29 @@ def sweep_gauss_seidel(order, state_rows, row_lo, row_hi, indptr, indices, data,
         residual = max(residual, abs(best - value[s]))
         value[s] = best
         w_field[state_column[s], state_level[s]] = best - penalty
+    return residual
+
+
+@njit(cache=True)
+def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, w_field, action,
+                 state_column, state_level, gamma, penalty, hotel, ascent_cost, stride_z,
+                 value):
+    """One in-place Gauss–Seidel sweep of V ← r_π + γ·P_π·V for the fixed policy ``action``
+    (a policy-evaluation sweep: one action per state, so far cheaper than a Bellman sweep);
+    returns ‖ΔV‖∞."""
+    residual = 0.0
+    for s in range(action.size):
+        a = action[s]
+        acc = 0.0
+        for r in range(state_rows[s], state_rows[s + 1]):
+            if row_lo[r] <= a <= row_hi[r]:
+                for e in range(indptr[r], indptr[r + 1]):
+                    acc += data[e] * w_field[indices[e], a]
+        rise = (state_level[s] - a) * stride_z
+        v = -hotel - ascent_cost * max(rise, 0.0) + gamma * (penalty + acc)
+        residual = max(residual, abs(v - value[s]))
+        value[s] = v
+        w_field[state_column[s], state_level[s]] = v - penalty
     return residual
 
 
@@ -258,6 +281,15 @@ class GuidanceMDP:
         rise = (self.lattice.state_level[:, None] - np.arange(self.n_levels)[None, :]) \
             * self.lattice.stride_z_m
         return -self.hotel_cost - self.ascent_cost_per_m * np.maximum(rise, 0.0)
+
+    def value_lower_bound(self) -> float:
+        """A constant L ≤ V* with T·L ≥ L: the worst lump reward (or 0) minus the costliest
+        step forever, min(penalty, rewards, 0) − (e_h + α_b·(n_levels − 1)·stride_z)/(1 − γ)."""
+        worst_lump = min(self.failure_penalty, float(np.min(self.lattice.region_rewards,
+                                                            initial=0.0)), 0.0)
+        worst_step = self.hotel_cost + self.ascent_cost_per_m * self.lattice.stride_z_m * (
+            self.n_levels - 1)
+        return worst_lump - worst_step / (1.0 - self.discount)
 
     def offset_field(self, value: np.ndarray) -> np.ndarray:
         """W = Vext − penalty, (n_columns, n_levels) C-contiguous, for state values ``value``."""

@@ -1,25 +1,35 @@
 """Solving the guidance MDP, and the whole planning pipeline (``plan``).
 
-Methods (all start from V = 0 unless given a start, all return V, Q, a* consistently: Q is
-computed from the last iterate V_k, a* = argmax_a Q and the returned V = Q(s, a*)). Ties: among
-the actions within ``TIE_TOLERANCE`` (relative) of the best, a* is the one nearest the current
-level (staying first, then the smaller move, the shallower of two equal moves), so round-off
-cannot make a vehicle move for nothing.
+All methods return V, Q, a* consistently: Q is computed from the last iterate, a* = argmax_a Q
+and the returned V = Q(s, a*). Ties: among the actions within ``TIE_TOLERANCE`` (relative) of
+the best, a* is the one nearest the current level (staying first, then the smaller move, the
+shallower of two equal moves), so round-off cannot make a vehicle move for nothing.
 
-- ``"value-iteration"``: Jacobi value iteration V ← max_a (r + γ·P_a·V), parallel over states,
-  until the Bellman residual ‖V_{k+1} − V_k‖∞ < tolerance. Then ‖V_{k+1} − V*‖∞ ≤
-  γ·tol/(1 − γ) (and the returned max_a Q is within that bound too).
-- ``"gauss-seidel"``: the same backup updated in place, sweeping the states in an order that
-  follows the flow backwards from the end regions (breadth-first distance from the end-region
-  columns over the kernel's column graph, nearest first), so values reaching an end region
-  propagate upstream within one sweep. The Gauss–Seidel operator is a γ-contraction with the
-  same fixed point, so the same stopping rule and bound hold. Serial (one core).
-- ``"policy-iteration"``: exact policy evaluation by a sparse direct solve of
+- ``"value-iteration"``: Jacobi value iteration V ← max_a (r + γ·P_a·V) from V = 0, parallel
+  over states, until the Bellman residual ‖V_{k+1} − V_k‖∞ < tolerance; then
+  ‖V_{k+1} − V*‖∞ ≤ γ·tol/(1 − γ) (and the returned max_a Q is within that bound too).
+- ``"gauss-seidel"``: the same backup updated in place, state by state in the lattice's order
+  (serial). The Gauss–Seidel operator is a γ-contraction with the same fixed point, so the same
+  stopping rule and bound hold. (Sweeping in an order that follows the flow backwards from the
+  end regions was measured and gave no fewer sweeps on the synthetic cavity — the slow modes are
+  recirculations, not propagation — while costing memory locality; so the lattice order.)
+- ``"modified-policy-iteration"`` (Puterman 1994, §6.5): a Jacobi Bellman backup gives the
+  greedy policy and the Bellman residual; then the policy is evaluated approximately by in-place
+  Gauss–Seidel sweeps of V ← r_π + γ·P_π·V — one action per state, so each sweep costs a small
+  fraction of a Bellman backup — until a sweep changes V by less than
+  ``EVALUATION_FRACTION`` × the residual (at most ``EVALUATION_SWEEPS`` sweeps). It starts from
+  the lower bound ``GuidanceMDP.value_lower_bound`` (T·V0 ≥ V0), so the values rise
+  monotonically to V*. It stops on the Bellman residual exactly as value iteration does, with the
+  same bound.
+- ``"policy-iteration"``: exact policy evaluation by a sparse direct solve (SuperLU) of
   (I − γ·P_π)·V = r_π + γ·c_π, then greedy improvement, until the policy repeats (a change
-  needs an improvement above 1e-12 relative, so near-ties cannot cycle). The residual history
-  holds ‖T·V_π − V_π‖∞ of each evaluated policy.
+  needs an improvement above ``POLICY_CHANGE_TOLERANCE`` relative, so near-ties cannot cycle);
+  from the greedy policy of V = 0. The residual history holds ‖T·V_π − V_π‖∞ of each
+  evaluated policy.
 
-``DEFAULT_METHOD`` is the one measured fastest by ``benchmarks/bench_solver.py`` (see there).
+The residual history of the first three is ‖T·V_k − V_k‖∞ of each Bellman backup (for
+Gauss–Seidel, of each sweep). ``DEFAULT_METHOD`` is the one ``benchmarks/bench_solver.py``
+measured fastest (see the figures there).
 """
 
 from __future__ import annotations
@@ -32,23 +42,32 @@ from typing import Sequence
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 from scipy.sparse.linalg import spsolve
 from tqdm import tqdm
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.regions import Region, grounding_zone
 from icenav.planning.flowstats import FlowStatistics
-from icenav.planning.lattice import Lattice, NodeKind
-from icenav.planning.mdp import GuidanceMDP, backup_jacobi, sweep_gauss_seidel
+from icenav.planning.lattice import Lattice
+from icenav.planning.mdp import (
+    GuidanceMDP,
+    backup_jacobi,
+    sweep_gauss_seidel,
+    sweep_policy,
+)
 from icenav.planning.store import PolicyStore
 
-METHODS = ("gauss-seidel", "value-iteration", "policy-iteration")
-DEFAULT_METHOD = "gauss-seidel"
+METHODS = ("modified-policy-iteration", "value-iteration", "gauss-seidel", "policy-iteration")
+DEFAULT_METHOD = "modified-policy-iteration"
 #: Relative Q improvement a policy-iteration step needs to change an action.
 POLICY_CHANGE_TOLERANCE = 1e-12
 #: Actions whose Q is within this (relative) of the best count as tied.
 TIE_TOLERANCE = 1e-12
+#: Modified policy iteration: evaluate until a sweep changes V by less than this fraction of
+#: the last Bellman residual ...
+EVALUATION_FRACTION = 0.01
+#: ... or at most this many evaluation sweeps per improvement.
+EVALUATION_SWEEPS = 100
 
 
 @dataclass(frozen=True)
@@ -60,7 +79,9 @@ class Solution:
         q: (n_states, n_levels) Q*(s, a), −inf where infeasible.
         action: (n_states,) a*(s), level index.
         residuals: Bellman residual of every iteration (see the module docstring).
-        iterations: sweeps (value iteration, Gauss–Seidel) or policy evaluations.
+        iterations: Bellman backups (value iteration, Gauss–Seidel sweeps, modified policy
+            iteration's improvements) or policy evaluations (policy iteration).
+        evaluation_sweeps: modified policy iteration's evaluation sweeps in all (else 0).
         converged: the residual fell below the tolerance (the policy repeated, for policy
             iteration) within ``max_iterations``.
         method: the method used.
@@ -74,6 +95,7 @@ class Solution:
     action: np.ndarray
     residuals: np.ndarray
     iterations: int
+    evaluation_sweeps: int
     converged: bool
     method: str
     tolerance: float
@@ -82,26 +104,10 @@ class Solution:
 
     def describe(self) -> dict:
         return {"method": self.method, "iterations": self.iterations,
-                "converged": self.converged, "tolerance": self.tolerance,
+                "evaluation_sweeps": self.evaluation_sweeps, "converged": self.converged,
+                "tolerance": self.tolerance,
                 "residual": float(self.residuals[-1]) if self.residuals.size else None,
                 "error_bound": self.error_bound, "seconds": self.seconds}
-
-
-def flow_order(mdp: GuidanceMDP) -> np.ndarray:
-    """States ordered by breadth-first distance of their column from the end regions, against
-    the flow (a column's distance is one more than the least distance of the columns its
-    states' samples reach); states that cannot reach an end region come last."""
-    lat = mdp.lattice
-    coo = mdp.kernel.tocoo()
-    source_columns = lat.state_column[mdp.row_state[coo.row]]
-    graph = sp.csr_matrix((np.ones(coo.nnz), (coo.col, source_columns)),
-                          shape=(lat.n_columns, lat.n_columns))
-    end_columns = np.flatnonzero((lat.column_kinds() == NodeKind.END).any(axis=1))
-    if end_columns.size == 0:
-        return np.arange(lat.n_states, dtype=np.int64)
-    distance = dijkstra(graph, directed=True, indices=end_columns, unweighted=True,
-                        min_only=True)
-    return np.argsort(distance[lat.state_column], kind="stable").astype(np.int64)
 
 
 def greedy_actions(q: np.ndarray, state_level: np.ndarray) -> np.ndarray:
@@ -115,78 +121,95 @@ def greedy_actions(q: np.ndarray, state_level: np.ndarray) -> np.ndarray:
 
 
 def _finish(mdp: GuidanceMDP, value: np.ndarray, residuals: list[float], converged: bool,
-            method: str, tolerance: float, started: float) -> Solution:
+            method: str, tolerance: float, started: float, evaluation_sweeps: int = 0
+            ) -> Solution:
     q = mdp.q_values(value)
     action = greedy_actions(q, mdp.lattice.state_level)
     final = residuals[-1] if residuals else float("inf")
     gamma = mdp.discount
     return Solution(value=q[np.arange(mdp.n_states), action], q=q, action=action,
                     residuals=np.asarray(residuals, dtype=np.float64),
-                    iterations=len(residuals), converged=converged, method=method,
-                    tolerance=tolerance, error_bound=gamma * final / (1.0 - gamma),
+                    iterations=len(residuals), evaluation_sweeps=evaluation_sweeps,
+                    converged=converged, method=method, tolerance=tolerance,
+                    error_bound=gamma * final / (1.0 - gamma),
                     seconds=time.perf_counter() - started)
 
 
 def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
           method: str = DEFAULT_METHOD, initial_value: np.ndarray | None = None,
           progress: bool = False) -> Solution:
-    """Solve ``mdp`` (see the module docstring for the methods and their stopping rules)."""
+    """Solve ``mdp`` (see the module docstring for the methods and their stopping rules).
+
+    Args:
+        mdp: the model.
+        tolerance: stop when the Bellman residual is below this (reward units).
+        max_iterations: at most this many Bellman backups (policy evaluations for
+            ``"policy-iteration"``); a warning says when it is reached first.
+        method: one of ``METHODS``.
+        initial_value: start here instead of the method's default start.
+        progress: show a progress bar.
+    """
     if method not in METHODS:
         raise ValueError(f"solve: method {method!r} unknown; allowed: {', '.join(METHODS)}")
     if not tolerance > 0 or max_iterations < 1:
         raise ValueError(f"solve: need tolerance > 0 and max_iterations >= 1, got {tolerance}, "
                          f"{max_iterations}")
     started = time.perf_counter()
-    value = (np.zeros(mdp.n_states) if initial_value is None
-             else np.array(initial_value, dtype=np.float64))
+    if initial_value is not None:
+        value = np.array(initial_value, dtype=np.float64)
+    elif method == "modified-policy-iteration":
+        value = np.full(mdp.n_states, mdp.value_lower_bound())
+    else:
+        value = np.zeros(mdp.n_states)
     if value.shape != (mdp.n_states,):
         raise ValueError(f"solve: initial_value must have shape ({mdp.n_states},)")
     if method == "policy-iteration":
-        return _policy_iteration(mdp, value, tolerance, max_iterations, progress, started)
+        return _policy_iteration(mdp, value, max_iterations, progress, started, tolerance)
     lat = mdp.lattice
     arrays = mdp.backup_arguments()
     scalars = mdp.scalar_arguments()
     w_field = mdp.offset_field(value)
     residuals: list[float] = []
+    evaluation_sweeps = 0
     converged = False
+    new_value = np.empty_like(value)
+    action = np.empty(mdp.n_states, dtype=np.int64)
     bar = tqdm(total=max_iterations, desc=f"solve ({method})", disable=not progress)
-    if method == "gauss-seidel":
-        order = flow_order(mdp)
-        for _ in range(max_iterations):
-            residual = sweep_gauss_seidel(order, *arrays, w_field, mdp.action_lo, mdp.action_hi,
+    for _ in range(max_iterations):
+        if method == "gauss-seidel":
+            residual = sweep_gauss_seidel(*arrays, w_field, mdp.action_lo, mdp.action_hi,
                                           mdp.feasible, lat.state_column, lat.state_level,
                                           *scalars, value)
-            residuals.append(float(residual))
-            bar.update()
-            bar.set_postfix(residual=f"{residual:.3g}", refresh=False)
-            if residual < tolerance:
-                converged = True
-                break
-    else:
-        new_value = np.empty_like(value)
-        new_action = np.empty(mdp.n_states, dtype=np.int64)
-        for _ in range(max_iterations):
+        else:
             backup_jacobi(*arrays, w_field, mdp.action_lo, mdp.action_hi, mdp.feasible,
-                          lat.state_level, *scalars, new_value, new_action)
+                          lat.state_level, *scalars, new_value, action)
             residual = float(np.max(np.abs(new_value - value))) if value.size else 0.0
             value, new_value = new_value, value
             w_field[lat.state_column, lat.state_level] = value - mdp.failure_penalty
-            residuals.append(residual)
-            bar.update()
-            bar.set_postfix(residual=f"{residual:.3g}", refresh=False)
-            if residual < tolerance:
-                converged = True
-                break
+        residuals.append(float(residual))
+        bar.update()
+        bar.set_postfix(residual=f"{residual:.3g}", refresh=False)
+        if residual < tolerance:
+            converged = True
+            break
+        if method == "modified-policy-iteration":
+            for _ in range(EVALUATION_SWEEPS):
+                change = sweep_policy(*arrays, w_field, action, lat.state_column,
+                                      lat.state_level, *scalars, value)
+                evaluation_sweeps += 1
+                if change < EVALUATION_FRACTION * residual:
+                    break
     bar.close()
     if not converged:
         warnings.warn(f"solve ({method}): residual {residuals[-1]:.3g} still above tolerance "
-                      f"{tolerance:g} after max_iterations={max_iterations} sweeps",
+                      f"{tolerance:g} after max_iterations={max_iterations} backups",
                       RuntimeWarning, stacklevel=2)
-    return _finish(mdp, value, residuals, converged, method, tolerance, started)
+    return _finish(mdp, value, residuals, converged, method, tolerance, started,
+                   evaluation_sweeps)
 
 
-def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, tolerance: float,
-                      max_iterations: int, progress: bool, started: float) -> Solution:
+def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, max_iterations: int,
+                      progress: bool, started: float, tolerance: float) -> Solution:
     n = mdp.n_states
     states = np.arange(n)
     rewards = mdp.rewards()
@@ -253,7 +276,7 @@ def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
     if not regions:
         raise ValueError("plan: give at least one end region (or None for the grounding zone)")
     lattice = Lattice.build(cavity.geometry, regions, planner.stride_xy_m, planner.stride_z_m,
-                            vehicle.depth_rating_m)
+                            vehicle.depth_rating_m, sea_margin_m=planner.sea_margin_km * 1000.0)
     lap("lattice")
     cache_used = False
     if flow_statistics is None and flow_statistics_cache is not None:

@@ -1,0 +1,299 @@
+"""The ``icenav`` command as a user runs it (a subprocess): exit codes 0 / 2 / 1 / 130, every
+problem of a mission reported at once without a traceback, the output folder's record
+(mission.toml, provenance) and lock, ``report`` re-drawing from a finished folder with and
+without its data, and a run killed part-way that resumes to identical results."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from icenav.mission import Mission, load_mission
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.files import open_cavity
+from icenav.ocean.synthetic import make_synthetic_dataset
+from missionkit import (
+    RULES,
+    TINY_DOCUMENT,
+    assert_complete,
+    assert_user_error,
+    environment,
+    final_files,
+    icenav,
+    icenav_command,
+    rule_assignments,
+    write_tiny_mission,
+)
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory) -> Path:
+    """A folder with the tiny mission (``tiny.toml``) and its cavity as a NetCDF file."""
+    folder = tmp_path_factory.mktemp("cli")
+    write_tiny_mission(folder)
+    mission = load_mission(folder / "tiny.toml")
+    Cavity(make_synthetic_dataset(mission.data.synthetic)).save(folder / "tiny.nc")
+    return folder
+
+
+def run_args(workspace: Path, out: Path, *extra: str) -> list[str]:
+    """``icenav run`` on the tiny mission with its cavity read from ``tiny.nc``."""
+    return ["run", "--config", "tiny.toml", "--data", str(workspace / "tiny.nc"),
+            "--out", str(out), "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def finished(workspace) -> Path:
+    """A finished tiny run (the reference for the report and resume tests)."""
+    out = workspace / "finished"
+    result = icenav(*run_args(workspace, out), cwd=workspace)
+    assert result.returncode == 0, result.stderr
+    assert "Outputs written to" in result.stdout and "QMDP" in result.stdout
+    assert "flow statistics" not in result.stderr  # --quiet: no progress bars
+    return out
+
+
+# ----------------------------------------------------------------------------- exit code 0
+def test_init_writes_every_default_and_refuses_to_overwrite(tmp_path):
+    result = icenav("init", "mission.toml", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert load_mission(tmp_path / "mission.toml") == Mission()
+    assert_user_error(icenav("init", "mission.toml", cwd=tmp_path), "exists already", "--force")
+    result = icenav("init", "-", "--set", "planner.discount=0.9", "--cyclic", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    (tmp_path / "changed.toml").write_text(result.stdout)
+    assert load_mission(tmp_path / "changed.toml").planner.discount == 0.9
+
+
+def test_run_records_mission_and_provenance(finished, workspace):
+    for path in final_files(finished):
+        assert_complete(path)
+    names = {p.name for p in finished.iterdir()}
+    assert {"mission.toml", "provenance.json", "results.json", "trajectories.nc", "table.txt",
+            "trajectories.png", "value_map.png", "policy_map.png"} <= names
+    recorded = load_mission(finished / "mission.toml")
+    expected = load_mission(workspace / "tiny.toml",
+                            overrides={"data.path": str(workspace / "tiny.nc")})
+    assert recorded == expected
+    provenance = json.loads((finished / "provenance.json").read_text())
+    cavity = open_cavity(workspace / "tiny.nc")
+    assert provenance["data"]["fingerprint"] == cavity.fingerprint
+    assert provenance["icenav_version"] == json.loads(
+        (finished / "results.json").read_text())["parameters"]["icenav_version"]
+    assert f"fingerprint sha256 {cavity.fingerprint}" in (finished / "mission.toml").read_text()
+
+
+def test_solve_reuses_the_policy_a_run_cached(finished, workspace):
+    folder = workspace / "solve"
+    shutil.copytree(finished, folder)
+    (folder / "value_map.png").unlink()
+    result = icenav("solve", "--config", "tiny.toml", "--data", str(workspace / "tiny.nc"),
+                    "--out", str(folder), "--quiet", cwd=workspace)
+    assert result.returncode == 0, result.stderr
+    assert "policy: loaded from cache" in result.stdout
+    assert_complete(folder / "value_map.png")
+    assert load_mission(folder / "mission.toml") == load_mission(finished / "mission.toml")
+
+
+def test_inspect_prints_the_summary(workspace):
+    result = icenav("inspect", str(workspace / "tiny.nc"), "--json", cwd=workspace)
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    assert info["grid_cells"] == {"nx": 20, "ny": 14, "nz": 19}
+
+
+def test_report_redraws_from_the_folder_with_and_without_its_data(finished, workspace):
+    folder = workspace / "report"
+    shutil.copytree(finished, folder)
+    for name in ("value_map.png", "policy_map.png", "trajectories.png", "table.txt"):
+        (folder / name).unlink()
+    result = icenav("report", str(folder), cwd=workspace)
+    assert result.returncode == 0, result.stderr
+    assert "QMDP" in result.stdout and "without the cavity background" not in result.stdout
+    for name in ("value_map.png", "policy_map.png", "trajectories.png", "table.txt"):
+        assert_complete(folder / name)
+    assert (folder / "table.txt").read_text() == (finished / "table.txt").read_text()
+    data = workspace / "tiny.nc"
+    moved = data.rename(workspace / "elsewhere.nc")
+    try:
+        (folder / "value_map.png").unlink()
+        result = icenav("report", str(folder), cwd=workspace)
+    finally:
+        moved.rename(data)
+    assert result.returncode == 0, result.stderr
+    assert "the data source is unavailable" in result.stdout
+    assert "tiny.nc: no such NetCDF file" in result.stdout
+    assert "figures drawn without the cavity background" in result.stdout
+    assert_complete(folder / "value_map.png")
+
+
+# ----------------------------------------------------------------------------- exit code 2
+def test_mission_problems_are_all_reported_without_a_traceback(tmp_path):
+    (tmp_path / "bad.toml").write_text(
+        "[planer]\ndiscount = 0.9\n"
+        "[planner]\ndiscount = 1.5\ndecision_period_h = 4\n"
+        "[vehicle]\nascent_rate_m_s = -0.1\ndepth_rating_m = \"2000\"\n"
+        "[experiment]\nrollouts = 10.5\ncyclic = true\nhorizon_days = nan\n"
+        "[[end_regions]]\nname = \"a\"\nbox = [10, 5, 0, 1]\n"
+        "[[end_regions]]\nname = \"b\"\npolygon = [[0, 0], [1, 1]]\nzmin_m = 100\n")
+    result = icenav("run", "--config", "bad.toml", "--set", "localisation.sigma_x_m=-1",
+                    cwd=tmp_path)
+    assert_user_error(result, "bad.toml: 12 problems",
+                      "planer: unknown key; did you mean 'planner'",
+                      "planner.discount = 1.5: Input should be less than 1 (allowed: number, "
+                      "> 0, < 1",
+                      "planner.decision_period_h: unknown key; did you mean 'decision_period_s'",
+                      "vehicle.ascent_rate_m_s = -0.1", 'vehicle.depth_rating_m = "2000"',
+                      "experiment.rollouts = 10.5", "experiment.cyclic: set data.cyclic",
+                      "experiment.horizon_days = nan: must be a finite number",
+                      "end_regions[0].box = [10.0, 5.0, 0.0, 1.0]: need [xmin, xmax, ymin, ymax]",
+                      "end_regions[1].polygon", "end_regions[1].zmin_m = 100",
+                      "localisation.sigma_x_m = -1")
+
+
+def rule_groups() -> list[tuple[dict, list[str]]]:
+    """The schema rules of ``RULES`` packed into few missions, at most one rule per section in
+    each (rules on one section could hide each other's model-level checks)."""
+    groups: list[tuple[dict, list[str]]] = []
+    for document, fragments in RULES:
+        for merged, expected in groups:
+            if not set(document) & set(merged):
+                merged.update(document)
+                expected.extend(fragments)
+                break
+        else:
+            groups.append((dict(document), list(fragments)))
+    return groups
+
+
+@pytest.mark.parametrize(("document", "fragments"), rule_groups(),
+                         ids=lambda v: ",".join(v) if isinstance(v, dict) else "")
+def test_every_schema_rule_through_the_command_line(tmp_path, document, fragments):
+    arguments = [a for assignment in rule_assignments(document) for a in ("--set", assignment)]
+    assert_user_error(icenav("run", *arguments, cwd=tmp_path), *fragments)
+
+
+@pytest.mark.parametrize(("arguments", "fragments"), [
+    (["run", "--set", "planner.discont=0.9"],
+     ["--set planner.discont=0.9: planner.discont: unknown key; did you mean 'discount'"]),
+    (["solve", "--set", "end_regions.reward=5"], ["end_regions is an array of tables"]),
+    (["run", "--start", "1,2"], ["--start: expected 3 comma-separated numbers, got 2"]),
+    (["run", "--target", "a,b,c,d"], ["--target: expected comma-separated numbers"]),
+    (["run", "--config", "missing.toml"], ["no such mission file: missing.toml"]),
+    (["inspect", "no/such/run"], ["data.path = ", "no/such/run\": no such file or folder"]),
+    (["report", "."], ["no trajectories.nc here"]),
+])
+def test_bad_command_lines_exit_2(tmp_path, arguments, fragments):
+    assert_user_error(icenav(*arguments, cwd=tmp_path), *fragments)
+
+
+def test_unknown_option_is_a_usage_error(tmp_path):
+    result = icenav("run", "--rollout", "5", cwd=tmp_path)  # no abbreviations of --rollouts
+    assert result.returncode == 2 and "unrecognized arguments" in result.stderr
+
+
+def test_problems_against_the_data_are_all_reported(workspace):
+    result = icenav(
+        "run", "--config", "tiny.toml", "--set", "planner.stride_xy_m=1e6",
+        "--set", "planner.stride_z_m=5000",
+        "--set", "vehicle.depth_rating_m=300", "--start", "30000,45000,-500",
+        "--set", 'end_regions[1]={name="land", box=[24000, 36000, 42000, 54000]}',
+        "--set", "data.cyclic=false", "--horizon-days", "5", cwd=workspace)
+    assert_user_error(result, "tiny.toml: 6 problems",
+                      "planner.stride_xy_m = 1e+06: larger than the domain",
+                      "planner.stride_z_m = 5000: larger than the usable depth range",
+                      "end_regions[0] ('grounding_zone'): unreachable by the depth rating",
+                      "end_regions[1] ('land'): holds no navigable water",
+                      "start.position = [30000.0, 45000.0, -500.0]: not in navigable water",
+                      "experiment.horizon_days = 5: the record spans 1.875 days (16 snapshots), "
+                      "shorter than the horizon: loop it with data.cyclic = true (--cyclic)")
+
+
+def test_a_busy_output_folder_is_refused(workspace, tmp_path):
+    out = tmp_path / "busy"
+    out.mkdir()
+    with open(out / ".icenav.lock", "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        lock.write("pid 1234 on a-test since now")
+        lock.flush()
+        started = time.perf_counter()
+        result = icenav(*run_args(workspace, out), cwd=workspace)
+        assert_user_error(result, f"{out} is in use by another icenav run (pid 1234 on a-test")
+        assert not (out / "mission.toml").exists()  # refused before touching anything
+        assert time.perf_counter() - started < 30
+
+
+# ----------------------------------------------------------------------------- exit code 1
+@pytest.mark.parametrize("bug", ["1 / 0", "int('not a number')"])
+def test_an_internal_error_exits_1_with_its_traceback(tmp_path, bug):
+    code = ("import sys, icenav.cli as cli\n"
+            "def broken(args):\n"
+            f"    return {bug}\n"
+            "cli.cmd_inspect = broken\n"
+            "sys.exit(cli.main(['inspect']))\n")
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=60, env=environment())
+    assert result.returncode == 1, result.stderr
+    assert "icenav: internal error" in result.stderr and "Traceback" in result.stderr
+
+
+# ----------------------------------------------------------------------------- interruption
+def start_and_wait_for_flow_statistics(workspace: Path, out: Path) -> subprocess.Popen:
+    process = subprocess.Popen(icenav_command(*run_args(workspace, out)), cwd=workspace,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env=environment())
+    deadline = time.monotonic() + 120
+    while not list((out / "cache").glob("flowstats-*.nc")):
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, "the flow statistics were never written"
+        time.sleep(0.01)
+    return process
+
+
+def test_a_killed_run_leaves_no_truncated_output_and_resumes_to_the_same_results(
+        workspace, finished):
+    out = workspace / "killed"
+    process = start_and_wait_for_flow_statistics(workspace, out)
+    process.send_signal(signal.SIGKILL)
+    process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGKILL
+    assert not (out / "results.json").exists(), "the run finished before it was killed"
+    for path in final_files(out):  # whatever has its final name is whole
+        assert_complete(path)
+    result = icenav(*run_args(workspace, out), cwd=workspace)  # the lock died with the process
+    assert result.returncode == 0, result.stderr
+    resumed = json.loads((out / "results.json").read_text())
+    reference = json.loads((finished / "results.json").read_text())
+    assert resumed["policies"] == reference["policies"]
+    assert resumed["parameters"]["stages_from_cache"]["flow_statistics"] is True
+    assert resumed["parameters"]["policy_store"]["array_hash"] == \
+        reference["parameters"]["policy_store"]["array_hash"]
+    for path in final_files(out):
+        assert_complete(path)
+
+
+def test_ctrl_c_exits_130_with_a_message_and_releases_the_lock(workspace):
+    out = workspace / "interrupted"
+    process = start_and_wait_for_flow_statistics(workspace, out)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert "icenav: interrupted; finished stages are cached, rerun" in stderr
+    assert "Traceback" not in stderr
+    assert not [p for p in out.rglob(".*.tmp*")], "temporary files left behind"
+    with open(out / ".icenav.lock", "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free again
+    for path in final_files(out):
+        assert_complete(path)
+    assert os.path.getsize(out / "mission.toml") > 0
+    assert TINY_DOCUMENT["experiment"]["rollouts"] == load_mission(
+        out / "mission.toml").experiment.rollouts
