@@ -5,7 +5,7 @@ Scales (both on the built-in synthetic Pine-Island-like cavity, 80 km x 48 km, 3
 480 snapshots; 20 % of them sampled, i.e. 96 samples per state):
 
 - ``default``: ``PlannerConfig()`` as shipped (1000 m x 25 m stride);
-- ``pig``: a 600 m x 25 m stride, ≥ 150 000 states (the paper's Pine Island problem size).
+- ``pig``: a 500 m x 25 m stride, ≥ 150 000 states (the paper's Pine Island problem size).
 
 For each scale it builds lattice → flow statistics → MDP, solves with every method, writes and
 reads the policy store, then exports the MDP as mdptoolbox's per-action sparse matrices (plus
@@ -25,7 +25,7 @@ The toolbox comparison can use its own discount (``--toolbox-gamma``, default: t
 mdptoolbox needs as many sweeps as icenav's value iteration, thousands at γ = 0.998.
 
 Usage: python benchmarks/bench_solver.py [--scales default pig] [--gamma G]
-                                         [--toolbox-gamma default=G pig=0.99] [--no-toolbox]
+                                         [--toolbox-gamma pig=0.99] [--no-toolbox]
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from icenav.ocean.regions import grounding_zone
 from icenav.ocean.synthetic import synthetic_cavity
 from icenav.planning import METHODS, FlowStatistics, GuidanceMDP, Lattice, PolicyStore, solve
 
-SCALES = {"default": {}, "pig": {"stride_xy_m": 600.0}}
+SCALES = {"default": {}, "pig": {"stride_xy_m": 500.0}}
 
 
 class _ToolboxValueIteration(ValueIteration):
@@ -82,7 +82,8 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
     regions = [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
     with stage("lattice", rows) as info:
         lattice = Lattice.build(cavity.geometry, regions, planner.stride_xy_m,
-                                planner.stride_z_m, vehicle.depth_rating_m)
+                                planner.stride_z_m, vehicle.depth_rating_m,
+                                sea_margin_m=planner.sea_margin_km * 1000.0)
         info["note"] = (f"{lattice.n_states} states, nodes {lattice.shape}, "
                         f"{int((lattice.kind == 2).sum())} end nodes")
     with stage("flow statistics", rows) as info:
@@ -101,7 +102,8 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
             sol = solve(mdp, tolerance=planner.tolerance, max_iterations=planner.max_iterations,
                         method=method)
             solutions[method] = sol
-            info["note"] = (f"{sol.iterations} backups"
+            unit = "evaluations" if method == "policy-iteration" else "backups"
+            info["note"] = (f"{sol.iterations} {unit}"
                             + (f" + {sol.evaluation_sweeps} evaluation sweeps"
                                if sol.evaluation_sweeps else "")
                             + f", residual {sol.residuals[-1]:.2e}, bound {sol.error_bound:.2e}")
@@ -166,7 +168,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scales", nargs="+", choices=list(SCALES), default=list(SCALES))
     parser.add_argument("--gamma", type=float, default=PlannerConfig().discount)
-    parser.add_argument("--toolbox-gamma", nargs="*", default=["pig=0.99"],
+    parser.add_argument("--toolbox-gamma", nargs="*", default=[],
                         help="SCALE=GAMMA discount of the mdptoolbox comparison per scale")
     parser.add_argument("--no-toolbox", action="store_true", help="skip mdptoolbox-hiive")
     args = parser.parse_args()

@@ -50,13 +50,17 @@ class ConstantTarget:
         return np.full(np.shape(x), self.target)
 
 
+#: a depth-keeping τ short enough to settle within 1e-6 m during one 4-h decision
+SETTLING_VEHICLE = VehicleConfig(depth_time_constant_s=600.0)
+
+
 def run(cavity, controller=None, *, start, n=1, regions=(), horizon_days=1.0,
         decision_s=4 * HOUR, integrator="rk4", vehicle=None, seed=0, max_cell_fraction=0.25,
         **kw):
     experiment = ExperimentConfig(horizon_days=horizon_days, integrator=integrator, seed=seed,
                                   rollouts=n, max_cell_fraction=max_cell_fraction)
     return simulate(cavity, controller or Drift(), start_xyz=start, n=n, regions=list(regions),
-                    vehicle=vehicle or VehicleConfig(),
+                    vehicle=vehicle or SETTLING_VEHICLE,
                     planner=PlannerConfig(decision_period_s=decision_s), experiment=experiment,
                     progress=False, **kw)
 
@@ -302,7 +306,7 @@ def deep_cavity(w_value: float) -> Cavity:
 
 
 def test_controlled_vehicle_settles_and_holds_against_a_downwelling():
-    vehicle = VehicleConfig()
+    vehicle = SETTLING_VEHICLE
     cavity = deep_cavity(W_DOWN)
     z0, target = -600.0, -500.0
     r = run(cavity, ConstantTarget(target), start=(6000.0, 6000.0, z0), horizon_days=1 / 3,
@@ -355,7 +359,7 @@ def test_uncontrolled_vehicle_moves_with_the_water():
 
 
 def test_depth_rating_and_ceiling_clip_the_target():
-    vehicle = VehicleConfig(depth_rating_m=300.0)
+    vehicle = SETTLING_VEHICLE.model_copy(update={"depth_rating_m": 300.0})
     r = run(deep_cavity(0.0), ConstantTarget(-800.0), start=(6000.0, 6000.0, -200.0),
             vehicle=vehicle, start_times=0.0, horizon_days=1 / 3)
     np.testing.assert_allclose(r.obs_z[0, 1:], -300.0, atol=1e-6)

@@ -35,9 +35,9 @@ class VehicleConfig(_Strict):
         depth_time_constant_s: τ of the depth-keeping loop, s: the vehicle asks for a vertical
             speed (target − z)/τ through the water column, limited by the ascent/descent rates,
             so it settles exponentially on a commanded depth and then holds it against the
-            vertical current. 10 min is short against the decision period and long against
+            vertical current. 20 min is short against the decision period and long against
             the buoyancy engine's response (icenav's choice; profiling floats settle on a
-            park depth within tens of minutes).
+            park depth within tens of minutes). The simulator's internal step is at most τ.
     """
 
     depth_rating_m: float = Field(2000.0, gt=0)
@@ -45,7 +45,7 @@ class VehicleConfig(_Strict):
     descent_rate_m_s: float = Field(0.1, gt=0)
     hotel_power_w: float = Field(0.3, ge=0)
     ascent_energy_j_per_m: float = Field(20.0, ge=0)
-    depth_time_constant_s: float = Field(600.0, gt=0)
+    depth_time_constant_s: float = Field(1200.0, gt=0)
 
 
 class PlannerConfig(_Strict):
@@ -203,7 +203,15 @@ class SyntheticConfig(_Strict):
         embayment_gyre_transport_sv: transport of the closed cyclonic recirculation in the
             embayment, Sv.
         overturning_speed_m_s: speed scale of the melt-driven overturning (outflow along the
-            ice base; the deep inflow toward the grounding line balances it), m/s.
+            ice base; the deep inflow toward the grounding line balances it) everywhere under
+            the shelf, m/s.
+        overturning_boundary_speed_m_s: extra overturning speed at the cavity's side walls,
+            fading linearly over boundary_current_width_m: with the gyre it makes the side-wall
+            boundary currents layered (outflow under the ice along the wall on its left, inflow
+            at depth along the other wall), as in the piglike run, m/s.
+        overturning_thin_column_m: water-column thickness below which the overturning's speed
+            fades (as h/(h + this)); in thicker water its speed holds, so the deep inflow
+            reaches the grounding zone while its transport shrinks with the column, m.
         outflow_thickness_fraction, inflow_thickness_fraction: e-folding thickness of the
             outflow below the ice base and of the inflow above the sea bed, as fractions of
             the water column.
@@ -250,15 +258,17 @@ class SyntheticConfig(_Strict):
     embayment_draft_rise_m: float = Field(100.0, ge=0)
     embayment_bed_rise_m: float = Field(150.0, ge=0)
     coriolis_parameter_s: float = -1.4e-4
-    gyre_transport_sv: float = Field(0.25, ge=0)
+    gyre_transport_sv: float = Field(0.15, ge=0)
     boundary_current_width_m: float = Field(6000.0, gt=0)
     thin_column_damping_m: float = Field(200.0, gt=0)
     embayment_gyre_transport_sv: float = Field(0.03, ge=0)
     overturning_speed_m_s: float = Field(0.05, ge=0)
+    overturning_boundary_speed_m_s: float = Field(0.1, ge=0)
+    overturning_thin_column_m: float = Field(30.0, gt=0)
     outflow_thickness_fraction: float = Field(0.2, gt=0)
     inflow_thickness_fraction: float = Field(0.4, gt=0)
-    eddy_speed_m_s: float = Field(0.016, ge=0)
-    baroclinic_eddy_speed_m_s: float = Field(0.015, ge=0)
+    eddy_speed_m_s: float = Field(0.012, ge=0)
+    baroclinic_eddy_speed_m_s: float = Field(0.012, ge=0)
     eddy_length_m: float = Field(6000.0, gt=0)
     eddy_decorrelation_days: float = Field(3.0, gt=0)
     eddy_modes: int = Field(32, ge=1)

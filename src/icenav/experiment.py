@@ -320,9 +320,11 @@ def _holding_output_lock(function):
 # ----------------------------------------------------------------------------- planning
 def solve_cached(cavity: Cavity, regions: list[Region], planner: PlannerConfig,
                  vehicle: VehicleConfig, cache_dir: Path,
-                 progress: bool = True) -> tuple[PolicyStore, dict, bool]:
+                 progress: bool = True, cluster=None) -> tuple[PolicyStore, dict, bool]:
     """The solved policy for these inputs, from the stage cache when it holds it.
 
+    ``cluster``: an ``icenav.parallel.Cluster`` to sample the flow statistics on (None:
+    in-process; the same bits either way, so the cache keys do not depend on it).
     Returns the store, the planning report and whether the policy came from the cache.
     """
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -345,7 +347,8 @@ def solve_cached(cavity: Cavity, regions: list[Region], planner: PlannerConfig,
                            "flow_statistics_path": str(statistics_path)}, True
     store, report = plan(cavity, regions, planner, vehicle, progress=progress,
                          input_hash=policy_key,
-                         flow_statistics_cache=statistics_path)
+                         flow_statistics_cache=statistics_path,
+                         sampler=None if cluster is None else cluster.flow_statistics)
     store.save(policy_path)
     report["path"] = str(policy_path)
     report["flow_statistics_path"] = str(statistics_path)
@@ -424,7 +427,7 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
                    start: tuple[float, float, float] | None = None,
                    regions: Sequence[Region] | None = None,
                    mission_text: str | None = None,
-                   progress: bool = True) -> ExperimentResult:
+                   progress: bool = True, cluster=None) -> ExperimentResult:
     """Run the paper's protocol on ``cavity`` and write every output into ``out_dir``.
 
     Args:
@@ -435,6 +438,8 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
         regions: the end regions (local metres), or None for the grounding zone.
         mission_text: the resolved mission, recorded as ``mission.toml``.
         progress: show progress bars.
+        cluster: an ``icenav.parallel.Cluster``: flow statistics and rollouts run on its dask
+            workers (None: in-process); the results are identical.
 
     Holds the output folder's lock throughout; scans the record for NaN/Inf once per data
     fingerprint; warns (and records in ``results.json``) when the solved policy expects no
@@ -466,7 +471,7 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
 
     clock = time.perf_counter()
     store, plan_report, cached = solve_cached(cavity, regions, planner, vehicle, out / "cache",
-                                              progress)
+                                              progress, cluster)
     timings["planning"] = time.perf_counter() - clock
     log.info(_planning_summary(plan_report))
     outlook = start_outlook(cavity, store, Path(plan_report["flow_statistics_path"]),
@@ -486,12 +491,22 @@ def run_experiment(cavity: Cavity, *, out_dir: Path, experiment: ExperimentConfi
         clock = time.perf_counter()
         log.info("rollouts: %s (%d vehicles, %g days)", name, experiment.rollouts,
                  experiment.horizon_days)
-        rollouts[name] = simulate(cavity, controller, start_xyz=start_local,
-                                  n=experiment.rollouts, regions=regions, vehicle=vehicle,
-                                  planner=planner, experiment=experiment, progress=progress)
+        if cluster is None:
+            rollouts[name] = simulate(cavity, controller, start_xyz=start_local,
+                                      n=experiment.rollouts, regions=regions, vehicle=vehicle,
+                                      planner=planner, experiment=experiment, progress=progress)
+        else:
+            rollouts[name] = cluster.simulate(name, store, start_xyz=start_local,
+                                              n=experiment.rollouts, regions=regions,
+                                              vehicle=vehicle, planner=planner,
+                                              experiment=experiment, localisation=localisation,
+                                              progress=progress)
         timings[f"rollouts_{name}"] = time.perf_counter() - clock
         if hasattr(controller, "diagnostics"):
-            diagnostics[name] = controller.diagnostics()
+            diagnostics[name] = controller.diagnostics() if cluster is None else {
+                key.removeprefix("controller_"): value
+                for key, value in rollouts[name].diagnostics.items()
+                if key.startswith("controller_")}
 
     clock = time.perf_counter()
     native_start = [float(v) for v in cavity.grid.to_native(start_local[0], start_local[1])]

@@ -791,10 +791,13 @@ def open_data(data: DataConfig) -> Cavity:
 
 
 def _native_text(cavity: Cavity) -> str:
+    import numpy as np
+
     g = cavity.grid
-    (x0, x1), (y0, y1) = g.to_native([g.xg[0], g.x_east], [g.yg[0], g.y_north])
+    (x0, x1), (y0, y1) = (np.round(v, 6) for v in g.to_native([g.xg[0], g.x_east],
+                                                               [g.yg[0], g.y_north]))
     unit = "°" if g.spherical else " m"
-    return f"x {float(x0):.6g}..{float(x1):.6g}{unit}, y {float(y0):.6g}..{float(y1):.6g}{unit}"
+    return f"x {x0:.6g}..{x1:.6g}{unit}, y {y0:.6g}..{y1:.6g}{unit}"
 
 
 def build_region(cavity: Cavity, spec: EndRegionConfig, planner: PlannerConfig) -> Region:

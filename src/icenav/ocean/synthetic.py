@@ -333,17 +333,30 @@ def _overturning(cfg: SyntheticConfig, grid: _Layout, west: _FaceColumns) -> np.
 
     Profile −exp(−ζ/δ_out) + β·exp(−(1−ζ)/δ_in) with β per face so that Σ hFac·drF·profile = 0:
     outflow toward the front under the ice base, inflow toward the grounding line above the
-    sea bed. Its strength ramps up smoothly across the shelf, is full at the ice front and
-    fades as 1 − s² toward the grounding line; the embayment has none.
+    sea bed. Its amplitude is ``overturning_speed`` everywhere under the shelf plus
+    ``overturning_boundary_speed``·(1 − d/W) within W = ``boundary_current_width`` of the
+    cavity's side walls (d: distance across the cavity to the nearer one; on the shelf, the
+    box's walls), the boundary-current shape of the gyre: added to the gyre, the side-wall
+    currents become layered, the outflow riding under the ice along the wall on its left
+    and the inflow along the bed on the other side. It ramps up smoothly across the shelf and
+    is full from the ice front to the grounding line, fading only in columns a few tens of
+    metres thin (h/(h + ``overturning_thin_column``)): the inflow keeps its speed into the
+    grounding zone while its transport falls with the thinning water column. The embayment
+    has none.
     """
     x = grid.xg[None, :]
+    y = grid.yc[:, None]
     cell = grid.cell
-    s = np.clip((x - cfg.ice_front_x_m) / (cfg.grounding_line_x_m - cfg.ice_front_x_m), 0, 1)
+    shelf = x < cfg.ice_front_x_m
     r = np.clip((x - cell) / (cfg.ice_front_x_m - cell), 0, 1)
-    strength = np.where(x < cfg.ice_front_x_m, r * r * (3 - 2 * r), 1 - s**2)
-    outside_embayment = (grid.yc[:, None] < cfg.cavity_north_y_m) | (x < cfg.ice_front_x_m)
-    amplitude = (cfg.overturning_speed_m_s * strength * outside_embayment
-                 * west.damping(cfg.thin_column_damping_m))
+    strength = np.where(shelf, r * r * (3 - 2 * r), 1.0)
+    north_wall = np.where(shelf, cfg.width_m - cell, cfg.cavity_north_y_m)
+    across = np.minimum(y - cell, north_wall - y)
+    wallness = np.clip(1 - across / cfg.boundary_current_width_m, 0, 1)
+    outside_embayment = (y < cfg.cavity_north_y_m) | shelf
+    speed = cfg.overturning_speed_m_s + cfg.overturning_boundary_speed_m_s * wallness
+    thin = west.thickness / (west.thickness + cfg.overturning_thin_column_m)
+    amplitude = speed * strength * outside_embayment * thin
     outflow = np.exp(-west.zeta / cfg.outflow_thickness_fraction) * west.open_levels
     inflow = np.exp(-(1 - west.zeta) / cfg.inflow_thickness_fraction) * west.open_levels
     out_sum = (west.weights * outflow).sum(axis=0)

@@ -43,6 +43,34 @@ def sample_indices(n_snapshots: int, fraction: float) -> np.ndarray:
     return np.floor(np.arange(m) * (n_snapshots / m)).astype(np.int64)
 
 
+def sample_snapshots(flow, x: np.ndarray, y: np.ndarray, z: np.ndarray, indices,
+                     *, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(n_points, len(indices)) float32 dx/dt and dy/dt at points (x, y, z) (m) at the given
+    snapshots, one vectorised ``flow.snapshot_velocity`` call per snapshot, in order.
+
+    The block of one call is the unit of work of ``FlowStatistics.compute`` and of the
+    distributed path (``icenav.parallel``): both give the same bits for the same snapshots.
+
+    Raises:
+        CavityDataError: the flow is not finite at some point in some snapshot.
+    """
+    indices = np.asarray(indices, dtype=np.int64)
+    u = np.empty((x.size, indices.size), dtype=np.float32)
+    v = np.empty_like(u)
+    for n, index in enumerate(tqdm(indices, desc="flow statistics", unit="snapshot",
+                                   disable=not progress)):
+        dx_dt, dy_dt, _ = flow.snapshot_velocity(x, y, z, int(index))
+        bad = ~(np.isfinite(dx_dt) & np.isfinite(dy_dt))
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise CavityDataError(
+                f"{getattr(flow, 'where', 'flow')}: non-finite velocity at snapshot {index} "
+                f"at lattice state (x, y, z) = ({x[k]:.1f}, {y[k]:.1f}, {z[k]:.1f}) m")
+        u[:, n] = dx_dt
+        v[:, n] = dy_dt
+    return u, v
+
+
 def _positions_digest(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> str:
     h = hashlib.sha256()
     for a in (x, y, z):
@@ -123,19 +151,7 @@ class FlowStatistics:
         """
         indices = sample_indices(len(flow.times), sample_fraction)
         x, y, z = lattice.state_positions()
-        u = np.empty((x.size, indices.size), dtype=np.float32)
-        v = np.empty_like(u)
-        for n, index in enumerate(tqdm(indices, desc="flow statistics", unit="snapshot",
-                                       disable=not progress)):
-            dx_dt, dy_dt, _ = flow.snapshot_velocity(x, y, z, int(index))
-            bad = ~(np.isfinite(dx_dt) & np.isfinite(dy_dt))
-            if bad.any():
-                k = int(np.argmax(bad))
-                raise CavityDataError(
-                    f"{getattr(flow, 'where', 'flow')}: non-finite velocity at snapshot {index} "
-                    f"at lattice state (x, y, z) = ({x[k]:.1f}, {y[k]:.1f}, {z[k]:.1f}) m")
-            u[:, n] = dx_dt
-            v[:, n] = dy_dt
+        u, v = sample_snapshots(flow, x, y, z, indices, progress=progress)
         return cls(u=u, v=v, snapshot_index=indices,
                    snapshot_time=np.asarray(flow.times, dtype=np.float64)[indices],
                    state_x=x, state_y=y, state_z=z, sample_fraction=float(sample_fraction),

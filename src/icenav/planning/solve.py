@@ -243,7 +243,7 @@ def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
          vehicle: VehicleConfig, progress: bool = True, *, input_hash: str = "",
          flow_statistics: FlowStatistics | None = None,
          flow_statistics_cache: str | Path | None = None,
-         method: str = DEFAULT_METHOD) -> tuple[PolicyStore, dict]:
+         method: str = DEFAULT_METHOD, sampler=None) -> tuple[PolicyStore, dict]:
     """Lattice → flow statistics → MDP → solve, for ``cavity`` (an ``icenav.ocean.Cavity``).
 
     Args:
@@ -257,6 +257,9 @@ def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
         flow_statistics_cache: a NetCDF path: samples are read from it when it holds samples
             for this lattice, fraction and ``input_hash``, else computed and written there.
         method: the solver method (``METHODS``).
+        sampler: computes the flow statistics when they are not given or cached, called as
+            ``FlowStatistics.compute`` is (default); e.g. ``icenav.parallel.Cluster``'s
+            ``flow_statistics`` to sample on a dask cluster (same bits).
 
     Returns:
         The policy store and a report: time per stage (s), sizes, solver figures.
@@ -291,8 +294,9 @@ def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
             except ValueError:
                 pass
     if flow_statistics is None:
-        flow_statistics = FlowStatistics.compute(lattice, cavity.flow, planner.sample_fraction,
-                                                 progress=progress, input_hash=input_hash)
+        compute = FlowStatistics.compute if sampler is None else sampler
+        flow_statistics = compute(lattice, cavity.flow, planner.sample_fraction,
+                                  progress=progress, input_hash=input_hash)
         if flow_statistics_cache is not None:
             flow_statistics.save(flow_statistics_cache)
     lap("flow_statistics")
