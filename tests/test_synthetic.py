@@ -342,7 +342,7 @@ def test_overturning_toward_grounding_line_at_depth(default, velocities):
     upper = upper_half(weights)
     cell = SyntheticConfig().cell_size_m
     xg = default["XG"].values
-    for x_km in (24, 30, 40, 50, 60, 70):
+    for x_km in (24, 30, 40, 50, 60, 70, 72):
         i = int(np.argmin(np.abs(xg - 1000.0 * x_km)))
         flux = mean_u[:, :, i] * weights[:, :, i] * cell
         upper_sv = flux[upper[:, :, i]].sum() / SV
@@ -351,14 +351,62 @@ def test_overturning_toward_grounding_line_at_depth(default, velocities):
         # a closed section: what goes in at depth comes out near the ice
         assert abs(lower_sv + upper_sv) < 0.1 * lower_sv
     # near the front the overturning is of the piglike order (0.03-0.06 Sv) to a few times it
+    # (Pine Island's melt implies ~0.1-0.3 Sv)
     i = int(np.argmin(np.abs(xg - 30_000.0)))
     flux = mean_u[:, :, i] * weights[:, :, i] * cell
     assert 0.02 < flux[~upper[:, :, i] & (weights[:, :, i] > 0)].sum() / SV < 0.3
 
 
+def test_deep_inflow_keeps_its_speed_into_the_grounding_zone(default, geometry, velocities):
+    """The inflow's transport falls with the thinning water column, its speed does not: the
+    thickness-weighted mean U of the lower half of each main-cavity section stays a good
+    fraction of its outer-cavity value up to 4 km from the grounding line."""
+    u, _, _ = velocities
+    mean_u = u.mean(axis=0)
+    weights = face_weights(default["hFacW"].values, default["drF"].values)
+    lower = ~upper_half(weights) & (weights > 0)
+    main = (default["YC"].values < SyntheticConfig().cavity_north_y_m)[None, :]
+    xg, cell = default["XG"].values, SyntheticConfig().cell_size_m
+    last_wet = default["XC"].values[geometry.wet.any(axis=0)].max()
+    speed, transport = {}, {}
+    for x_km in (30, 50, 70, 72):
+        i = int(np.argmin(np.abs(xg - 1000.0 * x_km)))
+        levels = lower[:, :, i] & main
+        speed[x_km] = (mean_u[:, :, i] * weights[:, :, i])[levels].sum() / weights[:, :, i][
+            levels].sum()
+        transport[x_km] = (mean_u[:, :, i] * weights[:, :, i] * cell)[levels].sum() / SV
+    assert last_wet - 72_000.0 <= 4000.0, "x = 72 km is inside the grounding zone"
+    for x_km in (50, 70, 72):
+        assert speed[x_km] > max(0.5 * speed[30], 0.005), (x_km, speed)
+    assert transport[72] < 0.2 * transport[30], transport
+
+
+def test_overturning_dominates_the_mean_flow_under_the_shelf(default, geometry, velocities):
+    """Depth choice matters: over the ice-covered columns the time-mean flow of the lower half
+    of the water column differs from that of the upper half by more than the depth-mean
+    (barotropic) flow itself, in the median column."""
+    u, v, _ = velocities
+    uc, vc = centre_velocities(u.mean(axis=0), v.mean(axis=0))
+    weights = face_weights(default["hFacC"].values, default["drF"].values)
+    upper = upper_half(weights)
+    lower = ~upper & (weights > 0)
+
+    def layer(field, levels):
+        w = weights * levels
+        return (field * w).sum(axis=0) / np.where(levels.any(axis=0), w.sum(axis=0), 1.0)
+
+    ice = geometry.ice
+    shear = np.hypot(layer(uc, lower) - layer(uc, upper), layer(vc, lower) - layer(vc, upper))
+    depth_mean = np.hypot(layer(uc, weights > 0), layer(vc, weights > 0))
+    assert np.median(shear[ice]) > np.median(depth_mean[ice])
+    assert np.median(shear[ice]) > 0.01
+
+
 def test_outflow_hugs_the_wall_on_its_left(default, velocities):
     """Southern Hemisphere: the upper-layer outflow (toward −x) keeps the wall on its left,
-    i.e. it runs along the southern (y = 0) wall; the inflow runs along the northern wall."""
+    i.e. it runs along the southern (y = 0) wall; the inflow runs along the northern wall.
+    Both boundary currents are layered: the water beneath the outflow and above the inflow
+    moves at less than a third of their speed."""
     u, _, _ = velocities
     mean_u = u.mean(axis=0)
     weights = face_weights(default["hFacW"].values, default["drF"].values)
@@ -379,6 +427,11 @@ def test_outflow_hugs_the_wall_on_its_left(default, velocities):
         assert south_upper < -0.03, "outflow along the southern wall"
         assert north_lower > 0.03, "inflow along the northern wall"
         assert min(-south_upper, north_lower) > 3 * middle_speed, "boundary currents"
+        south_lower = layer_mean(mean_u[:, south, i], weights[:, south, i],
+                                 ~upper[:, south, i] & (weights[:, south, i] > 0))
+        north_upper = layer_mean(mean_u[:, north, i], weights[:, north, i], upper[:, north, i])
+        assert abs(south_lower) < -south_upper / 3, "a nearly still deep layer under the outflow"
+        assert abs(north_upper) < north_lower / 3, "a nearly still upper layer over the inflow"
 
 
 def test_hemisphere_sets_the_sense_of_the_gyre():

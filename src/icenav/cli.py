@@ -109,7 +109,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from icenav.mission import run
 
-    result = run(_mission(args), args.out, progress=not args.quiet, source=_source(args))
+    result = run(_mission(args), args.out, progress=not args.quiet, source=_source(args),
+                 scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory)
     print(result.table_text)
     print(f"\nOutputs written to {args.out}")
     return EXIT_OK
@@ -167,6 +168,29 @@ def _add_target(p: argparse.ArgumentParser) -> None:
                         "down; replaces the mission's end_regions (default: the grounding zone)")
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return value
+
+
+def _add_cluster_options(p: argparse.ArgumentParser) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the flow statistics and rollouts on this dask.distributed "
+                            "scheduler (tcp://host:8786, or a scheduler .json file; e.g. "
+                            "started by dask-jobqueue); same results as in-process")
+    group.add_argument("--workers", type=_positive_int, metavar="N",
+                       help="run them on a local cluster of N worker processes")
+    p.add_argument("--worker-memory", default="2GB", metavar="SIZE",
+                   help="memory limit of each --workers process (default: 2GB); a quarter of "
+                        "the workers' limit is their snapshot cache")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="icenav", allow_abbrev=False,
@@ -219,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="release point in the dataset's horizontal coordinates, z in m "
                         "(start.position; default: the strongest inflow at the ice front)")
     _add_target(p)
+    _add_cluster_options(p)
     _add_common(p)
     p.set_defaults(func=cmd_run)
 

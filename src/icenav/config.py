@@ -154,8 +154,14 @@ class SyntheticConfig(_Strict):
     follows the idealised Pine-Island-like MITgcm run in ``shared/data/piglike`` (draft ~400 m at
     the ice front deepening to ~1000 m at the grounding line, sea bed ~1050 m with a transverse
     ridge under the shelf, a side embayment); the speeds follow its statistics (a few cm/s,
-    eddy std/|mean| ~0.7 at mid-depth, decorrelation ~3 days) with a weak semi-diurnal tide added
-    (Pine Island tidal currents are a few cm/s).
+    eddy std ~2 cm/s at mid-depth, comparable to the mean there, decorrelation ~3 days) with a
+    weak semi-diurnal tide added (Pine Island tidal currents are a few cm/s). The mean flow is
+    dominated by the melt-driven overturning (~0.2 Sv through the outer cavity, the order that
+    Pine Island's ~80-100 Gt/yr of basal melt, ~3000 m^3/s, leaving in an outflow of 1-3 %
+    meltwater implies), whose deep inflow keeps its few-cm/s speed into the grounding zone; the
+    barotropic gyre is weaker, and its wall currents combine with the overturning into layered
+    boundary currents (in the piglike run the outflow under the ice along the y = 0 wall is
+    several times faster than the water beneath it).
 
     Attributes:
         seed: seed of the eddy and tide patterns and phases.

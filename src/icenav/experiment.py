@@ -50,7 +50,7 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import validate_record
 from icenav.ocean.regions import Region, grounding_zone
 from icenav.planning import FlowStatistics, GuidanceMDP, NodeKind, PolicyStore, plan
-from icenav.report.atomic import write_text
+from icenav.atomic import write_text
 from icenav.report.figures import write_figures, write_policy_maps
 from icenav.report.table import format_table, read_results, summarise_all, write_results, \
     write_table

@@ -722,7 +722,7 @@ def write_mission(path: str | Path, mission: Mission | None = None, *,
                          "(or pass --force to replace it)")
     if not path.parent.is_dir():
         raise InputError(f"cannot write {path}: folder {path.parent} does not exist")
-    from icenav.report.atomic import write_text
+    from icenav.atomic import write_text
 
     return write_text(path, render_mission(mission or Mission()))
 
@@ -1002,21 +1002,32 @@ def solve(mission: Mission, out_dir: str | Path, *, progress: bool = True,
 
 
 def run(mission: Mission, out_dir: str | Path, *, progress: bool = True,
-        source: str = "mission") -> ExperimentResult:
+        source: str = "mission", scheduler: str | None = None, workers: int | None = None,
+        worker_memory: str = "2GB") -> ExperimentResult:
     """``icenav run``: check the mission, then run the experiment into ``out_dir``.
 
     The output folder's lock is taken first, so a second run into the same folder stops
     before it loads anything; the stages cached in ``<out>/cache`` make a rerun resume.
+    ``scheduler`` (a dask scheduler address or scheduler file) or ``workers`` (a local cluster
+    of that many processes, ``worker_memory`` each) run the flow statistics and the rollouts
+    on dask workers (``icenav.parallel``), with the same results; these are run options, not
+    mission keys, since they do not change any result.
     """
     from icenav.experiment import output_lock, run_experiment
+    from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
 
     with output_lock(out_dir):
         resolved = resolve(mission, "run", source)
         m = resolved.mission
-        return run_experiment(resolved.cavity, out_dir=Path(out_dir), experiment=m.experiment,
-                              planner=m.planner, vehicle=m.vehicle, localisation=m.localisation,
-                              start=m.start.position, regions=resolved.regions,
-                              mission_text=render_mission(m), progress=progress)
+        with connect(scheduler, workers, memory_limit=worker_memory) as client:
+            cluster = None if client is None else Cluster(
+                client, CavityRecipe(data=m.data, cache_bytes=worker_cache_bytes(client)))
+            return run_experiment(resolved.cavity, out_dir=Path(out_dir),
+                                  experiment=m.experiment, planner=m.planner,
+                                  vehicle=m.vehicle, localisation=m.localisation,
+                                  start=m.start.position, regions=resolved.regions,
+                                  mission_text=render_mission(m), progress=progress,
+                                  cluster=cluster)
 
 
 def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Sequence[str] = (),

@@ -152,6 +152,16 @@ def n_workers(client) -> int:
     return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
 
 
+def worker_cache_bytes(client, fraction: float = 0.25) -> int | None:
+    """A snapshot-cache budget for the workers: ``fraction`` of the smallest worker memory
+    limit, bytes (None when the workers have no limit: ``FlowField``'s default)."""
+    limits = [w.get("memory_limit") or 0
+              for w in client.scheduler_info(n_workers=-1).get("workers", {}).values()]
+    if not limits or min(limits) <= 0:
+        return None
+    return int(min(limits) * fraction)
+
+
 # ----------------------------------------------------------------------------- tasks
 def _flow_block(recipe: CavityRecipe, x, y, z, indices) -> tuple[np.ndarray, np.ndarray]:
     return sample_snapshots(recipe.open().flow, x, y, z, indices)
@@ -327,4 +337,4 @@ def sweep(function: Callable, settings: Sequence[Mapping], *, client=None,
 
 
 __all__ = ["ADDITIVE_DIAGNOSTICS", "CavityRecipe", "Cluster", "concatenate_rollouts", "connect",
-           "n_workers", "sweep"]
+           "n_workers", "sweep", "worker_cache_bytes"]

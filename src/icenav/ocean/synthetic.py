@@ -11,15 +11,23 @@ the ice base and the sea bed.
 
 The flow is a genuine C-grid field made of
 
-* a steady cyclonic gyre (clockwise for f < 0) from a streamfunction on cell corners that
-  follows water-column-thickness (f/h) contours in the interior and the walls within a
-  boundary-current width of them — so the upper-layer outflow leaves along the wall on its
-  left (y = 0 in the Southern Hemisphere) — plus a closed recirculation in the embayment;
-* a steady melt-driven overturning: outflow toward the ice front just under the ice base,
-  inflow toward the grounding line above the sea bed, with zero vertical integral on every face;
+* a steady melt-driven overturning, the dominant circulation under the shelf: outflow toward
+  the ice front just under the ice base, inflow toward the grounding line above the sea bed,
+  with zero vertical integral on every face. Its speed holds from the ice front into the
+  grounding zone (only columns a few tens of metres thin slow it), so its transport falls
+  with the thinning water column while the deep inflow keeps carrying water to the grounding
+  line; it is stronger within a boundary-current width of the side walls;
+* a weaker steady cyclonic gyre (clockwise for f < 0) from a streamfunction on cell corners
+  that follows water-column-thickness (f/h) contours in the interior and the walls within a
+  boundary-current width of them, plus a closed recirculation in the embayment. Added to the
+  overturning it makes the side-wall boundary currents layered, as in the piglike run: the
+  outflow runs under the ice along the wall on its left (y = 0 in the Southern Hemisphere)
+  over a nearly still deep layer, the inflow along the bed of the opposite wall under a
+  nearly still upper layer — so at the walls, too, the depth a vehicle holds decides where
+  it goes;
 * mesoscale eddies: barotropic (corner streamfunction) and first-baroclinic-mode (zero
   vertical integral) patterns whose amplitudes are red-noise series with a Lorentzian spectrum
-  (e-folding time ~3 days);
+  (e-folding time ~3 days), their variance comparable to the mean flow at mid-depth;
 * a barotropic semi-diurnal tide (a rotating pattern, two streamfunctions in quadrature).
 
 Every barotropic streamfunction vanishes at each corner touching a closed face, so no flow

@@ -16,7 +16,6 @@ the sample arrays plus the flow field's snapshot cache.
 from __future__ import annotations
 
 import hashlib
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 import xarray as xr
 from tqdm import tqdm
 
+from icenav.atomic import atomic_path
 from icenav.ocean.grid import CavityDataError
 from icenav.planning.lattice import Lattice
 
@@ -76,6 +76,14 @@ def _positions_digest(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> str:
     for a in (x, y, z):
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()[:16]
+
+
+def write_netcdf(ds: xr.Dataset, path: Path) -> Path:
+    """Write ``ds`` to NetCDF at ``path`` atomically (folder created); returns the path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as temporary:
+        ds.to_netcdf(temporary, engine="netcdf4")
+    return path
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,7 +192,7 @@ class FlowStatistics:
             attrs={"format": FORMAT, "sample_fraction": self.sample_fraction,
                    "input_hash": self.input_hash, "positions_digest": self.positions_digest},
         )
-        return _write_netcdf_atomic(ds, path)
+        return write_netcdf(ds, Path(path))
 
     @classmethod
     def load(cls, path: str | Path) -> FlowStatistics:
@@ -201,16 +209,3 @@ class FlowStatistics:
                    state_y=ds["state_y"].values, state_z=ds["state_z"].values,
                    sample_fraction=float(ds.attrs["sample_fraction"]),
                    input_hash=str(ds.attrs.get("input_hash", "")))
-
-
-def _write_netcdf_atomic(ds: xr.Dataset, path: Path) -> Path:
-    """Write ``ds`` to ``path`` through a temporary file in the same folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        ds.to_netcdf(temporary, engine="netcdf4")
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
-    return path

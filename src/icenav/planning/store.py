@@ -34,7 +34,7 @@ import xarray as xr
 from scipy.spatial import cKDTree
 
 from icenav import __version__
-from icenav.planning.flowstats import _write_netcdf_atomic
+from icenav.planning.flowstats import write_netcdf
 from icenav.planning.lattice import VERTEX_SNAP_FRACTION, Lattice, inverse_distance_weights
 
 FORMAT = "icenav-policy-1"
@@ -203,7 +203,7 @@ class PolicyStore:
 
     def save(self, path: str | Path) -> Path:
         """Write to NetCDF (temporary name in the same folder, then renamed)."""
-        return _write_netcdf_atomic(self.to_dataset(), Path(path))
+        return write_netcdf(self.to_dataset(), Path(path))
 
     @classmethod
     def load(cls, path: str | Path) -> PolicyStore:

@@ -1,6 +1,6 @@
 """icenav.report: the experiment's results table (text/CSV/JSON), figures and CF trajectories."""
 
-from icenav.report.atomic import atomic_path, write_bytes, write_text
+from icenav.atomic import atomic_path, write_bytes, write_text
 from icenav.report.figures import (
     depth_change_class,
     draw_cavity,

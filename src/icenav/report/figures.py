@@ -23,7 +23,7 @@ from matplotlib.ticker import MaxNLocator
 
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.regions import Region
-from icenav.report.atomic import atomic_path
+from icenav.atomic import atomic_path
 from icenav.report.table import POLICY_LABELS
 from icenav.simulation.outcomes import Outcome, Rollouts
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.special import ndtri
 
-from icenav.report.atomic import write_text
+from icenav.atomic import write_text
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 
 #: How the paper's table names the policies.

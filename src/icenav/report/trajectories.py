@@ -28,7 +28,7 @@ import numpy as np
 from icenav import __version__
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
-from icenav.report.atomic import atomic_path
+from icenav.atomic import atomic_path
 from icenav.report.table import jsonable
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 

@@ -1,0 +1,176 @@
+"""Scale-out (``icenav.parallel``): the out-of-core flow statistics (dask-backed record, 1-snapshot
+chunks, a cache of two snapshots) are bitwise those of the in-memory record; on a dask cluster of
+2 worker processes the flow statistics and the rollouts of every policy are bitwise those of the
+in-process path, and ``icenav run`` through a scheduler address writes the same results."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from icenav.cli import build_parser
+from icenav.config import ExperimentConfig
+from icenav.experiment import build_controllers, choose_start, default_regions
+from icenav.mission import DataConfig, run as run_mission, validate
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.files import open_cavity
+from icenav.ocean.flow import FlowField
+from icenav.ocean.synthetic import make_synthetic_dataset
+from icenav.parallel import CavityRecipe, Cluster, concatenate_rollouts, connect, sweep
+from icenav.planning import FlowStatistics, Lattice, plan, sample_indices
+from icenav.simulation.montecarlo import simulate
+from missionkit import TINY_DOCUMENT
+
+distributed = pytest.importorskip("distributed")
+
+MISSION = validate(TINY_DOCUMENT)
+
+
+def bitwise_equal(a: np.ndarray, b: np.ndarray) -> bool:
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """The tiny built-in cavity (numpy, in memory), its end regions and lattice."""
+    cavity = Cavity(make_synthetic_dataset(MISSION.data.synthetic), cyclic=MISSION.data.cyclic)
+    regions = default_regions(cavity, MISSION.planner)
+    lattice = Lattice.build(cavity.geometry, regions, MISSION.planner.stride_xy_m,
+                            MISSION.planner.stride_z_m, MISSION.vehicle.depth_rating_m,
+                            sea_margin_m=MISSION.planner.sea_margin_km * 1000.0)
+    return cavity, regions, lattice
+
+
+@pytest.fixture(scope="module")
+def reference(tiny):
+    """In-process, in-memory flow statistics of every snapshot (fraction 1)."""
+    cavity, _, lattice = tiny
+    return FlowStatistics.compute(lattice, cavity.flow, 1.0, progress=False)
+
+
+@pytest.fixture(scope="module")
+def zarr_record(tiny, tmp_path_factory):
+    """The tiny cavity written as Zarr, one snapshot per chunk."""
+    cavity, _, _ = tiny
+    path = tmp_path_factory.mktemp("zarr") / "tiny.zarr"
+    cavity.dataset.chunk({"time": 1}).to_zarr(path, mode="w", consolidated=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A local cluster of 2 worker processes, 1 GB each."""
+    with connect(workers=2, memory_limit="1GB") as c:
+        yield c
+
+
+def test_out_of_core_statistics_equal_in_memory(tiny, reference, zarr_record):
+    cavity, _, lattice = tiny
+    snapshot_bytes = sum(cavity.dataset[n].isel(time=0).nbytes for n in ("U", "V", "W"))
+    for dataset in (cavity.dataset.chunk({"time": 1}), open_cavity(zarr_record).dataset):
+        flow = FlowField(dataset, cavity.grid, cyclic=cavity.flow.cyclic,
+                         cache_bytes=2 * snapshot_bytes)
+        statistics = FlowStatistics.compute(lattice, flow, 1.0, progress=False)
+        info = flow.cache_info()
+        assert not info.whole_record and info.capacity == 2
+        assert info.loads == cavity.flow.times.size and info.resident_bytes <= 2 * snapshot_bytes
+        assert bitwise_equal(statistics.u, reference.u) and bitwise_equal(statistics.v,
+                                                                           reference.v)
+    assert np.abs(reference.u).max() > 0 and np.array_equal(reference.snapshot_index, np.arange(cavity.flow.times.size))
+
+
+def test_distributed_flow_statistics_equal_in_process(tiny, reference, zarr_record, client):
+    cavity, _, lattice = tiny
+    recipes = [CavityRecipe(data=MISSION.data, cache_bytes=4 * 1024**2),
+               CavityRecipe(data=DataConfig(path=str(zarr_record), cyclic=MISSION.data.cyclic),
+                            cache_bytes=1024**2)]
+    for recipe in recipes:
+        cluster = Cluster(client, recipe, snapshots_per_task=3)  # 16 snapshots: 6 tasks
+        assert [c.tolist() for c in cluster.snapshot_chunks(np.arange(7), 10)] == \
+            [[0, 1, 2], [3, 4, 5], [6]]
+        for fraction in (1.0, 0.3):
+            got = cluster.flow_statistics(lattice, cavity.flow, fraction, progress=False,
+                                          input_hash="h")
+            want = reference if fraction == 1.0 else FlowStatistics.compute(
+                lattice, cavity.flow, fraction, progress=False)
+            assert bitwise_equal(got.u, want.u) and bitwise_equal(got.v, want.v)
+            assert np.array_equal(got.snapshot_index, want.snapshot_index)
+            assert np.array_equal(got.snapshot_time, want.snapshot_time)
+            assert got.positions_digest == want.positions_digest and got.input_hash == "h"
+
+
+def test_distributed_rollouts_equal_single_process(tiny, client):
+    cavity, regions, _ = tiny
+    m = MISSION
+    store, _ = plan(cavity, regions, m.planner, m.vehicle, progress=False)
+    start, _ = choose_start(cavity, regions, m.planner)
+    experiment = m.experiment.model_copy(update={"cyclic": cavity.flow.cyclic})
+    cluster = Cluster(client, CavityRecipe(data=m.data), vehicles_per_task=2)
+    n = 5  # slices of 2, 2, 1 vehicles
+    for name, controller in build_controllers(cavity, store, experiment, m.vehicle,
+                                              m.localisation).items():
+        common = dict(start_xyz=start, n=n, regions=regions, vehicle=m.vehicle,
+                      planner=m.planner, experiment=experiment)
+        want = simulate(cavity, controller, progress=False, **common)
+        got = cluster.simulate(name, store, localisation=m.localisation, progress=False,
+                               **common)
+        for field in ("status", "start_time_s", "end_time_s", "arrival_time_s", "region_index",
+                      "energy_j", "obs_time_s", "obs_x", "obs_y", "obs_z", "obs_target_z"):
+            assert bitwise_equal(getattr(got, field), getattr(want, field)), (name, field)
+        assert got.diagnostics == want.diagnostics, name
+
+
+def test_concatenate_rollouts_adds_counters_and_rejects_mismatch(tiny):
+    cavity, regions, _ = tiny
+    m = MISSION
+    experiment = ExperimentConfig(rollouts=3, horizon_days=0.25, cyclic=True)
+    start, _ = choose_start(cavity, regions, m.planner)
+    controller = build_controllers(cavity, None, experiment.model_copy(
+        update={"policies": ("uncontrolled",)}), m.vehicle, m.localisation)["uncontrolled"]
+    parts = [simulate(cavity, controller, start_xyz=start, n=ids.size, vehicle_ids=ids,
+                      regions=regions, vehicle=m.vehicle, planner=m.planner,
+                      experiment=experiment, progress=False) for ids in (np.arange(2),
+                                                                         np.arange(2, 3))]
+    whole = simulate(cavity, controller, start_xyz=start, n=3, regions=regions,
+                     vehicle=m.vehicle, planner=m.planner, experiment=experiment,
+                     progress=False)
+    merged = concatenate_rollouts(parts)
+    assert bitwise_equal(merged.obs_x, whole.obs_x) and merged.diagnostics == whole.diagnostics
+    parts[1].diagnostics["integrator"] = "euler-other"
+    with pytest.raises(ValueError, match="'integrator' differs"):
+        concatenate_rollouts(parts)
+
+
+def test_sweep_keeps_order(client):
+    settings = [{"fraction": f} for f in (0.1, 0.5, 1.0, 0.25)]
+    want = [sample_indices(40, s["fraction"]) for s in settings]
+    for c in (None, client):
+        got = sweep(sample_indices, settings, client=c, n_snapshots=40)
+        assert [g.tolist() for g in got] == [w.tolist() for w in want]
+
+
+def test_run_on_a_scheduler_gives_the_same_results(client, tmp_path):
+    local = run_mission(MISSION, tmp_path / "local", progress=False)
+    remote = run_mission(MISSION, tmp_path / "remote", progress=False,
+                         scheduler=client.scheduler.address)
+    assert json.dumps(remote.results["policies"], sort_keys=True) == \
+        json.dumps(local.results["policies"], sort_keys=True)
+    a, b = local.results["parameters"], remote.results["parameters"]
+    assert a["controller_diagnostics"] == b["controller_diagnostics"] and a["start"] == b["start"]
+    assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
+
+
+def test_cli_cluster_options():
+    parser = build_parser()
+    args = parser.parse_args(["run", "--workers", "3", "--worker-memory", "4GB"])
+    assert (args.workers, args.scheduler, args.worker_memory) == (3, None, "4GB")
+    args = parser.parse_args(["run", "--scheduler", "tcp://head:8786"])
+    assert (args.workers, args.scheduler) == (None, "tcp://head:8786")
+    for bad in (["--workers", "0"], ["--workers", "2", "--scheduler", "tcp://h:1"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["run", *bad])
+    with pytest.raises(ValueError, match="not both"), connect("tcp://h:1", 2):
+        pass
