@@ -24,6 +24,7 @@ record length. The client holds the assembled samples, n_states × n_samples × 
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -129,6 +130,8 @@ def connect(scheduler: str | None = None, workers: int | None = None, *,
         return
     from distributed import Client, LocalCluster
 
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:  # dask's chatter with -v only
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     if scheduler is not None:
         if scheduler.endswith(".json"):
             client = Client(scheduler_file=scheduler)
@@ -143,7 +146,7 @@ def connect(scheduler: str | None = None, workers: int | None = None, *,
         raise ValueError(f"workers must be a positive number of workers, got {workers!r}")
     with LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
                       processes=processes, memory_limit=memory_limit,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      dashboard_address=":0", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 
 
