@@ -26,6 +26,14 @@ mdptoolbox needs as many sweeps as icenav's value iteration, thousands at γ = 0
 
 Usage: python benchmarks/bench_solver.py [--scales default pig] [--gamma G]
                                          [--toolbox-gamma pig=0.99] [--no-toolbox]
+
+Measured (2 shared cores, load average 2-6 from other jobs, γ = 0.998, tolerance 1e-4; one run,
+so ±30 %): default scale, 39 995 states — modified policy iteration 6.4 s, policy iteration
+8.2 s, Gauss–Seidel 15.1 s, value iteration 27.1 s (793 sweeps), mdptoolbox 41.0 s (793 sweeps);
+pig scale, 158 521 states, 3.35 M kernel non-zeros — modified policy iteration 16.2 s, value
+iteration 55.6 s (1592 sweeps), Gauss–Seidel 62.0 s, policy iteration 69.7 s, mdptoolbox
+280.8 s (1592 sweeps, 57.5 M non-zeros in its 44 matrices; 2.9 GB max RSS); both toolbox runs
+gave icenav's value-iteration policy at 100 % of states.
 """
 
 from __future__ import annotations
@@ -109,9 +117,9 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
                             + f", residual {sol.residuals[-1]:.2e}, bound {sol.error_bound:.2e}")
     reference = solutions["policy-iteration"]
     for method, sol in solutions.items():
-        print(f"    {method:<17s} max |V − V_PI| = {np.max(np.abs(sol.value - reference.value)):.2e}"
-              f"  (bound {sol.error_bound:.2e}); same action at "
-              f"{np.mean(sol.action == reference.action) * 100:.2f} % of states")
+        gap = np.max(np.abs(sol.value - reference.value))
+        print(f"    {method:<25s} max |V − V_PI| = {gap:.2e}  (bound {sol.error_bound:.2e}); "
+              f"same action at {np.mean(sol.action == reference.action) * 100:.2f} % of states")
     best = solutions["policy-iteration"]
     with tempfile.TemporaryDirectory() as folder, stage("policy store save + load", rows) as info:
         store = PolicyStore(lattice=lattice, value=best.value, q=best.q, action=best.action,
