@@ -343,7 +343,8 @@ def _overturning(cfg: SyntheticConfig, grid: _Layout, west: _FaceColumns) -> np.
     outflow toward the front under the ice base, inflow toward the grounding line above the
     sea bed. Its amplitude is ``overturning_speed`` everywhere under the shelf plus
     ``overturning_boundary_speed``·(1 − d/W) within W = ``boundary_current_width`` of the
-    cavity's side walls (d: distance across the cavity to the nearer one; on the shelf, the
+    cavity's side walls (d: distance across the cavity to the nearer one, the northern one
+    being the line y = cavity_north_y across the embayment's mouth too; on the shelf, the
     box's walls), the boundary-current shape of the gyre: added to the gyre, the side-wall
     currents become layered, the outflow riding under the ice along the wall on its left
     and the inflow along the bed on the other side. It ramps up smoothly across the shelf and
