@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from scipy.sparse.csgraph import breadth_first_order
 
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
-from icenav.experiment import check_record, reaches_end_region, run_experiment
+from icenav.experiment import check_record, run_experiment
 from icenav.mission import DataConfig, Mission, MissionError, resolve
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
@@ -170,7 +170,7 @@ def test_reachability_search_matches_an_independent_graph_search(u_east):
     statistics = FlowStatistics.compute(lattice, cavity.flow, 1.0, progress=False)
     mdp = GuidanceMDP.build(lattice, cavity.geometry, statistics, planner, vehicle)
     expected = reference_reachable(mdp)
-    found = np.array([reaches_end_region(mdp, s) for s in range(lattice.n_states)])
+    found = np.array([mdp.reaches_end(s) for s in range(lattice.n_states)])
     np.testing.assert_array_equal(found, expected)
     x, _, _ = lattice.state_positions()
     assert not found[x < 6000].any()  # the western basin is walled off

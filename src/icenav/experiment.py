@@ -49,7 +49,7 @@ from icenav.mission import InputError, MissionError, OutputFolderBusy
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import validate_record
 from icenav.ocean.regions import Region, grounding_zone
-from icenav.planning import FlowStatistics, GuidanceMDP, NodeKind, PolicyStore, plan
+from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore, plan
 from icenav.atomic import write_text
 from icenav.report.figures import write_figures, write_policy_maps
 from icenav.report.table import format_table, read_results, summarise_all, write_results, \
@@ -253,56 +253,19 @@ def check_record(cavity: Cavity, cache_dir: Path) -> None:
                                    "snapshots": int(cavity.flow.times.size)}) + "\n")
 
 
-def reaches_end_region(mdp: GuidanceMDP, state: int) -> bool:
-    """Whether some policy reaches an end region from ``state`` with positive probability.
-
-    A breadth-first search forward over the MDP's graph: from a state, every feasible action
-    a whose band holds the level of a flow sample leads to the lattice node (column, a) of each
-    vertex that sample weighs (``GuidanceMDP.kernel``); end nodes stop the search, failure
-    nodes are dead ends. Each state is expanded once.
-    """
-    lat = mdp.lattice
-    kinds = lat.column_kinds()
-    index = lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels)
-    kernel = mdp.kernel
-    seen = np.zeros(lat.n_states, dtype=bool)
-    seen[state] = True
-    frontier = np.array([state], dtype=np.int64)
-    while frontier.size:
-        first, last = mdp.state_rows[frontier], mdp.state_rows[frontier + 1]
-        counts = last - first
-        rows = np.repeat(first - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-        block = kernel[rows].tocoo()
-        entry_rows = rows[block.row[block.data > 0]]
-        columns = block.col[block.data > 0].astype(np.int64)
-        lo, hi = mdp.row_lo[entry_rows], mdp.row_hi[entry_rows]
-        widths = np.maximum(hi - lo + 1, 0)
-        entry = np.repeat(np.arange(entry_rows.size), widths)
-        level = lo[entry] + np.arange(widths.sum()) - np.repeat(np.cumsum(widths) - widths,
-                                                                 widths)
-        ok = mdp.feasible[mdp.row_state[entry_rows][entry], level]
-        node_column, node_level = columns[entry][ok], level[ok]
-        if np.any(kinds[node_column, node_level] == NodeKind.END):
-            return True
-        targets = index[node_column, node_level]
-        targets = np.unique(targets[targets >= 0])
-        frontier = targets[~seen[targets]]
-        seen[frontier] = True
-    return False
-
-
 def start_outlook(cavity: Cavity, store: PolicyStore, statistics_path: Path,
                   start_local: tuple[float, float, float], planner: PlannerConfig,
                   vehicle: VehicleConfig) -> dict:
     """Whether an end region is reachable from the lattice state nearest the start (see
-    ``reaches_end_region``; the MDP is rebuilt from the cached flow statistics), with V* there.
+    ``GuidanceMDP.reaches_end``; the MDP is rebuilt from the cached flow statistics), with V*
+    there.
     """
     state, distance = store.nearest_state(*start_local)
     statistics = FlowStatistics.load(statistics_path)
     mdp = GuidanceMDP.build(store.lattice, cavity.geometry, statistics, planner, vehicle)
     return {"start_state": int(state[0]), "nearest_state_distance_m": float(distance[0]),
             "v_star_at_start": float(store.value[int(state[0])]),
-            "reaches_end_region": reaches_end_region(mdp, int(state[0]))}
+            "reaches_end_region": mdp.reaches_end(int(state[0]))}
 
 
 def _holding_output_lock(function):

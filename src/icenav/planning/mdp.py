@@ -356,6 +356,43 @@ class GuidanceMDP:
         c = self.failure_penalty * (1.0 - state_mass) + end_mass
         return p, c
 
+    def reaches_end(self, state: int) -> bool:
+        """Whether some policy reaches an end region from ``state`` with positive probability.
+
+        A breadth-first search forward over the MDP's graph: from a state, every feasible action
+        a whose band holds the level of a flow sample leads to the lattice node (column, a) of each
+        vertex that sample weighs (``kernel``); end nodes stop the search, failure
+        nodes are dead ends. Each state is expanded once.
+        """
+        lat = self.lattice
+        kinds = lat.column_kinds()
+        index = lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels)
+        kernel = self.kernel
+        seen = np.zeros(lat.n_states, dtype=bool)
+        seen[state] = True
+        frontier = np.array([state], dtype=np.int64)
+        while frontier.size:
+            first, last = self.state_rows[frontier], self.state_rows[frontier + 1]
+            counts = last - first
+            rows = np.repeat(first - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+            block = kernel[rows].tocoo()
+            entry_rows = rows[block.row[block.data > 0]]
+            columns = block.col[block.data > 0].astype(np.int64)
+            lo, hi = self.row_lo[entry_rows], self.row_hi[entry_rows]
+            widths = np.maximum(hi - lo + 1, 0)
+            entry = np.repeat(np.arange(entry_rows.size), widths)
+            level = lo[entry] + np.arange(widths.sum()) - np.repeat(np.cumsum(widths) - widths,
+                                                                     widths)
+            ok = self.feasible[self.row_state[entry_rows][entry], level]
+            node_column, node_level = columns[entry][ok], level[ok]
+            if np.any(kinds[node_column, node_level] == NodeKind.END):
+                return True
+            targets = index[node_column, node_level]
+            targets = np.unique(targets[targets >= 0])
+            frontier = targets[~seen[targets]]
+            seen[frontier] = True
+        return False
+
     def action_matrices(self) -> tuple[list[sp.csr_matrix], np.ndarray]:
         """The model as per-action matrices, in the form of mdptoolbox (``hiive.mdptoolbox``).
 
