@@ -13,13 +13,13 @@ import pytest
 from icenav.cli import build_parser
 from icenav.config import ExperimentConfig
 from icenav.experiment import build_controllers, choose_start, default_regions
-from icenav.mission import DataConfig, run as run_mission, validate
+from icenav.mission import DataConfig, run as run_mission, solve as solve_mission, validate
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import open_cavity
 from icenav.ocean.flow import FlowField
 from icenav.ocean.synthetic import make_synthetic_dataset
 from icenav.parallel import CavityRecipe, Cluster, concatenate_rollouts, connect, sweep
-from icenav.planning import FlowStatistics, Lattice, plan, sample_indices
+from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan, sample_indices
 from icenav.simulation.montecarlo import simulate
 from missionkit import TINY_DOCUMENT
 
@@ -163,14 +163,24 @@ def test_run_on_a_scheduler_gives_the_same_results(client, tmp_path):
     assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
 
 
-def test_cli_cluster_options():
+def test_solve_on_a_scheduler_gives_the_same_policy(client, tmp_path):
+    hashes = []
+    for name, scheduler in (("local", None), ("remote", client.scheduler.address)):
+        solve_mission(MISSION, tmp_path / name, progress=False, scheduler=scheduler)
+        (policy,) = (tmp_path / name / "cache").glob("policy-*.nc")
+        hashes.append(PolicyStore.load(policy).array_hash)
+    assert hashes[0] == hashes[1]
+
+
+@pytest.mark.parametrize("command", ["run", "solve"])
+def test_cli_cluster_options(command):
     parser = build_parser()
-    args = parser.parse_args(["run", "--workers", "3", "--worker-memory", "4GB"])
+    args = parser.parse_args([command, "--workers", "3", "--worker-memory", "4GB"])
     assert (args.workers, args.scheduler, args.worker_memory) == (3, None, "4GB")
-    args = parser.parse_args(["run", "--scheduler", "tcp://head:8786"])
+    args = parser.parse_args([command, "--scheduler", "tcp://head:8786"])
     assert (args.workers, args.scheduler) == (None, "tcp://head:8786")
     for bad in (["--workers", "0"], ["--workers", "2", "--scheduler", "tcp://h:1"]):
         with pytest.raises(SystemExit):
-            parser.parse_args(["run", *bad])
+            parser.parse_args([command, *bad])
     with pytest.raises(ValueError, match="not both"), connect("tcp://h:1", 2):
         pass

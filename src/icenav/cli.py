@@ -102,7 +102,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_solve(args: argparse.Namespace) -> int:
     from icenav.mission import solve
 
-    print(solve(_mission(args), args.out, progress=not args.quiet, source=_source(args)))
+    print(solve(_mission(args), args.out, progress=not args.quiet, source=_source(args),
+                scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory))
     return EXIT_OK
 
 
@@ -181,7 +182,7 @@ def _positive_int(text: str) -> int:
 def _add_cluster_options(p: argparse.ArgumentParser) -> None:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run the flow statistics and rollouts on this dask.distributed "
+                       help="run the flow statistics (and rollouts) on this dask.distributed "
                             "scheduler (tcp://host:8786, or a scheduler .json file; e.g. "
                             "started by dask-jobqueue); same results as in-process")
     group.add_argument("--workers", type=_positive_int, metavar="N",
@@ -228,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data_options(p)
     _add_out(p)
     _add_target(p)
+    _add_cluster_options(p)
     _add_common(p)
     p.set_defaults(func=cmd_solve)
 

@@ -335,11 +335,13 @@ def _planning_summary(report: dict) -> str:
 @_holding_output_lock
 def solve_guidance(cavity: Cavity, *, out_dir: Path, regions: Sequence[Region] | None = None,
                    planner: PlannerConfig | None = None, vehicle: VehicleConfig | None = None,
-                   mission_text: str | None = None, progress: bool = True) -> str:
+                   mission_text: str | None = None, progress: bool = True,
+                   cluster=None) -> str:
     """``icenav solve``: build and solve the MDP, keep the policy store; returns a summary.
 
     ``regions``: the end regions (None: the grounding zone); ``mission_text``: the resolved
-    mission, recorded as ``mission.toml``. Holds the output folder's lock.
+    mission, recorded as ``mission.toml``; ``cluster``: an ``icenav.parallel.Cluster`` for
+    the flow statistics. Holds the output folder's lock.
     """
     planner = planner or PlannerConfig()
     vehicle = vehicle or VehicleConfig()
@@ -349,7 +351,8 @@ def solve_guidance(cavity: Cavity, *, out_dir: Path, regions: Sequence[Region] |
     out = Path(out_dir)
     write_provenance(out, cavity, mission_text)
     check_record(cavity, out / "cache")
-    store, report, _ = solve_cached(cavity, regions, planner, vehicle, out / "cache", progress)
+    store, report, _ = solve_cached(cavity, regions, planner, vehicle, out / "cache", progress,
+                                    cluster=cluster)
     write_policy_maps(out, store, cavity, regions=regions)
     return _planning_summary(report) + f"\nmaps: {out / 'value_map.png'}, {out / 'policy_map.png'}"
 

@@ -989,16 +989,23 @@ def inspect_data(mission: Mission, source: str = "mission") -> dict:
 
 
 def solve(mission: Mission, out_dir: str | Path, *, progress: bool = True,
-          source: str = "mission") -> str:
-    """``icenav solve``: check the mission, then build and solve the MDP in ``out_dir``."""
+          source: str = "mission", scheduler: str | None = None, workers: int | None = None,
+          worker_memory: str = "2GB") -> str:
+    """``icenav solve``: check the mission, then build and solve the MDP in ``out_dir``
+    (the flow statistics on dask workers with ``scheduler`` / ``workers``, as in ``run``)."""
     from icenav.experiment import output_lock, solve_guidance
+    from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
 
     with output_lock(out_dir):
         resolved = resolve(mission, "solve", source)
         m = resolved.mission
-        return solve_guidance(resolved.cavity, out_dir=Path(out_dir), regions=resolved.regions,
-                              planner=m.planner, vehicle=m.vehicle,
-                              mission_text=render_mission(m), progress=progress)
+        with connect(scheduler, workers, memory_limit=worker_memory) as client:
+            cluster = None if client is None else Cluster(
+                client, CavityRecipe(data=m.data, cache_bytes=worker_cache_bytes(client)))
+            return solve_guidance(resolved.cavity, out_dir=Path(out_dir),
+                                  regions=resolved.regions, planner=m.planner,
+                                  vehicle=m.vehicle, mission_text=render_mission(m),
+                                  progress=progress, cluster=cluster)
 
 
 def run(mission: Mission, out_dir: str | Path, *, progress: bool = True,
