@@ -16,6 +16,7 @@ import pytest
 import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mdscopy import copy_run
 from scipy.sparse.csgraph import breadth_first_order
 
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
@@ -27,7 +28,6 @@ from icenav.ocean.files import validate_record
 from icenav.ocean.grid import CavityDataError
 from icenav.ocean.regions import Region
 from icenav.planning import FlowStatistics, GuidanceMDP, Lattice
-from mdscopy import copy_run
 
 PIG_DT = 300.0
 PIG_ITERS = [77760, 77832]

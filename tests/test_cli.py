@@ -16,11 +16,6 @@ import time
 from pathlib import Path
 
 import pytest
-
-from icenav.mission import Mission, load_mission
-from icenav.ocean.cavity import Cavity
-from icenav.ocean.files import open_cavity
-from icenav.ocean.synthetic import make_synthetic_dataset
 from missionkit import (
     RULES,
     TINY_DOCUMENT,
@@ -33,6 +28,11 @@ from missionkit import (
     rule_assignments,
     write_tiny_mission,
 )
+
+from icenav.mission import Mission, load_mission
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.files import open_cavity
+from icenav.ocean.synthetic import make_synthetic_dataset
 
 
 @pytest.fixture(scope="module")

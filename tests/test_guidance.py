@@ -10,8 +10,15 @@ import pytest
 
 from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
 from icenav.guidance import (
-    DepthFraction, Drift, FixErrors, GaussHermiteBelief, MDPController, PolicyLookup,
-    QMDPController, Stream, VehicleStreams,
+    DepthFraction,
+    Drift,
+    FixErrors,
+    GaussHermiteBelief,
+    MDPController,
+    PolicyLookup,
+    QMDPController,
+    Stream,
+    VehicleStreams,
 )
 from icenav.guidance.base import experiment_key, philox4x32_10
 from icenav.ocean.analytic import make_dataset

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from missionkit import RULES, TINY_DOCUMENT
 
 from icenav.config import (
     ExperimentConfig,
@@ -37,7 +38,6 @@ from icenav.mission import (
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from missionkit import RULES, TINY_DOCUMENT
 
 MODELS = (Mission, DataConfig, StartConfig, EndRegionConfig, VehicleConfig, PlannerConfig,
           LocalisationConfig, ExperimentConfig, SyntheticConfig)

@@ -9,11 +9,14 @@ import json
 
 import numpy as np
 import pytest
+from missionkit import TINY_DOCUMENT
 
 from icenav.cli import build_parser
 from icenav.config import ExperimentConfig
 from icenav.experiment import build_controllers, choose_start, default_regions
-from icenav.mission import DataConfig, run as run_mission, solve as solve_mission, validate
+from icenav.mission import DataConfig, validate
+from icenav.mission import run as run_mission
+from icenav.mission import solve as solve_mission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import open_cavity
 from icenav.ocean.flow import FlowField
@@ -21,7 +24,6 @@ from icenav.ocean.synthetic import make_synthetic_dataset
 from icenav.parallel import CavityRecipe, Cluster, concatenate_rollouts, connect, sweep
 from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan, sample_indices
 from icenav.simulation.montecarlo import simulate
-from missionkit import TINY_DOCUMENT
 
 distributed = pytest.importorskip("distributed")
 

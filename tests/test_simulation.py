@@ -14,8 +14,13 @@ from icenav.guidance import DepthFraction, Drift
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from icenav.simulation import Outcome, internal_step, max_horizontal_speed, simulate, \
-    start_time_window
+from icenav.simulation import (
+    Outcome,
+    internal_step,
+    max_horizontal_speed,
+    simulate,
+    start_time_window,
+)
 from icenav.simulation.integrate import rk4_step
 from icenav.simulation.vehicle import relative_vertical_speed
 

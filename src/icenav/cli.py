@@ -24,7 +24,8 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from icenav import __version__
-from icenav.mission import InputError, load_mission, target_region
+from icenav.errors import InputError
+from icenav.mission import load_mission, target_region
 
 log = logging.getLogger("icenav")
 

@@ -41,21 +41,29 @@ import numpy as np
 import xarray as xr
 
 from icenav import __version__
+from icenav.atomic import write_text
 from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
+from icenav.errors import InputError, MissionError, OutputFolderBusy
 from icenav.guidance.baselines import DepthFraction, Drift
 from icenav.guidance.mdp import MDPController
 from icenav.guidance.qmdp import QMDPController
-from icenav.mission import InputError, MissionError, OutputFolderBusy
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import validate_record
 from icenav.ocean.regions import Region, grounding_zone
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore, plan
-from icenav.atomic import write_text
 from icenav.report.figures import write_figures, write_policy_maps
-from icenav.report.table import format_table, read_results, summarise_all, write_results, \
-    write_table
-from icenav.report.trajectories import read_trajectories, read_trajectory_parameters, \
-    write_trajectories
+from icenav.report.table import (
+    format_table,
+    read_results,
+    summarise_all,
+    write_results,
+    write_table,
+)
+from icenav.report.trajectories import (
+    read_trajectories,
+    read_trajectory_parameters,
+    write_trajectories,
+)
 from icenav.simulation.montecarlo import simulate
 
 log = logging.getLogger("icenav")

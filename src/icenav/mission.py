@@ -49,6 +49,7 @@ from icenav.config import (
     SyntheticConfig,
     VehicleConfig,
 )
+from icenav.errors import InputError, MissionError
 
 if typing.TYPE_CHECKING:
     from icenav.experiment import ExperimentResult
@@ -57,34 +58,6 @@ if typing.TYPE_CHECKING:
 
 
 # ----------------------------------------------------------------------------- errors
-class InputError(ValueError):
-    """Bad user input (mission, command-line value, data path, output folder): exit code 2."""
-
-
-class MissionError(InputError):
-    """A mission that cannot be run.
-
-    Attributes:
-        problems: every problem found, each naming its key path and what is allowed.
-        source: what was checked (the mission file, or the defaults and command line).
-    """
-
-    def __init__(self, problems: Sequence[str], source: str = "mission"):
-        self.problems = list(problems)
-        self.source = source
-        super().__init__(str(self))
-
-    def __str__(self) -> str:
-        if len(self.problems) == 1:
-            return f"{self.source}: {self.problems[0]}"
-        lines = "\n".join(f"  - {p}" for p in self.problems)
-        return f"{self.source}: {len(self.problems)} problems:\n{lines}"
-
-
-class OutputFolderBusy(InputError):
-    """Another icenav process holds the output folder's lock."""
-
-
 # ----------------------------------------------------------------------------- the schema
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)

@@ -21,9 +21,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import MaxNLocator
 
+from icenav.atomic import atomic_path
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.regions import Region
-from icenav.atomic import atomic_path
 from icenav.report.table import POLICY_LABELS
 from icenav.simulation.outcomes import Outcome, Rollouts
 

@@ -26,9 +26,9 @@ import netCDF4
 import numpy as np
 
 from icenav import __version__
+from icenav.atomic import atomic_path
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
-from icenav.atomic import atomic_path
 from icenav.report.table import jsonable
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 
