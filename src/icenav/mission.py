@@ -24,6 +24,7 @@ options all pass through the same checks. :func:`run`, :func:`solve`, :func:`rep
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import functools
 import inspect
@@ -34,7 +35,7 @@ import textwrap
 import tomllib
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -961,20 +962,29 @@ def inspect_data(mission: Mission, source: str = "mission") -> dict:
     return describe(cavity)
 
 
+@contextlib.contextmanager
+def _cluster(data: DataConfig, scheduler: str | None, workers: int | None,
+             worker_memory: str) -> Iterator[Any]:
+    """An ``icenav.parallel.Cluster`` on ``scheduler`` or a local cluster of ``workers``
+    processes (``worker_memory`` each), or None (in-process) when neither is given."""
+    from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
+
+    with connect(scheduler, workers, memory_limit=worker_memory) as client:
+        yield None if client is None else Cluster(
+            client, CavityRecipe(data=data, cache_bytes=worker_cache_bytes(client)))
+
+
 def solve(mission: Mission, out_dir: str | Path, *, progress: bool = True,
           source: str = "mission", scheduler: str | None = None, workers: int | None = None,
           worker_memory: str = "2GB") -> str:
     """``icenav solve``: check the mission, then build and solve the MDP in ``out_dir``
     (the flow statistics on dask workers with ``scheduler`` / ``workers``, as in ``run``)."""
     from icenav.experiment import output_lock, solve_guidance
-    from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
 
     with output_lock(out_dir):
         resolved = resolve(mission, "solve", source)
         m = resolved.mission
-        with connect(scheduler, workers, memory_limit=worker_memory) as client:
-            cluster = None if client is None else Cluster(
-                client, CavityRecipe(data=m.data, cache_bytes=worker_cache_bytes(client)))
+        with _cluster(m.data, scheduler, workers, worker_memory) as cluster:
             return solve_guidance(resolved.cavity, out_dir=Path(out_dir),
                                   regions=resolved.regions, planner=m.planner,
                                   vehicle=m.vehicle, mission_text=render_mission(m),
@@ -994,14 +1004,11 @@ def run(mission: Mission, out_dir: str | Path, *, progress: bool = True,
     mission keys, since they do not change any result.
     """
     from icenav.experiment import output_lock, run_experiment
-    from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
 
     with output_lock(out_dir):
         resolved = resolve(mission, "run", source)
         m = resolved.mission
-        with connect(scheduler, workers, memory_limit=worker_memory) as client:
-            cluster = None if client is None else Cluster(
-                client, CavityRecipe(data=m.data, cache_bytes=worker_cache_bytes(client)))
+        with _cluster(m.data, scheduler, workers, worker_memory) as cluster:
             return run_experiment(resolved.cavity, out_dir=Path(out_dir),
                                   experiment=m.experiment, planner=m.planner,
                                   vehicle=m.vehicle, localisation=m.localisation,
