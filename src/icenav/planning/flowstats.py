@@ -86,6 +86,15 @@ def write_netcdf(ds: xr.Dataset, path: Path) -> Path:
     return path
 
 
+def read_netcdf(path: Path, expected_format: str, what: str) -> xr.Dataset:
+    """Load a NetCDF file written by :func:`write_netcdf`, checking its ``format`` attribute."""
+    with xr.open_dataset(path) as ds:
+        if ds.attrs.get("format") != expected_format:
+            raise ValueError(f"{path}: not an icenav {what} file (attribute format="
+                             f"{ds.attrs.get('format')!r}, expected {expected_format!r})")
+        return ds.load()
+
+
 @dataclass(frozen=True, eq=False)
 class FlowStatistics:
     """Velocity samples at the lattice states.
@@ -197,12 +206,7 @@ class FlowStatistics:
     @classmethod
     def load(cls, path: str | Path) -> FlowStatistics:
         """Read flow statistics written by :meth:`save`."""
-        path = Path(path)
-        with xr.open_dataset(path) as ds:
-            if ds.attrs.get("format") != FORMAT:
-                raise ValueError(f"{path}: not an icenav flow-statistics file (attribute format="
-                                 f"{ds.attrs.get('format')!r}, expected {FORMAT!r})")
-            ds = ds.load()
+        ds = read_netcdf(Path(path), FORMAT, "flow-statistics")
         return cls(u=ds["u"].values, v=ds["v"].values,
                    snapshot_index=ds["snapshot_index"].values,
                    snapshot_time=ds["snapshot_time"].values, state_x=ds["state_x"].values,

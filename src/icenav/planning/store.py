@@ -34,7 +34,7 @@ import xarray as xr
 from scipy.spatial import cKDTree
 
 from icenav import __version__
-from icenav.planning.flowstats import write_netcdf
+from icenav.planning.flowstats import read_netcdf, write_netcdf
 from icenav.planning.lattice import VERTEX_SNAP_FRACTION, Lattice, inverse_distance_weights
 
 FORMAT = "icenav-policy-1"
@@ -209,11 +209,7 @@ class PolicyStore:
     def load(cls, path: str | Path) -> PolicyStore:
         """Read a policy written by :meth:`save`; the arrays must match the stored hash."""
         path = Path(path)
-        with xr.open_dataset(path) as ds:
-            if ds.attrs.get("format") != FORMAT:
-                raise ValueError(f"{path}: not an icenav policy file (attribute format="
-                                 f"{ds.attrs.get('format')!r}, expected {FORMAT!r})")
-            ds = ds.load()
+        ds = read_netcdf(path, FORMAT, "policy")
         lattice = Lattice.from_dataset(ds)
         if not (np.array_equal(ds["state_column"].values, lattice.state_column)
                 and np.array_equal(ds["state_level"].values, lattice.state_level)):
