@@ -17,6 +17,7 @@ import argparse
 import functools
 import json
 import logging
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -272,6 +273,27 @@ def _log_warning(message, category, filename, lineno, file=None, line=None) -> N
     log.warning("icenav: warning: %s", message)
 
 
+class _InterruptRecorder:
+    """SIGINT handler that remembers the interrupt before raising ``KeyboardInterrupt``.
+
+    Python drops an exception raised while a finalizer (``__del__``) runs, so a Ctrl-C that
+    lands there would be lost and the run would end with exit code 0; the flag keeps it.
+    """
+
+    def __init__(self):
+        self.interrupted = False
+
+    def __call__(self, signum, frame):
+        self.interrupted = True
+        raise KeyboardInterrupt
+
+
+def _report_interrupt() -> int:
+    print("icenav: interrupted; finished stages are cached, rerun the same command to "
+          "resume", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``icenav`` console script; returns the exit code."""
     parser = build_parser()
@@ -281,18 +303,21 @@ def main(argv: list[str] | None = None) -> int:
         format="%(message)s",
     )
     warnings.showwarning = _log_warning
+    interrupt = _InterruptRecorder()
+    previous = signal.signal(signal.SIGINT, interrupt)
     try:
-        return args.func(args)
+        code = args.func(args)
+        return _report_interrupt() if interrupt.interrupted else code
     except KeyboardInterrupt:
-        print("icenav: interrupted; finished stages are cached, rerun the same command to "
-              "resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _report_interrupt()
     except Exception as error:
         if _is_user_error(error):
             print(f"icenav: error: {error}", file=sys.stderr)
             return EXIT_BAD_INPUT
         log.exception("icenav: internal error (a bug; please report it with this traceback)")
         return EXIT_INTERNAL
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":
