@@ -1,4 +1,10 @@
-"""Shared test fixtures: where the real MITgcm output lives, and skipping when it is absent."""
+"""Shared test fixtures: where the real MITgcm output lives, and skipping when it is absent.
+
+Property tests are deterministic: every Hypothesis test draws the same examples on every run and
+machine (``derandomize``), no wall-clock deadline can fail a slow draw on a loaded CI machine, and
+no example database carries failures of one run into the next. ``HYPOTHESIS_PROFILE=explore``
+draws fresh random examples for local bug hunting.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,12 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("deterministic", derandomize=True, deadline=None, database=None,
+                          print_blob=True)
+settings.register_profile("explore", deadline=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -82,7 +82,7 @@ def damaged_names(pristine: Path) -> list[str]:
     return sorted({p.stem for p in pristine.glob("*.data")})
 
 
-@settings(max_examples=40, deadline=20000, derandomize=True,
+@settings(max_examples=40,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_damaged_mitgcm_output_gives_a_clear_error_or_a_finite_cavity(pristine, tmp_path, data):

@@ -315,7 +315,7 @@ documents = st.builds(lambda s, r, junk: {**s, **({"end_regions": r} if r is not
                       st.dictionaries(st.text(max_size=6), values, max_size=2))
 
 
-@settings(max_examples=300, deadline=1000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 @given(documents)
 def test_random_documents_give_a_mission_or_a_mission_error(document):
     try:
@@ -327,7 +327,7 @@ def test_random_documents_give_a_mission_or_a_mission_error(document):
         assert validate(tomllib.loads(render_mission(mission))) == mission
 
 
-@settings(max_examples=200, deadline=1000)
+@settings(max_examples=200)
 @given(st.text(max_size=200), st.lists(st.text(max_size=30), max_size=3))
 def test_random_files_and_assignments_give_a_mission_or_a_mission_error(tmp_path_factory, text,
                                                                         assignments):
@@ -339,7 +339,7 @@ def test_random_files_and_assignments_give_a_mission_or_a_mission_error(tmp_path
         assert error.problems
 
 
-@settings(max_examples=150, deadline=1000)
+@settings(max_examples=150)
 @given(st.sampled_from(render_mission(Mission()).splitlines()), st.integers(0, 40),
        st.sampled_from(["", "x", "=", "[", "]", "\"", "nan", "-1", "1e999", "[[", "{"]))
 def test_damaged_default_files_give_a_mission_or_a_mission_error(tmp_path_factory, line, cut,
