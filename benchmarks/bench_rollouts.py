@@ -26,9 +26,12 @@ import time
 import numpy as np
 
 from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
-from icenav.guidance import DepthFraction, Drift, MDPController, QMDPController
-from icenav.ocean.regions import grounding_zone
-from icenav.simulation import internal_step, simulate
+from icenav.guidance import Drift
+from icenav.guidance.registry import build_controller
+from icenav.ocean.inflow import choose_start
+from icenav.ocean.regions import default_regions
+from icenav.planning import Lattice, plan
+from icenav.simulation import internal_step, sensor_for, simulate
 
 DAY = 86400.0
 
@@ -154,36 +157,31 @@ def main() -> None:
           f"{planner.decision_period_s:g} s decision), max current {step.max_speed_m_s:.3f} m/s, "
           f"smallest cell {step.smallest_cell_m:.0f} m, integrator {experiment.integrator}")
 
-    from icenav.experiment import choose_start
-    from icenav.planning.solve import plan
-
-    regions = [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
-    start, how = choose_start(cavity, regions, planner)
+    regions = default_regions(cavity.geometry, planner)
+    start, how = choose_start(cavity, regions, planner.sample_fraction)
     print(how)
     clock = time.perf_counter()
-    store, report = plan(cavity, regions, planner, vehicle, progress=False)
+    lattice = Lattice.for_planner(cavity.geometry, regions, planner, vehicle)
+    store, _, report = plan(cavity, lattice, planner, vehicle, progress=False)
     print(f"planning: {report['lattice'].get('states', '?')} states in "
           f"{time.perf_counter() - clock:.1f} s")
 
     localisation = LocalisationConfig()
-    controllers = {
-        "uncontrolled": Drift(),
-        "depth_fraction": DepthFraction(cavity.geometry, experiment.depth_fraction),
-        "mdp": MDPController(store),
-        "qmdp": QMDPController(store, cavity.geometry, localisation,
-                               depth_rating_m=vehicle.depth_rating_m),
-    }
+    controllers = {name: build_controller(name, store, cavity.geometry, experiment, vehicle,
+                                          localisation) for name in experiment.policies}
     common = dict(start_xyz=start, regions=regions, vehicle=vehicle, planner=planner,
                   progress=False)
     warm = experiment.model_copy(update={"horizon_days": 0.5})
-    for controller in controllers.values():  # compile and cache the kernels first
-        simulate(cavity, controller, n=4, experiment=warm, **common)
+    for name, controller in controllers.items():  # compile and cache the kernels first
+        simulate(cavity, controller, sensor=sensor_for(name, localisation), n=4,
+                 experiment=warm, **common)
 
     print(f"\npolicy rollouts: N = {args.n}, {args.days:g} days (or until every vehicle ended)")
     print(f"{'policy':>15} {'seconds':>9} {'vehicle-steps':>14} {'steps/s':>10}  outcomes")
     for name, controller in controllers.items():
         clock = time.perf_counter()
-        r = simulate(cavity, controller, n=args.n, experiment=experiment, **common)
+        r = simulate(cavity, controller, sensor=sensor_for(name, localisation), n=args.n,
+                     experiment=experiment, **common)
         seconds = time.perf_counter() - clock
         steps = vehicle_steps(r, step.dt_s)
         outcomes = np.bincount(r.status, minlength=5)[1:]

@@ -30,12 +30,13 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from icenav.mission import DataConfig
+from icenav.config import DataConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.files import open_cavity
 from icenav.ocean.regions import grounding_zone
 from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
-from icenav.planning import Lattice, sample_indices
+from icenav.ocean.flow import sample_indices
+from icenav.planning import Lattice
 
 SNAPSHOT_S = 3600.0
 MODES = 3

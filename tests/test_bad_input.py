@@ -19,13 +19,22 @@ from hypothesis import strategies as st
 from mdscopy import copy_run
 from scipy.sparse.csgraph import breadth_first_order
 
-from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
-from icenav.experiment import check_record, run_experiment
-from icenav.mission import DataConfig, Mission, MissionError, resolve
+from icenav.config import (
+    DataConfig,
+    EndRegionConfig,
+    ExperimentConfig,
+    Mission,
+    PlannerConfig,
+    StartConfig,
+    VehicleConfig,
+)
+from icenav.errors import CavityDataError, MissionError
+from icenav.experiment import StageCache, run_experiment
+from icenav.mission import resolve
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
-from icenav.ocean.files import validate_record
-from icenav.ocean.grid import CavityDataError
+from icenav.ocean.dataset import validate_record
+from icenav.ocean.files import save_dataset
 from icenav.ocean.regions import Region
 from icenav.planning import FlowStatistics, GuidanceMDP, Lattice
 
@@ -97,7 +106,7 @@ def test_damaged_mitgcm_output_gives_a_clear_error_or_a_finite_cavity(pristine, 
         warnings.simplefilter("ignore")
         try:
             cavity = resolve(mission, "data").cavity
-            validate_record(cavity)
+            validate_record(cavity.dataset, cavity.source)
         except MissionError as error:
             assert str(folder) in str(error) and error.problems[0].startswith("data.path")
             return
@@ -119,15 +128,15 @@ def test_nan_in_the_record_stops_the_run_naming_variable_and_snapshot(tmp_path):
                       u=lambda x, y, z, t: 0.01 + 0 * x)
     ds["V"].values[4, 2, 3, 5] = np.inf
     path = tmp_path / "bad.nc"
-    Cavity(ds).save(path)
+    save_dataset(ds, path)
     mission = Mission(data=DataConfig(path=str(path)))
     cavity = resolve(mission, "data").cavity  # opening reads no velocity
     with pytest.raises(CavityDataError, match=r"V holds NaN/Inf in 1 wet cell\(s\) at snapshot "
                                               r"4 \(time = 14400 s\)"):
-        check_record(cavity, tmp_path / "cache")
+        StageCache(tmp_path / "cache").check_record(cavity)
     assert not list((tmp_path / "cache").glob("record-ok-*"))
     clean = Cavity(make_dataset(shape=(4, 8, 8), spacing=(50.0, 1000.0, 1000.0), times=times))
-    check_record(clean, tmp_path / "cache")
+    StageCache(tmp_path / "cache").check_record(clean)
     marker = next((tmp_path / "cache").glob("record-ok-*"))
     assert json.loads(marker.read_text())["fingerprint"] == clean.fingerprint
 
@@ -178,23 +187,26 @@ def test_reachability_search_matches_an_independent_graph_search(u_east):
     assert found[x > 6500].any() == (u_east >= 0)
 
 
+def two_basin_mission(start: tuple[float, float, float], policies: tuple[str, ...]) -> Mission:
+    return Mission(
+        planner=PlannerConfig(stride_xy_m=1000.0, stride_z_m=50.0, decision_period_s=6 * 3600.0),
+        end_regions=(EndRegionConfig(name="east", reward=100.0,
+                                     box=(9000.0, 11000.0, 0.0, 12000.0)),),
+        start=StartConfig(position=start),
+        experiment=ExperimentConfig(rollouts=3, horizon_days=1.0, policies=policies))
+
+
 def test_an_unreachable_end_region_is_reported_in_the_results(tmp_path):
     cavity = two_basins(0.02)
-    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=50.0, decision_period_s=6 * 3600.0)
-    regions = [Region("east", 100.0, box=(9000.0, 11000.0, 0.0, 12000.0))]
-    result = run_experiment(cavity, out_dir=tmp_path, planner=planner, regions=regions,
-                            start=(3500.0, 5500.0, -75.0),
-                            experiment=ExperimentConfig(rollouts=3, horizon_days=1.0,
-                                                        policies=("uncontrolled", "mdp")),
-                            progress=False)
+    west = resolve(two_basin_mission((3500.0, 5500.0, -75.0), ("uncontrolled", "mdp")),
+                   cavity=cavity)
+    result = run_experiment(west, tmp_path, progress=False)
     outlook = result.results["parameters"]["start_outlook"]
     assert outlook["reaches_end_region"] is False
     assert "warning: no end region is reachable from the start" in result.table_text
     assert result.results["policies"]["mdp"]["reached_fraction"] == 0.0
     # the same flow from the eastern basin does reach it
-    east = run_experiment(cavity, out_dir=tmp_path / "east", planner=planner, regions=regions,
-                          start=(7500.0, 5500.0, -75.0),
-                          experiment=ExperimentConfig(rollouts=3, horizon_days=1.0,
-                                                      policies=("mdp",)), progress=False)
+    east = resolve(two_basin_mission((7500.0, 5500.0, -75.0), ("mdp",)), cavity=cavity)
+    east = run_experiment(east, tmp_path / "east", progress=False)
     assert east.results["parameters"]["start_outlook"]["reaches_end_region"] is True
     assert "warning" not in east.table_text

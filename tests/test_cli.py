@@ -29,9 +29,9 @@ from missionkit import (
     write_tiny_mission,
 )
 
-from icenav.mission import Mission, load_mission
-from icenav.ocean.cavity import Cavity
-from icenav.ocean.files import open_cavity
+from icenav.config import Mission
+from icenav.mission import load_mission
+from icenav.ocean.files import open_cavity, save_dataset
 from icenav.ocean.synthetic import make_synthetic_dataset
 
 
@@ -41,7 +41,7 @@ def workspace(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("cli")
     write_tiny_mission(folder)
     mission = load_mission(folder / "tiny.toml")
-    Cavity(make_synthetic_dataset(mission.data.synthetic)).save(folder / "tiny.nc")
+    save_dataset(make_synthetic_dataset(mission.data.synthetic), folder / "tiny.nc")
     return folder
 
 

@@ -10,7 +10,8 @@ from scipy.interpolate import RegularGridInterpolator
 
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.flow import FlowField, FlowTimeError
-from icenav.ocean.grid import CavityDataError, CGrid
+from icenav.errors import CavityDataError
+from icenav.ocean.grid import CGrid
 
 SHAPE = (6, 7, 8)
 SPACING = (10.0, 100.0, 200.0)

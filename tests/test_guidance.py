@@ -12,19 +12,17 @@ from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, V
 from icenav.guidance import (
     DepthFraction,
     Drift,
-    FixErrors,
     GaussHermiteBelief,
     MDPController,
+    Observation,
     PolicyLookup,
     QMDPController,
-    Stream,
-    VehicleStreams,
 )
-from icenav.guidance.base import experiment_key, philox4x32_10
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from icenav.simulation import simulate
+from icenav.simulation import GaussianFixSensor, PerfectSensor, simulate
+from icenav.streams import Stream, VehicleStreams, experiment_key, philox4x32_10
 
 DAY = 86400.0
 
@@ -107,11 +105,11 @@ def test_point_belief_has_one_point():
 
 def test_independent_fix_errors():
     loc = LocalisationConfig(noise_model="independent")
-    errors = FixErrors(loc)
+    errors = GaussianFixSensor(loc)
     n = 20_000
     errors.reset(VehicleStreams.from_seed(2, np.arange(n)))
-    first = errors.next(np.arange(n), np.zeros(n))
-    second = errors.next(np.arange(n), np.full(n, 3600.0))
+    first = errors.fix_errors(np.arange(n), np.zeros(n))
+    second = errors.fix_errors(np.arange(n), np.full(n, 3600.0))
     sig = np.array([loc.sigma_x_m, loc.sigma_y_m, loc.sigma_z_m])
     np.testing.assert_allclose(first.std(axis=0) / sig, 1.0, atol=4 * np.sqrt(0.5 / n))
     for axis in range(3):
@@ -120,17 +118,23 @@ def test_independent_fix_errors():
 
 def test_correlated_fix_errors_are_a_stationary_autoregression():
     loc = LocalisationConfig(noise_model="correlated", correlation_time_s=DAY)
-    errors = FixErrors(loc)
+    errors = GaussianFixSensor(loc)
     n = 20_000
     errors.reset(VehicleStreams.from_seed(3, np.arange(n)))
     dt = 4 * 3600.0
-    fixes = [errors.next(np.arange(n), np.full(n, k * dt)) for k in range(3)]
+    fixes = [errors.fix_errors(np.arange(n), np.full(n, k * dt)) for k in range(3)]
     rho = np.exp(-dt / DAY)
     sig = np.array([loc.sigma_x_m, loc.sigma_y_m, loc.sigma_z_m])
     for axis in range(3):
         assert np.corrcoef(fixes[1][:, axis], fixes[2][:, axis])[0, 1] == pytest.approx(
             rho, abs=4 * (1 - rho**2) / np.sqrt(n))
         assert fixes[2][:, axis].std() / sig[axis] == pytest.approx(1.0, abs=4 * np.sqrt(0.5 / n))
+
+
+def seen(x, y, z, t=0.0) -> Observation:
+    """What vehicles at x, y, z know with a perfect sensor."""
+    x = np.asarray(x, dtype=np.float64)
+    return PerfectSensor().observe(np.broadcast_to(t, x.shape), x, y, z)
 
 
 # ----------------------------------------------------------------------------- baselines
@@ -149,7 +153,7 @@ def test_depth_fraction_targets_three_quarters_of_the_local_column():
     policy = DepthFraction(geometry, 0.75)
     x = np.array([5500.0, 15500.0, 10000.0, 19500.0])  # column centres, midway, in the wall
     y = np.full(4, 5500.0)
-    target = policy.command(x, y, np.full(4, -50.0), np.zeros(4))
+    target = policy.command(seen(x, y, np.full(4, -50.0)))
     np.testing.assert_allclose(target[:3], [-20 - 0.75 * 180, -20 - 0.75 * 140,
                                             -20 - 0.75 * 160])
     assert np.isnan(target[3])
@@ -158,7 +162,7 @@ def test_depth_fraction_targets_three_quarters_of_the_local_column():
 
 
 def test_drift_is_uncontrolled():
-    assert np.isnan(Drift().command(np.zeros(3), np.zeros(3), np.zeros(3), 0.0)).all()
+    assert np.isnan(Drift().command(seen(np.zeros(3), np.zeros(3), np.zeros(3)))).all()
 
 
 # ----------------------------------------------------------------------------- MDP / QMDP
@@ -208,7 +212,7 @@ def test_mdp_controller_takes_the_nearest_state_action():
     x, y, z = rng.uniform(1000, 17000, 50), rng.uniform(1000, 9000, 50), rng.uniform(-150, -30, 50)
     x[3] = np.nan  # an ended rollout
     controller = MDPController(policy)
-    target = controller.command(x, y, z, np.zeros(50))
+    target = controller.command(seen(x, y, z))
     live = np.isfinite(x)
     np.testing.assert_array_equal(target[live], policy.target_depth(x[live], y[live], z[live]))
     assert np.isnan(target[3])
@@ -300,8 +304,7 @@ def test_qmdp_equals_mdp_as_sigma_goes_to_zero(sigma):
     x, y, z = rng.uniform(600, 17400, n), rng.uniform(600, 9400, n), rng.uniform(-150, -30, n)
     for controller in (qmdp, mdp):
         controller.reset(n, VehicleStreams.from_seed(0, np.arange(n)))
-    np.testing.assert_array_equal(qmdp.command(x, y, z, np.zeros(n)),
-                                  mdp.command(x, y, z, np.zeros(n)))
+    np.testing.assert_array_equal(qmdp.command(seen(x, y, z)), mdp.command(seen(x, y, z)))
     assert qmdp.fallback_decisions == 0
 
 
@@ -310,7 +313,7 @@ def test_qmdp_equals_mdp_as_sigma_goes_to_zero(sigma):
 def planned():
     """A small cavity whose eastward current is fastest near the ice, with a solved policy for
     a box in the east."""
-    from icenav.planning.solve import plan
+    from icenav.planning import Lattice, plan
 
     shape = (8, 10, 16)
     hfac = np.ones(shape)
@@ -323,16 +326,18 @@ def planned():
     cavity = Cavity(ds)
     region = Region("east", 100.0, box=(9000.0, 1e9, -1e9, 1e9))
     planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=20.0)
-    store, _ = plan(cavity, [region], planner, VehicleConfig(), progress=False)
+    lattice = Lattice.for_planner(cavity.geometry, [region], planner, VehicleConfig())
+    store = plan(cavity, lattice, planner, VehicleConfig(), progress=False).store
     return cavity, region, planner, store
 
 
-def rollouts(controller, n=8, seed=1, vehicle_ids=None, start=(2500.0, 5000.0, -60.0)):
+def rollouts(controller, n=8, seed=1, vehicle_ids=None, start=(2500.0, 5000.0, -60.0),
+             sensor=None):
     cavity, region, planner, _ = planned()
     experiment = ExperimentConfig(horizon_days=2.0, seed=seed)
     return simulate(cavity, controller, start_xyz=start, n=n, regions=[region],
                     vehicle=VehicleConfig(), planner=planner, experiment=experiment,
-                    progress=False, vehicle_ids=vehicle_ids)
+                    sensor=sensor, progress=False, vehicle_ids=vehicle_ids)
 
 
 def test_controllers_accept_the_planning_store():
@@ -341,12 +346,12 @@ def test_controllers_accept_the_planning_store():
     rng = np.random.default_rng(0)
     x, y, z = rng.uniform(1000, 12000, 30), rng.uniform(1000, 9000, 30), rng.uniform(-140, -30, 30)
     mdp = MDPController(store)
-    np.testing.assert_array_equal(mdp.command(x, y, z, 0.0), store.target_depth(x, y, z))
+    np.testing.assert_array_equal(mdp.command(seen(x, y, z)), store.target_depth(x, y, z))
     qmdp = QMDPController(store, cavity.geometry, LocalisationConfig(sigma_x_m=0.0,
                                                                        sigma_y_m=0.0,
                                                                        sigma_z_m=0.0))
     qmdp.reset(30, VehicleStreams.from_seed(0, np.arange(30)))
-    np.testing.assert_array_equal(qmdp.command(x, y, z, np.zeros(30)), mdp.command(x, y, z, 0.0))
+    np.testing.assert_array_equal(qmdp.command(seen(x, y, z)), mdp.command(seen(x, y, z)))
 
 
 def test_qmdp_rollouts_equal_mdp_rollouts_for_a_point_belief():
@@ -354,7 +359,7 @@ def test_qmdp_rollouts_equal_mdp_rollouts_for_a_point_belief():
     point = LocalisationConfig(sigma_x_m=0.0, sigma_y_m=0.0, sigma_z_m=0.0)
     a = rollouts(MDPController(store))
     b = rollouts(QMDPController(store, cavity.geometry, point))
-    for name in ("status", "end_time_s", "energy_j", "obs_x", "obs_z", "obs_target_z"):
+    for name in ("status", "end_time_s", "energy_j", "track_x", "track_z", "track_target_z"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert b.diagnostics["controller_fallback_decisions"] == 0
     assert b.diagnostics["controller_belief_points"] == 1
@@ -367,15 +372,17 @@ def test_noisy_qmdp_rollouts_reproduce_and_split():
     def qmdp():
         return QMDPController(store, cavity.geometry, loc)
 
-    whole = rollouts(qmdp(), n=6, seed=9)
-    again = rollouts(qmdp(), n=6, seed=9)
-    parts = [rollouts(qmdp(), n=ids.size, seed=9, vehicle_ids=ids)
-             for ids in (np.array([0, 1]), np.arange(2, 6))]
-    other = rollouts(qmdp(), n=6, seed=10)
-    for name in ("status", "start_time_s", "energy_j", "obs_x", "obs_y", "obs_z",
-                 "obs_target_z"):
+    def fly(**kwargs):
+        return rollouts(qmdp(), sensor=GaussianFixSensor(loc), **kwargs)
+
+    whole = fly(n=6, seed=9)
+    again = fly(n=6, seed=9)
+    parts = [fly(n=ids.size, seed=9, vehicle_ids=ids) for ids in (np.array([0, 1]), np.arange(2, 6))]
+    other = fly(n=6, seed=10)
+    for name in ("status", "start_time_s", "energy_j", "track_x", "track_y", "track_z",
+                 "track_target_z"):
         np.testing.assert_array_equal(getattr(whole, name), getattr(again, name))
         np.testing.assert_array_equal(getattr(whole, name),
                                       np.concatenate([getattr(p, name) for p in parts]))
-    assert not np.array_equal(whole.obs_target_z, other.obs_target_z, equal_nan=True)
+    assert not np.array_equal(whole.track_target_z, other.track_target_z, equal_nan=True)
     assert whole.diagnostics["controller_quadrature"] == "Gauss-Hermite 3 x 3 x 3"

@@ -18,7 +18,8 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
-from icenav.planning.flowstats import FlowStatistics, sample_indices
+from icenav.ocean.flow import sample_indices
+from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
 

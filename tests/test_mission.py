@@ -15,19 +15,18 @@ from hypothesis import strategies as st
 from missionkit import RULES, TINY_DOCUMENT
 
 from icenav.config import (
+    DataConfig,
+    EndRegionConfig,
     ExperimentConfig,
     LocalisationConfig,
+    Mission,
     PlannerConfig,
+    StartConfig,
     SyntheticConfig,
     VehicleConfig,
 )
+from icenav.errors import MissionError
 from icenav.mission import (
-    DataConfig,
-    EndRegionConfig,
-    Mission,
-    MissionError,
-    StartConfig,
-    build_region,
     field_docs,
     load_mission,
     render_mission,
@@ -35,6 +34,7 @@ from icenav.mission import (
     set_key,
     validate,
 )
+from icenav.ocean.regions import build_region
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
@@ -209,8 +209,9 @@ def test_polygon_region_contains_its_interior_only():
 def test_rectangle_polygon_equals_the_box():
     cavity = Cavity(make_dataset(shape=(4, 10, 10), spacing=(50.0, 1000.0, 1000.0)))
     planner = PlannerConfig()
-    box = build_region(cavity, EndRegionConfig(name="b", box=(2500, 6500, 1500, 7500)), planner)
-    polygon = build_region(cavity, EndRegionConfig(
+    box = build_region(cavity.geometry, EndRegionConfig(name="b", box=(2500, 6500, 1500, 7500)),
+                       planner)
+    polygon = build_region(cavity.geometry, EndRegionConfig(
         name="p", polygon=((2500, 1500), (6500, 1500), (6500, 7500), (2500, 7500))), planner)
     xx, yy, zz = np.meshgrid(np.linspace(0, 10000, 41), np.linspace(0, 10000, 41),
                              [-25.0, -75.0], indexing="ij")

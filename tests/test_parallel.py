@@ -11,19 +11,18 @@ import numpy as np
 import pytest
 from missionkit import TINY_DOCUMENT
 
+from icenav.app import run as run_mission
+from icenav.app import solve as solve_mission
 from icenav.cli import build_parser
-from icenav.config import ExperimentConfig
-from icenav.experiment import build_controllers, choose_start, default_regions
-from icenav.mission import DataConfig, validate
-from icenav.mission import run as run_mission
-from icenav.mission import solve as solve_mission
-from icenav.ocean.cavity import Cavity
+from icenav.config import DataConfig, ExperimentConfig
+from icenav.guidance.registry import build_controller
+from icenav.mission import resolve, validate
 from icenav.ocean.files import open_cavity
-from icenav.ocean.flow import FlowField
-from icenav.ocean.synthetic import make_synthetic_dataset
+from icenav.ocean.flow import FlowField, sample_indices
 from icenav.parallel import CavityRecipe, Cluster, concatenate_rollouts, connect, sweep
-from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan, sample_indices
+from icenav.planning import FlowStatistics, PolicyStore, plan
 from icenav.simulation.montecarlo import simulate
+from icenav.simulation.sensing import sensor_for
 
 distributed = pytest.importorskip("distributed")
 
@@ -37,26 +36,23 @@ def bitwise_equal(a: np.ndarray, b: np.ndarray) -> bool:
 
 @pytest.fixture(scope="module")
 def tiny():
-    """The tiny built-in cavity (numpy, in memory), its end regions and lattice."""
-    cavity = Cavity(make_synthetic_dataset(MISSION.data.synthetic), cyclic=MISSION.data.cyclic)
-    regions = default_regions(cavity, MISSION.planner)
-    lattice = Lattice.build(cavity.geometry, regions, MISSION.planner.stride_xy_m,
-                            MISSION.planner.stride_z_m, MISSION.vehicle.depth_rating_m,
-                            sea_margin_m=MISSION.planner.sea_margin_km * 1000.0)
-    return cavity, regions, lattice
+    """The tiny built-in mission resolved for a run: its cavity (numpy, in memory), end regions,
+    lattice and start."""
+    resolved = resolve(MISSION, "run")
+    return resolved.cavity, list(resolved.regions), resolved.lattice, resolved.start
 
 
 @pytest.fixture(scope="module")
 def reference(tiny):
     """In-process, in-memory flow statistics of every snapshot (fraction 1)."""
-    cavity, _, lattice = tiny
+    cavity, _, lattice, _ = tiny
     return FlowStatistics.compute(lattice, cavity.flow, 1.0, progress=False)
 
 
 @pytest.fixture(scope="module")
 def zarr_record(tiny, tmp_path_factory):
     """The tiny cavity written as Zarr, one snapshot per chunk."""
-    cavity, _, _ = tiny
+    cavity, _, _, _ = tiny
     path = tmp_path_factory.mktemp("zarr") / "tiny.zarr"
     cavity.dataset.chunk({"time": 1}).to_zarr(path, mode="w", consolidated=False)
     return path
@@ -70,7 +66,7 @@ def client():
 
 
 def test_out_of_core_statistics_equal_in_memory(tiny, reference, zarr_record):
-    cavity, _, lattice = tiny
+    cavity, _, lattice, _ = tiny
     snapshot_bytes = sum(cavity.dataset[n].isel(time=0).nbytes for n in ("U", "V", "W"))
     for dataset in (cavity.dataset.chunk({"time": 1}), open_cavity(zarr_record).dataset):
         flow = FlowField(dataset, cavity.grid, cyclic=cavity.flow.cyclic,
@@ -85,7 +81,7 @@ def test_out_of_core_statistics_equal_in_memory(tiny, reference, zarr_record):
 
 
 def test_distributed_flow_statistics_equal_in_process(tiny, reference, zarr_record, client):
-    cavity, _, lattice = tiny
+    cavity, _, lattice, _ = tiny
     recipes = [CavityRecipe(data=MISSION.data, cache_bytes=4 * 1024**2),
                CavityRecipe(data=DataConfig(path=str(zarr_record), cyclic=MISSION.data.cyclic),
                             cache_bytes=1024**2)]
@@ -105,33 +101,33 @@ def test_distributed_flow_statistics_equal_in_process(tiny, reference, zarr_reco
 
 
 def test_distributed_rollouts_equal_single_process(tiny, client):
-    cavity, regions, _ = tiny
+    cavity, regions, lattice, start = tiny
     m = MISSION
-    store, _ = plan(cavity, regions, m.planner, m.vehicle, progress=False)
-    start, _ = choose_start(cavity, regions, m.planner)
+    store = plan(cavity, lattice, m.planner, m.vehicle, progress=False).store
     experiment = m.experiment.model_copy(update={"cyclic": cavity.flow.cyclic})
     cluster = Cluster(client, CavityRecipe(data=m.data), vehicles_per_task=2)
     n = 5  # slices of 2, 2, 1 vehicles
-    for name, controller in build_controllers(cavity, store, experiment, m.vehicle,
-                                              m.localisation).items():
+    for name in experiment.policies:
+        controller = build_controller(name, store, cavity.geometry, experiment, m.vehicle,
+                                      m.localisation)
         common = dict(start_xyz=start, n=n, regions=regions, vehicle=m.vehicle,
                       planner=m.planner, experiment=experiment)
-        want = simulate(cavity, controller, progress=False, **common)
+        want = simulate(cavity, controller, sensor=sensor_for(name, m.localisation),
+                        progress=False, **common)
         got = cluster.simulate(name, store, localisation=m.localisation, progress=False,
                                **common)
         for field in ("status", "start_time_s", "end_time_s", "arrival_time_s", "region_index",
-                      "energy_j", "obs_time_s", "obs_x", "obs_y", "obs_z", "obs_target_z"):
+                      "energy_j", "track_time_s", "track_x", "track_y", "track_z", "track_target_z"):
             assert bitwise_equal(getattr(got, field), getattr(want, field)), (name, field)
         assert got.diagnostics == want.diagnostics, name
 
 
 def test_concatenate_rollouts_adds_counters_and_rejects_mismatch(tiny):
-    cavity, regions, _ = tiny
+    cavity, regions, _, start = tiny
     m = MISSION
     experiment = ExperimentConfig(rollouts=3, horizon_days=0.25, cyclic=True)
-    start, _ = choose_start(cavity, regions, m.planner)
-    controller = build_controllers(cavity, None, experiment.model_copy(
-        update={"policies": ("uncontrolled",)}), m.vehicle, m.localisation)["uncontrolled"]
+    controller = build_controller("uncontrolled", None, cavity.geometry, experiment, m.vehicle,
+                                  m.localisation)
     parts = [simulate(cavity, controller, start_xyz=start, n=ids.size, vehicle_ids=ids,
                       regions=regions, vehicle=m.vehicle, planner=m.planner,
                       experiment=experiment, progress=False) for ids in (np.arange(2),
@@ -140,7 +136,7 @@ def test_concatenate_rollouts_adds_counters_and_rejects_mismatch(tiny):
                      vehicle=m.vehicle, planner=m.planner, experiment=experiment,
                      progress=False)
     merged = concatenate_rollouts(parts)
-    assert bitwise_equal(merged.obs_x, whole.obs_x) and merged.diagnostics == whole.diagnostics
+    assert bitwise_equal(merged.track_x, whole.track_x) and merged.diagnostics == whole.diagnostics
     parts[1].diagnostics["integrator"] = "euler-other"
     with pytest.raises(ValueError, match="'integrator' differs"):
         concatenate_rollouts(parts)

@@ -11,8 +11,11 @@ import pytest
 import xarray as xr
 from mdscopy import copy_run, read_field, write_diagnostics_file
 
-from icenav.ocean import Cavity, CavityDataError
-from icenav.ocean.files import open_any, open_cavity, read_dataset, save_dataset
+from icenav.config import DataConfig
+from icenav.errors import CavityDataError, MissionError
+from icenav.ocean import Cavity
+from icenav.ocean.files import open_cavity, read_dataset, save_dataset
+from icenav.ocean.sources import open_source, source_kind
 from icenav.ocean.mitgcm import (
     open_mitgcm,
     parse_namelist,
@@ -262,19 +265,25 @@ def test_round_trip_keeps_every_value_and_attribute(pig_subset, tmp_path, suffix
     np.testing.assert_array_equal(cavity.geometry.ceiling, Cavity(pig_subset).geometry.ceiling)
 
 
-def test_cavity_save_and_open_any_dispatch(piglike_dir, tmp_path):
+def test_open_source_dispatches_on_the_kind_of_source(piglike_dir, tmp_path):
     folder = copy_run(piglike_dir, tmp_path / "run", PIG_ITERS[:2], prefixes=("U", "V", "W"))
-    from_folder = open_any(folder, delta_t=PIG_DT)
+    from_folder = open_source(DataConfig(path=str(folder), delta_t_s=PIG_DT))
     assert isinstance(from_folder, Cavity) and from_folder.dataset.sizes["time"] == 2
     mitgcm = open_mitgcm(folder, delta_t=PIG_DT, cyclic=True)
     assert mitgcm.flow.cyclic and mitgcm.dataset.attrs["icenav_cyclic"] == 1
-    saved = mitgcm.save(tmp_path / "out.nc")
-    reopened = open_any(saved)
+    saved = save_dataset(mitgcm.dataset, tmp_path / "out.nc")
+    reopened = open_source(DataConfig(path=str(saved)))
     assert reopened.flow.cyclic  # from the file's icenav_cyclic
-    assert not open_any(saved, cyclic=False).flow.cyclic
+    assert not open_source(DataConfig(path=str(saved), cyclic=False)).flow.cyclic
     np.testing.assert_array_equal(reopened.dataset["U"].values, mitgcm.dataset["U"].values)
+    assert [source_kind(DataConfig(path=p)) for p in (str(folder), str(saved), "x.zarr")] == \
+        ["mitgcm", "netcdf", "zarr"]
+    assert source_kind(DataConfig()) == "synthetic"
     (tmp_path / "notes.txt").write_text("not a cavity")
+    for bad, message in ((tmp_path / "notes.txt", "not a cavity source"),
+                         (tmp_path / "absent", "no such file or folder")):
+        with pytest.raises(MissionError, match=f"data.path = .*: {message}"):
+            open_source(DataConfig(path=str(bad)))
     (tmp_path / "empty").mkdir()
-    for bad in (tmp_path / "notes.txt", tmp_path / "empty", tmp_path / "absent"):
-        with pytest.raises(CavityDataError, match="cavity source|no such"):
-            open_any(bad)
+    with pytest.raises(CavityDataError, match="empty"):
+        open_source(DataConfig(path=str(tmp_path / "empty"), delta_t_s=PIG_DT))

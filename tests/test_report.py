@@ -73,8 +73,8 @@ def make_rollouts(policy: str, status, arrival_h, energy_j=None, n_obs: int = 6,
         region_index=np.where(status == R, 0, -1).astype(np.int64),
         energy_j=(rng.uniform(1e3, 5e3, n) if energy_j is None
                   else np.asarray(energy_j, dtype=np.float64)),
-        obs_time_s=elapsed, obs_x=6000.0 + track(300.0), obs_y=1500.0 + np.abs(track(600.0)),
-        obs_z=-200.0 + track(10.0), obs_target_z=np.where(valid, -200.0, np.nan),
+        track_time_s=elapsed, track_x=6000.0 + track(300.0), track_y=1500.0 + np.abs(track(600.0)),
+        track_z=-200.0 + track(10.0), track_target_z=np.where(valid, -200.0, np.nan),
         diagnostics=dict(diagnostics or {}),
     )
 
@@ -342,7 +342,7 @@ def test_trajectories_on_a_spherical_grid_carry_lon_lat(tmp_path):
     path = write_trajectories(tmp_path / "t.nc", [batch], grid=grid)
     with netCDF4.Dataset(path) as nc:
         nc.set_auto_mask(False)
-        lon, lat = grid.to_native(batch.obs_x, batch.obs_y)
+        lon, lat = grid.to_native(batch.track_x, batch.track_y)
         np.testing.assert_array_equal(nc["lon"][...], lon)
         np.testing.assert_array_equal(nc["lat"][...], lat)
         assert nc["lon"].units == "degrees_east" and nc["lat"].standard_name == "latitude"
@@ -355,8 +355,8 @@ def test_trajectory_writer_rejects_bad_batches(tmp_path):
     with pytest.raises(ValueError, match="CF flag meaning"):
         write_trajectories(tmp_path / "t.nc", [batch])
     batch = make_rollouts("mdp", [R, S], [1.0, np.nan])
-    batch.obs_z = batch.obs_z[:, :-1]
-    with pytest.raises(ValueError, match="obs_z has shape"):
+    batch.track_z = batch.track_z[:, :-1]
+    with pytest.raises(ValueError, match="track_z has shape"):
         write_trajectories(tmp_path / "t.nc", [batch])
     assert not list(tmp_path.iterdir())
 
@@ -375,9 +375,9 @@ def test_depth_change_class():
 def test_trajectory_segments_by_hand():
     nan = np.nan
     batch = make_rollouts("mdp", [R, S], [1.0, nan], n_obs=4)
-    batch.obs_x = np.array([[0.0, 1.0, 2.0, 3.0], [10.0, 11.0, nan, nan]])
-    batch.obs_y = np.array([[0.0, 0.0, 1.0, 1.0], [5.0, 6.0, nan, nan]])
-    batch.obs_z = np.array([[-100.0, -90.0, -90.0, -120.0], [-50.0, -50.5, nan, nan]])
+    batch.track_x = np.array([[0.0, 1.0, 2.0, 3.0], [10.0, 11.0, nan, nan]])
+    batch.track_y = np.array([[0.0, 0.0, 1.0, 1.0], [5.0, 6.0, nan, nan]])
+    batch.track_z = np.array([[-100.0, -90.0, -90.0, -120.0], [-50.0, -50.5, nan, nan]])
     xy, dz = trajectory_segments(batch, max_segments=None)
     np.testing.assert_array_equal(xy, [[[0, 0], [1, 0]], [[1, 0], [2, 1]], [[2, 1], [3, 1]],
                                        [[10, 5], [11, 6]]])
@@ -391,9 +391,9 @@ def test_trajectory_segments_thinning_keeps_final_positions():
     ends = np.array([11, 8, 1])  # valid records per vehicle
     valid = np.arange(n_obs)[None, :] < ends[:, None]
     k = np.arange(n_obs, dtype=np.float64)
-    batch.obs_x = np.where(valid, k[None, :] + 100 * np.arange(3)[:, None], np.nan)
-    batch.obs_y = np.where(valid, 0.0, np.nan)
-    batch.obs_z = np.where(valid, -k[None, :] ** 2, np.nan)
+    batch.track_x = np.where(valid, k[None, :] + 100 * np.arange(3)[:, None], np.nan)
+    batch.track_y = np.where(valid, 0.0, np.nan)
+    batch.track_z = np.where(valid, -k[None, :] ** 2, np.nan)
     # 17 pairs on 2 moving vehicles, room for 9 - 2 -> every ceil(17 / 7) = 3rd record
     xy, dz = trajectory_segments(batch, max_segments=9)
     assert len(dz) <= 9

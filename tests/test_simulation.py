@@ -14,14 +14,8 @@ from icenav.guidance import DepthFraction, Drift
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from icenav.simulation import (
-    Outcome,
-    internal_step,
-    max_horizontal_speed,
-    simulate,
-    start_time_window,
-)
-from icenav.simulation.integrate import rk4_step
+from icenav.simulation import Outcome, internal_step, simulate, start_time_window
+from icenav.simulation.integrate import max_horizontal_speed, rk4_step
 from icenav.simulation.vehicle import relative_vertical_speed
 
 DAY = 86400.0
@@ -51,8 +45,8 @@ class ConstantTarget:
     def reset(self, n, streams):
         """Stateless."""
 
-    def command(self, x, y, z, t):
-        return np.full(np.shape(x), self.target)
+    def command(self, observation):
+        return np.full(observation.n, self.target)
 
 
 #: a depth-keeping τ short enough to settle within 1e-6 m during one 4-h decision
@@ -79,12 +73,12 @@ def test_uniform_flow_is_exact_across_faces(integrator, sign):
     start = (15000.0, 15000.0, -90.0)
     r = run(cavity, start=start, horizon_days=0.5, integrator=integrator, start_times=0.0)
     assert r.status[0] == Outcome.TIMEOUT
-    t = r.obs_time_s[0]
+    t = r.track_time_s[0]
     assert np.allclose(t, np.arange(4) * 4 * HOUR)
     # 4.32 km east and 2.16 km north (or back): the vehicle crosses 4 x faces and 2 y faces
-    np.testing.assert_allclose(r.obs_x[0], start[0] + u0 * t, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(r.obs_y[0], start[1] + v0 * t, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(r.obs_z[0], start[2], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.track_x[0], start[0] + u0 * t, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(r.track_y[0], start[1] + v0 * t, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(r.track_z[0], start[2], rtol=0, atol=1e-9)
 
 
 OMEGA = 2 * np.pi / DAY  # solid-body rotation, one revolution a day
@@ -111,8 +105,8 @@ ROTATION_TOLERANCES = [
 @pytest.mark.parametrize(("integrator", "radius_tol", "position_tol"), ROTATION_TOLERANCES)
 def test_solid_body_rotation(integrator, radius_tol, position_tol):
     r = rotation_run(integrator)
-    t = r.obs_time_s[0]
-    dx, dy = r.obs_x[0] - CENTRE, r.obs_y[0] - CENTRE
+    t = r.track_time_s[0]
+    dx, dy = r.track_x[0] - CENTRE, r.track_y[0] - CENTRE
     error = np.hypot(dx - RADIUS * np.cos(OMEGA * t), dy - RADIUS * np.sin(OMEGA * t))
     assert np.max(np.abs(np.hypot(dx, dy) / RADIUS - 1)) <= radius_tol
     assert error.max() <= position_tol
@@ -132,7 +126,7 @@ def test_solid_body_rotation(integrator, radius_tol, position_tol):
 
 def test_rk4_error_far_below_euler_in_rotation():
     def final_error(r):
-        return math.hypot(r.obs_x[0, -1] - (CENTRE + RADIUS), r.obs_y[0, -1] - CENTRE)
+        return math.hypot(r.track_x[0, -1] - (CENTRE + RADIUS), r.track_y[0, -1] - CENTRE)
 
     rk4, euler = final_error(rotation_run("rk4")), final_error(rotation_run("euler"))
     assert euler > 500.0 and rk4 < 1e-5 * euler
@@ -149,11 +143,11 @@ def test_flow_linear_in_time_at_coarse_snapshots(integrator):
     x_start = 3000.0
     r = run(cavity, start=(x_start, 15000.0, -90.0), horizon_days=1.0, integrator=integrator,
             start_times=t0)
-    elapsed = r.obs_time_s[0]
+    elapsed = r.track_time_s[0]
     exact = x_start + a * elapsed + b * (t0 * elapsed + elapsed**2 / 2)
     dt = r.diagnostics["internal_step_s"]
     expected = exact if integrator == "rk4" else exact - b * elapsed * dt / 2
-    np.testing.assert_allclose(r.obs_x[0], expected, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(r.track_x[0], expected, rtol=0, atol=1e-6)
     if integrator == "euler":
         assert b * elapsed[-1] * dt / 2 > 5.0  # the lag is well resolved
 
@@ -204,8 +198,8 @@ def test_reaching_a_box_records_arrival_and_region_index():
     assert fx[0] == pytest.approx(5000.0 + 0.1 * arrival, abs=1e-6)
     assert r.energy_j[0] == pytest.approx(VehicleConfig().hotel_power_w * arrival, rel=1e-12)
     k = int(arrival // (4 * HOUR))  # recorded at decisions 0..k, final position after them
-    assert np.isfinite(r.obs_x[0, :k + 2]).all() and np.isnan(r.obs_x[0, k + 2:]).all()
-    assert r.obs_time_s[0, k + 1] == pytest.approx(arrival)
+    assert np.isfinite(r.track_x[0, :k + 2]).all() and np.isnan(r.track_x[0, k + 2:]).all()
+    assert r.track_time_s[0, k + 1] == pytest.approx(arrival)
 
 
 def test_swept_out_of_the_domain():
@@ -254,9 +248,9 @@ def test_timeout_without_flow():
     r = run(cavity, start=(5000.0, 15000.0, -90.0), n=3, horizon_days=horizon)
     assert (r.status == Outcome.TIMEOUT).all()
     np.testing.assert_allclose(r.end_time_s - r.start_time_s, horizon * DAY)
-    assert r.obs_time_s.shape == (3, 6)  # 5 decisions and the final record
-    np.testing.assert_allclose(r.obs_time_s[0], np.r_[np.arange(5) * 4 * HOUR, horizon * DAY])
-    np.testing.assert_allclose(r.obs_x, 5000.0)
+    assert r.track_time_s.shape == (3, 6)  # 5 decisions and the final record
+    np.testing.assert_allclose(r.track_time_s[0], np.r_[np.arange(5) * 4 * HOUR, horizon * DAY])
+    np.testing.assert_allclose(r.track_x, 5000.0)
     np.testing.assert_allclose(r.energy_j, VehicleConfig().hotel_power_w * horizon * DAY)
     assert np.isnan(r.arrival_time_s).all() and (r.region_index == -1).all()
 
@@ -265,7 +259,7 @@ def test_start_inside_a_region_is_reached_at_once():
     cavity = ice_cavity(lambda x, y, z, t: 0.1 + 0 * x)
     r = run(cavity, start=(5000.0, 15000.0, -90.0), regions=[Region("here", 1.0)])
     assert r.status[0] == Outcome.REACHED and r.arrival_time_s[0] == 0.0
-    assert r.energy_j[0] == 0.0 and np.isnan(r.obs_x[0, 1:]).all()
+    assert r.energy_j[0] == 0.0 and np.isnan(r.track_x[0, 1:]).all()
 
 
 def test_without_an_ice_front_open_water_is_not_sea():
@@ -288,7 +282,7 @@ def test_bad_arguments_are_named():
         run(cavity, start=(5000.0, 15000.0, -90.0), start_times=9.5 * DAY)
 
     class Broken(ConstantTarget):
-        def command(self, x, y, z, t):
+        def command(self, observation):
             return np.zeros(1)
 
     with pytest.raises(ValueError, match="controller 'constant' returned shape"):
@@ -316,8 +310,8 @@ def test_controlled_vehicle_settles_and_holds_against_a_downwelling():
     z0, target = -600.0, -500.0
     r = run(cavity, ConstantTarget(target), start=(6000.0, 6000.0, z0), horizon_days=1 / 3,
             vehicle=vehicle, start_times=0.0)
-    np.testing.assert_allclose(r.obs_z[0, 1:], target, atol=1e-6)  # held at every decision
-    assert np.isfinite(r.obs_target_z[0]).all()
+    np.testing.assert_allclose(r.track_z[0, 1:], target, atol=1e-6)  # held at every decision
+    assert np.isfinite(r.track_target_z[0]).all()
     elapsed = DAY / 3
     # c = dz/dt − w > 0 throughout, so ∫c dt = (z_T − z_0) − w·T
     ascent = (target - z0) - W_DOWN * elapsed
@@ -333,14 +327,14 @@ def test_rate_limited_climb_then_exponential_approach():
             decision_s=HOUR, vehicle=vehicle, start_times=0.0)
     net = W_DOWN + vehicle.ascent_rate_m_s  # 0.08 m/s while the gap exceeds τ·0.08 = 48 m
     limited = (target - z0 - vehicle.depth_time_constant_s * net) / net
-    t = r.obs_time_s[0]
+    t = r.track_time_s[0]
     early = t <= limited - 600.0
-    np.testing.assert_allclose(r.obs_z[0, early], z0 + net * t[early], atol=1e-9)
+    np.testing.assert_allclose(r.track_z[0, early], z0 + net * t[early], atol=1e-9)
     late = t >= limited
     gap = vehicle.depth_time_constant_s * net * np.exp(-(t[late] - limited)
                                                        / vehicle.depth_time_constant_s)
     # the exponential approach is resolved by steps of τ: a few per cent of the remaining gap
-    np.testing.assert_allclose(target - r.obs_z[0, late], gap, atol=0.05 * gap[0])
+    np.testing.assert_allclose(target - r.track_z[0, late], gap, atol=0.05 * gap[0])
 
 
 @pytest.mark.parametrize(("w_value", "target", "net"), [
@@ -352,14 +346,14 @@ def test_current_beyond_the_rate_limits_wins(w_value, target, net):
     z0 = -500.0
     r = run(cavity, ConstantTarget(target), start=(6000.0, 6000.0, z0), horizon_days=1 / 24,
             decision_s=HOUR, start_times=0.0)
-    assert r.obs_z[0, -1] == pytest.approx(z0 + net * HOUR, abs=1e-9)
+    assert r.track_z[0, -1] == pytest.approx(z0 + net * HOUR, abs=1e-9)
 
 
 def test_uncontrolled_vehicle_moves_with_the_water():
     cavity = deep_cavity(W_DOWN)
     r = run(cavity, start=(6000.0, 6000.0, -500.0), horizon_days=1 / 6, start_times=0.0)
-    assert r.obs_z[0, -1] == pytest.approx(-500.0 + W_DOWN * 4 * HOUR, abs=1e-9)
-    assert np.isnan(r.obs_target_z[0]).all()
+    assert r.track_z[0, -1] == pytest.approx(-500.0 + W_DOWN * 4 * HOUR, abs=1e-9)
+    assert np.isnan(r.track_target_z[0]).all()
     assert r.energy_j[0] == pytest.approx(VehicleConfig().hotel_power_w * 4 * HOUR)
 
 
@@ -367,13 +361,13 @@ def test_depth_rating_and_ceiling_clip_the_target():
     vehicle = SETTLING_VEHICLE.model_copy(update={"depth_rating_m": 300.0})
     r = run(deep_cavity(0.0), ConstantTarget(-800.0), start=(6000.0, 6000.0, -200.0),
             vehicle=vehicle, start_times=0.0, horizon_days=1 / 3)
-    np.testing.assert_allclose(r.obs_z[0, 1:], -300.0, atol=1e-6)
-    np.testing.assert_allclose(r.obs_target_z[0], -300.0)
+    np.testing.assert_allclose(r.track_z[0, 1:], -300.0, atol=1e-6)
+    np.testing.assert_allclose(r.track_target_z[0], -300.0)
     assert r.energy_j[0] == pytest.approx(vehicle.hotel_power_w * DAY / 3)  # descent is free
     # a target above the ice base: the vehicle rises to the ice (−25 m) and stops pumping there
     r = run(deep_cavity(0.0), ConstantTarget(0.0), start=(6000.0, 6000.0, -200.0),
             vehicle=vehicle, start_times=0.0, horizon_days=1 / 3)
-    np.testing.assert_allclose(r.obs_z[0, 1:], -25.0, atol=1e-6)
+    np.testing.assert_allclose(r.track_z[0, 1:], -25.0, atol=1e-6)
     expected = vehicle.hotel_power_w * DAY / 3 + vehicle.ascent_energy_j_per_m * 175.0
     assert r.energy_j[0] == pytest.approx(expected, rel=1e-9)
 
@@ -382,15 +376,15 @@ def test_contact_with_the_sea_bed_holds_the_vehicle_there():
     r = run(deep_cavity(W_DOWN), start=(6000.0, 6000.0, -960.0), horizon_days=0.5,
             start_times=0.0)
     assert r.status[0] == Outcome.TIMEOUT
-    assert r.obs_z[0, -1] == pytest.approx(-1000.0, abs=1e-9)
-    assert np.nanmin(r.obs_z) >= -1000.0
+    assert r.track_z[0, -1] == pytest.approx(-1000.0, abs=1e-9)
+    assert np.nanmin(r.track_z) >= -1000.0
 
 
 def test_depth_fraction_policy_holds_three_quarters_of_the_column():
     cavity = deep_cavity(W_DOWN)
     r = run(cavity, DepthFraction(cavity.geometry, 0.75), start=(6000.0, 6000.0, -300.0),
             start_times=0.0, horizon_days=1 / 3)
-    np.testing.assert_allclose(r.obs_z[0, 1:], -25.0 - 0.75 * 975.0, atol=1e-6)
+    np.testing.assert_allclose(r.track_z[0, 1:], -25.0 - 0.75 * 975.0, atol=1e-6)
 
 
 def test_relative_vertical_speed_is_the_clipped_control_law():
@@ -436,13 +430,13 @@ def test_same_seed_same_results_different_seed_different_results():
     cavity = time_varying_cavity()
     kw = dict(start=(15000.0, 15000.0, -90.0), n=6, horizon_days=1.0)
     a, b, c = run(cavity, seed=3, **kw), run(cavity, seed=3, **kw), run(cavity, seed=4, **kw)
-    for name in ("start_time_s", "obs_x", "obs_y", "obs_z", "energy_j", "status"):
+    for name in ("start_time_s", "track_x", "track_y", "track_z", "energy_j", "status"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert not np.array_equal(a.start_time_s, c.start_time_s)
-    assert not np.allclose(a.obs_x[:, -1], c.obs_x[:, -1])
+    assert not np.allclose(a.track_x[:, -1], c.track_x[:, -1])
     gen = run(cavity, rng=np.random.default_rng(3), **kw)
     again = run(cavity, rng=np.random.default_rng(3), **kw)
-    np.testing.assert_array_equal(gen.obs_x, again.obs_x)
+    np.testing.assert_array_equal(gen.track_x, again.track_x)
 
 
 def test_a_split_batch_gives_identical_per_vehicle_results():
@@ -453,7 +447,7 @@ def test_a_split_batch_gives_identical_per_vehicle_results():
     whole = run(cavity, DepthFraction(cavity.geometry), start=starts, n=7, **kw)
     parts = [run(cavity, DepthFraction(cavity.geometry), start=starts[ids], n=ids.size,
                  vehicle_ids=ids, **kw) for ids in (np.array([0, 1, 2]), np.arange(3, 7))]
-    for name in ("status", "start_time_s", "end_time_s", "energy_j", "obs_x", "obs_y", "obs_z",
-                 "obs_target_z", "obs_time_s"):
+    for name in ("status", "start_time_s", "end_time_s", "energy_j", "track_x", "track_y", "track_z",
+                 "track_target_z", "track_time_s"):
         np.testing.assert_array_equal(getattr(whole, name),
                                       np.concatenate([getattr(p, name) for p in parts]))

@@ -12,6 +12,7 @@ from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
+from icenav.planning.lattice import Lattice
 from icenav.planning.solve import METHODS, plan, solve
 
 TIGHT = 1e-11
@@ -46,7 +47,8 @@ def test_uniform_channel_flow_has_the_hand_computed_values(method):
     vehicle = VehicleConfig()
     cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
     end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
-    store, report = plan(cavity, [end], planner, vehicle, progress=False, method=method)
+    lattice = Lattice.for_planner(cavity.geometry, [end], planner, vehicle)
+    store, _, report = plan(cavity, lattice, planner, vehicle, progress=False, method=method)
     lat = store.lattice
     x, _, _ = lat.state_positions()
     gamma, reward = planner.discount, 50.0
@@ -60,8 +62,7 @@ def test_uniform_channel_flow_has_the_hand_computed_values(method):
     assert np.allclose(store.value[uniform], expected[uniform], atol=1e-8)
     assert np.array_equal(store.action[uniform], lat.state_level[uniform])
     assert report["solver"]["converged"] and report["mdp"]["states"] == lat.n_states
-    assert set(report["stages_s"]) == {"lattice", "flow_statistics", "mdp", "solve", "store",
-                                       "total"}
+    assert set(report["stages_s"]) == {"flow_statistics", "mdp", "solve", "store", "total"}
 
 
 # ----------------------------------------------------------------------------- references

@@ -155,27 +155,3 @@ def test_flow_statistics_round_trip_and_lattice_check(problem, tmp_path):
     other = random_problem(6)
     with pytest.raises(ValueError, match="recompute them"):
         back.check_matches(other.lattice)
-
-
-def test_plan_caches_flow_statistics(tmp_path):
-    from test_solve import channel_cavity
-
-    from icenav.config import PlannerConfig, VehicleConfig
-    from icenav.ocean.regions import Region
-    from icenav.planning import plan
-
-    planner = PlannerConfig(stride_xy_m=1000.0, tolerance=1e-6)
-    cavity = channel_cavity(1000.0, planner.decision_period_s)
-    end = [Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))]
-    cache = tmp_path / "flowstats.nc"
-    first, report = plan(cavity, end, planner, VehicleConfig(), progress=False,
-                         input_hash="h1", flow_statistics_cache=cache)
-    assert cache.exists() and not report["flow_statistics"]["from_cache"]
-    second, report = plan(cavity, end, planner, VehicleConfig(), progress=False,
-                          input_hash="h1", flow_statistics_cache=cache)
-    assert report["flow_statistics"]["from_cache"]
-    assert second.array_hash == first.array_hash and second.input_hash == "h1"
-    # another input hash: the cache is stale and recomputed
-    _, report = plan(cavity, end, planner, VehicleConfig(), progress=False, input_hash="h2",
-                     flow_statistics_cache=cache)
-    assert not report["flow_statistics"]["from_cache"]

@@ -15,6 +15,7 @@ from scipy import ndimage
 
 from icenav.config import PlannerConfig, SyntheticConfig
 from icenav.ocean.geometry import GROUNDING_LINE_THIN_FRACTION, Geometry
+from icenav.ocean.files import save_dataset
 from icenav.ocean.grid import CGrid
 from icenav.ocean.synthetic import make_synthetic_dataset, synthetic_cavity
 
@@ -539,7 +540,7 @@ def test_synthetic_cavity_is_cyclic_with_the_record_period(tmp_path):
     assert cavity.geometry.grounding_line.any()
     assert cavity.source == "synthetic:seed=0,duration_days=2.0"
     # the attributes survive NetCDF
-    with xr.open_dataset(cavity.save(tmp_path / "synthetic.nc")) as saved:
+    with xr.open_dataset(save_dataset(cavity.dataset, tmp_path / "synthetic.nc")) as saved:
         assert saved.attrs["icenav_cyclic"] == 1
         assert saved.attrs["synthetic_config"] == cavity.dataset.attrs["synthetic_config"]
         np.testing.assert_array_equal(saved["U"].values, cavity.dataset["U"].values)

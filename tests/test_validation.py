@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 from mdscopy import copy_run, read_field, set_meta_sizes, truncate, write_field
 
-from icenav.ocean import Cavity, CavityDataError
-from icenav.ocean.files import open_cavity, read_dataset, save_dataset, validate_record
+from icenav.errors import CavityDataError
+from icenav.ocean import Cavity
+from icenav.ocean.dataset import validate_record
+from icenav.ocean.files import open_cavity, read_dataset, save_dataset
 from icenav.ocean.mitgcm import open_mitgcm, read_mitgcm_dataset
 
 DT = 300.0
@@ -226,7 +228,7 @@ def test_nan_velocity_in_a_wet_cell(run):
     cavity = open_mitgcm(run, delta_t=DT)  # lazy: nothing is loaded yet
     with pytest.raises(CavityDataError, match=rf"U holds NaN/Inf in 1 wet cell\(s\) at snapshot 1 "
                                               rf"\(time = 23349600 s\).*index \({k}, {j}, {i}\)"):
-        validate_record(cavity)
+        validate_record(cavity.dataset, cavity.source)
     x, y, z = cavity.grid.xg[i:i + 1] + 100.0, cavity.grid.yc[j:j + 1], cavity.grid.zc[k:k + 1]
     cavity.flow.snapshot_velocity(x, y, z, 0)
     with pytest.raises(CavityDataError, match="NaN"):  # FlowField checks each loaded snapshot

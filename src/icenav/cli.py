@@ -1,7 +1,8 @@
 """The ``icenav`` command line: parses arguments, loads the mission, calls the library (no
 science here).
 
-Every command reads a mission (:mod:`icenav.mission`): the file of ``--config FILE`` (default:
+Every command reads a mission (:mod:`icenav.mission`) and calls its library function in
+:mod:`icenav.app`. The mission is: the file of ``--config FILE`` (default:
 all defaults), then the ``--set key.path=value`` overrides in order (the value a TOML value),
 then the command's dedicated options (``--data``, ``--rollouts``, ``--start``, ...), which are
 overrides of key paths too. The whole mission is checked before anything runs.
@@ -24,9 +25,9 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from icenav import __version__
-from icenav.errors import InputError
-from icenav.mission import load_mission, target_region
+from icenav import __version__, app
+from icenav.errors import InputError, UsageError
+from icenav.mission import load_mission, render_mission, target_region
 
 log = logging.getLogger("icenav")
 
@@ -36,10 +37,6 @@ EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
                "rollouts": "experiment.rollouts", "seed": "experiment.seed",
                "horizon_days": "experiment.horizon_days"}
-
-
-class UsageError(InputError):
-    """A command-line value that cannot be used (bad input, exit code 2)."""
 
 
 def _floats(text: str, counts: tuple[int, ...], option: str) -> list[float]:
@@ -79,40 +76,32 @@ def _source(args: argparse.Namespace) -> str:
 
 # ------------------------------------------------------------------------ commands
 def cmd_init(args: argparse.Namespace) -> int:
-    from icenav.mission import render_mission, write_mission
-
     mission = _mission(args)
     if str(args.file) == "-":
         sys.stdout.write(render_mission(mission))
         return EXIT_OK
-    write_mission(args.file, mission, overwrite=args.force)
+    app.init(args.file, mission, overwrite=args.force)
     print(f"wrote {args.file}: every key with its default, unit and meaning; edit it and run "
           f"`icenav run --config {args.file}`")
     return EXIT_OK
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from icenav.mission import inspect_data
-
-    info = inspect_data(_mission(args), _source(args))
     from icenav.ocean.summary import format_summary
 
+    info = app.inspect_data(_mission(args), _source(args))
     print(json.dumps(info, indent=2) if args.json else format_summary(info))
     return EXIT_OK
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from icenav.mission import solve
-
-    print(solve(_mission(args), args.out, progress=not args.quiet, source=_source(args),
+    print(app.solve(_mission(args), args.out, progress=not args.quiet, source=_source(args),
                 scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory))
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from icenav.mission import run
-
-    result = run(_mission(args), args.out, progress=not args.quiet, source=_source(args),
+    result = app.run(_mission(args), args.out, progress=not args.quiet, source=_source(args),
                  scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory)
     print(result.table_text)
     print(f"\nOutputs written to {args.out}")
@@ -120,9 +109,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from icenav.mission import report
-
-    print(report(args.out_dir, config=args.config, sets=args.set or (),
+    print(app.report(args.out_dir, config=args.config, sets=args.set or (),
                  overrides=_overrides(args)))
     return EXIT_OK
 
@@ -261,12 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _is_user_error(error: BaseException) -> bool:
-    """Bad input rather than a bug: the input-error family, and data errors of the readers
-    (their module is loaded whenever one can have been raised)."""
-    grid = sys.modules.get("icenav.ocean.grid")
-    data_error = (grid.CavityDataError,) if grid is not None else ()
+    """Bad input rather than a bug: the input-error family of ``icenav.errors``, and missing
+    files or folders."""
     return isinstance(error, (InputError, ValidationError, FileNotFoundError,
-                              NotADirectoryError, *data_error))
+                              NotADirectoryError))
 
 
 def _log_warning(message, category, filename, lineno, file=None, line=None) -> None:

@@ -5,6 +5,12 @@ the belief (σ 1000 m horizontal, 3 m vertical) and the experiment protocol (500
 start time, 3-month limit). It does not state the decision period, the vertical rates, the
 energy costs, the rewards or the discount; the defaults below are chosen for a profiling float
 such as EM-APEX or IceNode and say where they come from. All models reject unknown keys.
+
+The mission schema (``DataConfig``, ``StartConfig``, ``EndRegionConfig`` and ``Mission``, the
+sections of a mission file) lives here too, on the same base class. The module is longer than
+most (~500 lines) because these docstrings are the documentation of every key: ``icenav init``
+writes the mission file from them, so each parameter's meaning, unit and source stays in one
+place.
 """
 
 from __future__ import annotations
@@ -348,3 +354,101 @@ class SyntheticConfig(_Strict):
                 f"base above it ({draft_at_ridge:.0f} m): lower ridge_height_m"
             )
         return self
+
+
+# ----------------------------------------------------------------------------- the mission
+class DataConfig(_Strict):
+    """Where the flow comes from.
+
+    Attributes:
+        path: MITgcm output folder (.data/.meta files), or a NetCDF (.nc) / Zarr (.zarr)
+            cavity file (docs/data-model.md); a relative path is relative to the mission
+            file's folder. Not set: the built-in synthetic Pine-Island-like scenario, set up
+            by [data.synthetic].
+        format: "auto" (a folder of MITgcm output, or from the suffix .nc / .zarr),
+            "mitgcm", "netcdf" or "zarr".
+        delta_t_s: MITgcm model time step, s, to turn iteration numbers into times (MITgcm
+            output only). Not set: deltaT from the `data` namelist in the folder.
+        cyclic: treat the record as periodic in time, so a record shorter than the horizon
+            loops. Not set: the source decides (the built-in scenario is periodic, MITgcm
+            output is not, .nc/.zarr files say so in their icenav_cyclic attribute).
+        synthetic: the built-in scenario's parameters (used only when path is not set).
+    """
+
+    path: str | None = Field(None, min_length=1, examples=["/data/pig-run"])
+    format: Literal["auto", "mitgcm", "netcdf", "zarr"] = "auto"
+    delta_t_s: float | None = Field(None, gt=0, examples=[300.0])
+    cyclic: bool | None = Field(None, examples=[True])
+    synthetic: SyntheticConfig = Field(default_factory=SyntheticConfig)
+
+
+class StartConfig(_Strict):
+    """Where the vehicles are released.
+
+    Attributes:
+        position: [x, y, z]: x, y in the dataset's horizontal coordinates (degrees east and
+            north on a spherical grid, metres on a Cartesian one), z in m, negative downward.
+            Not set: automatic, on the ice-front face with the strongest time-mean inflow.
+    """
+
+    position: tuple[float, float, float] | None = Field(
+        None, examples=[(25000.0, 10000.0, -450.0)])
+
+
+#: Characters allowed in an end region's name (they name CF flags in the trajectory file).
+REGION_NAME_PATTERN = r"^[A-Za-z0-9_.+\-@]+$"
+
+
+class EndRegionConfig(_Strict):
+    """An end region: where a vehicle may land, and what landing there is worth.
+
+    A region with neither box nor polygon is the grounding zone (navigable water within
+    grounding_zone_km of the grounding line); a box or a polygon may be combined with
+    grounding_zone_km and with a depth range. A lattice node inside several regions belongs to
+    the first of them.
+
+    Attributes:
+        name: label in the outputs: letters, digits and _.+-@, unique among the regions.
+        reward: lump reward for arriving, reward units. Not set: planner.end_reward.
+        box: [xmin, xmax, ymin, ymax] in the dataset's horizontal coordinates (degrees east
+            and north on a spherical grid, metres on a Cartesian one).
+        polygon: [[x, y], [x, y], [x, y], ...] vertices in the dataset's horizontal
+            coordinates, at least 3 (the last joins the first).
+        grounding_zone_km: keep only water within this distance of the grounding line, km.
+            Not set: planner.grounding_zone_km for a region with neither box nor polygon, no
+            limit otherwise.
+        zmin_m, zmax_m: depth range, m (z negative downward). Not set: the whole water column.
+    """
+
+    name: str = Field(pattern=REGION_NAME_PATTERN, examples=["grounding_zone"])
+    reward: float | None = Field(None, examples=[100.0])
+    box: tuple[float, float, float, float] | None = Field(
+        None, examples=[(60000.0, 76000.0, 0.0, 38000.0)])
+    polygon: tuple[tuple[float, float], ...] | None = Field(
+        None, min_length=3, examples=[((60000.0, 0.0), (76000.0, 0.0), (76000.0, 38000.0))])
+    grounding_zone_km: float | None = Field(None, gt=0, examples=[5.0])
+    zmin_m: float | None = Field(None, le=0, examples=[-1000.0])
+    zmax_m: float | None = Field(None, le=0, examples=[-600.0])
+
+
+class Mission(_Strict):
+    """Everything a run needs.
+
+    Attributes:
+        data: the flow data source.
+        vehicle: the vehicle.
+        planner: the MDP and its solution.
+        localisation: the vehicle's position estimate (QMDP).
+        experiment: the Monte Carlo protocol.
+        start: the release point.
+        end_regions: the end regions, each with its reward.
+    """
+
+    data: DataConfig = Field(default_factory=DataConfig)
+    vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    localisation: LocalisationConfig = Field(default_factory=LocalisationConfig)
+    experiment: ExperimentConfig = Field(default_factory=ExperimentConfig)
+    start: StartConfig = Field(default_factory=StartConfig)
+    end_regions: tuple[EndRegionConfig, ...] = Field(
+        (EndRegionConfig(name="grounding_zone"),), min_length=1)

@@ -1,4 +1,5 @@
-"""User-input errors: each is reported as a message and exit code 2, never a traceback."""
+"""Every user-facing error of icenav: each is reported as a message and exit code 2, never a
+traceback. All derive from :class:`InputError` (a ``ValueError``)."""
 
 from __future__ import annotations
 
@@ -31,3 +32,11 @@ class MissionError(InputError):
 
 class OutputFolderBusy(InputError):
     """Another icenav process holds the output folder's lock."""
+
+
+class CavityDataError(InputError):
+    """Cavity data that cannot be used; the message names the file or variable at fault."""
+
+
+class UsageError(InputError):
+    """A command-line value that cannot be used."""

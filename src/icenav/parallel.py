@@ -34,9 +34,21 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
-from icenav.planning.flowstats import FlowStatistics, sample_indices, sample_snapshots
+from icenav.config import (
+    DataConfig,
+    ExperimentConfig,
+    LocalisationConfig,
+    PlannerConfig,
+    VehicleConfig,
+)
+from icenav.guidance.registry import build_controller
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.flow import FlowField, sample_indices
+from icenav.ocean.sources import open_source
+from icenav.planning.flowstats import FlowStatistics, sample_snapshots
+from icenav.simulation.montecarlo import simulate
 from icenav.simulation.outcomes import Rollouts
+from icenav.simulation.sensing import sensor_for
 
 #: Controller diagnostics that count events over a batch (``controller_`` prefix in
 #: ``Rollouts.diagnostics``): merged batches add them; every other entry must agree.
@@ -53,14 +65,14 @@ class CavityRecipe:
     """How a worker opens the cavity: picklable, small, reopened once per worker process.
 
     Attributes:
-        data: the mission's data source (``icenav.mission.DataConfig``): a path (MITgcm folder,
-            .nc, .zarr) with delta_t and cyclic, or the synthetic scenario's parameters.
+        data: the data source (``icenav.config.DataConfig``): a path (MITgcm folder, .nc,
+            .zarr) with delta_t and cyclic, or the synthetic scenario's parameters.
         dataset: alternatively an in-memory cavity dataset (shipped whole: small data only).
         cyclic: for ``dataset``: loop the record (None: from its attributes).
         cache_bytes: byte budget of the worker's snapshot cache (``FlowField``); None: default.
     """
 
-    data: object | None = None
+    data: DataConfig | None = None
     dataset: xr.Dataset | None = None
     cyclic: bool | None = None
     cache_bytes: int | None = None
@@ -90,13 +102,8 @@ class CavityRecipe:
         return cavity
 
     def _open(self):
-        from icenav.ocean.cavity import Cavity
-        from icenav.ocean.flow import FlowField
-
         if self.data is not None:
-            from icenav.mission import open_data
-
-            cavity = open_data(self.data)
+            cavity = open_source(self.data)
         else:
             cavity = Cavity(self.dataset, cyclic=self.cyclic)
         if self.cache_bytes is not None:
@@ -172,16 +179,13 @@ def _flow_block(recipe: CavityRecipe, x, y, z, indices) -> tuple[np.ndarray, np.
 
 def _rollout_block(recipe: CavityRecipe, store, policy: str, ids: np.ndarray, kwargs: dict
                    ) -> Rollouts:
-    from icenav.experiment import build_controllers
-    from icenav.simulation.montecarlo import simulate
-
     cavity = recipe.open()
-    experiment: ExperimentConfig = kwargs["experiment"]
-    controller = build_controllers(cavity, store,
-                                   experiment.model_copy(update={"policies": (policy,)}),
-                                   kwargs["vehicle"], kwargs["localisation"])[policy]
+    localisation: LocalisationConfig = kwargs["localisation"]
+    controller = build_controller(policy, store, cavity.geometry, kwargs["experiment"],
+                                  kwargs["vehicle"], localisation)
     rest = {k: v for k, v in kwargs.items() if k != "localisation"}
-    return simulate(cavity, controller, n=int(ids.size), vehicle_ids=ids, progress=False, **rest)
+    return simulate(cavity, controller, sensor=sensor_for(policy, localisation),
+                    n=int(ids.size), vehicle_ids=ids, progress=False, **rest)
 
 
 def concatenate_rollouts(parts: Sequence[Rollouts]) -> Rollouts:
@@ -207,8 +211,8 @@ def concatenate_rollouts(parts: Sequence[Rollouts]) -> Rollouts:
                                  f"batches ({diagnostics[key]!r} and {value!r})")
     arrays = {name: np.concatenate([getattr(p, name) for p in parts], axis=0)
               for name in ("status", "start_time_s", "end_time_s", "arrival_time_s",
-                           "region_index", "energy_j", "obs_time_s", "obs_x", "obs_y", "obs_z",
-                           "obs_target_z")}
+                           "region_index", "energy_j", "track_time_s", "track_x", "track_y", "track_z",
+                           "track_target_z")}
     return Rollouts(policy=first.policy, diagnostics=diagnostics, **arrays)
 
 

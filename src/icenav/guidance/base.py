@@ -1,150 +1,48 @@
-"""The interface every guidance policy implements, and the random numbers it may draw.
+"""The interface every guidance policy implements, and what it is given: an observation.
 
 A controller maps what a vehicle knows to a commanded depth, for many vehicles at once. The
 simulator calls ``reset`` once per batch and ``command`` at every decision (every
 ``PlannerConfig.decision_period_s`` of elapsed time), always with the same ``n`` vehicles in the
-same order; a vehicle whose rollout has ended is passed with NaN position (its command is
-ignored; return NaN for it).
-
-Random numbers are counter-based (Philox4x32-10, Salmon et al. 2011, "Parallel random numbers:
-as easy as 1, 2, 3"): each number is a pure function of (experiment key, vehicle id, stream,
-step, block), so a vehicle draws the same numbers whichever batch it is simulated in and in
-whatever order the batches run. The key comes from ``np.random.SeedSequence(seed)``.
+same order. It never hands a controller the true state: a sensing model
+(``icenav.simulation.sensing``) turns the truth into an :class:`Observation`, the vehicle's own
+estimate; a vehicle whose rollout has ended is passed with NaN position (its command is ignored;
+return NaN for it).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numba import njit
 
-# Philox4x32 constants (Random123).
-_M0 = np.uint64(0xD2511F53)
-_M1 = np.uint64(0xCD9E8D57)
-_W0 = np.uint64(0x9E3779B9)
-_W1 = np.uint64(0xBB67AE85)
-_LOW32 = np.uint64(0xFFFFFFFF)
-_SHIFT32 = np.uint64(32)
-_TWO_POW_M53 = 2.0**-53
-
-
-class Stream(IntEnum):
-    """Independent random streams of a vehicle (the third counter word's high half)."""
-
-    START_TIME = 0  #: the release time within the record
-    FIX_ERROR = 1  #: localisation fix errors (QMDP)
-
-
-@njit(cache=True)
-def philox4x32_10(c0, c1, c2, c3, k0, k1):
-    """Philox4x32 with 10 rounds: four 32-bit counter words and two key words (as uint64
-    holding 32-bit values) to four pseudo-random 32-bit words."""
-    for r in range(10):
-        if r > 0:
-            k0 = (k0 + _W0) & _LOW32
-            k1 = (k1 + _W1) & _LOW32
-        p0 = _M0 * c0
-        p1 = _M1 * c2
-        hi0, lo0 = p0 >> _SHIFT32, p0 & _LOW32
-        hi1, lo1 = p1 >> _SHIFT32, p1 & _LOW32
-        c0, c1, c2, c3 = hi1 ^ c1 ^ k0, lo1, hi0 ^ c3 ^ k1, lo0
-    return c0, c1, c2, c3
-
-
-@njit(cache=True, inline="always")
-def _unit_interval(a, b):
-    """A double in (0, 1) from two 32-bit words (53 random bits, centred on the 2^-53 grid)."""
-    bits = ((a >> np.uint64(5)) << np.uint64(26)) | (b >> np.uint64(6))
-    return (float(bits) + 0.5) * _TWO_POW_M53
-
-
-@njit(cache=True)
-def _draw(ids, stream, step, count, k0, k1, normal):
-    """(n, count) uniforms in (0, 1) or standard normals (Box–Muller), two per Philox block."""
-    n = ids.shape[0]
-    out = np.empty((n, count))
-    n_blocks = (count + 1) // 2
-    for p in range(n):
-        c0 = ids[p] & _LOW32
-        c1 = ids[p] >> _SHIFT32
-        for block in range(n_blocks):
-            c3 = (np.uint64(stream) << np.uint64(16)) | np.uint64(block)
-            r0, r1, r2, r3 = philox4x32_10(c0, c1, np.uint64(step), c3, k0, k1)
-            u0 = _unit_interval(r0, r1)
-            u1 = _unit_interval(r2, r3)
-            if normal:
-                radius = np.sqrt(-2.0 * np.log(u0))
-                v0 = radius * np.cos(2.0 * np.pi * u1)
-                v1 = radius * np.sin(2.0 * np.pi * u1)
-            else:
-                v0, v1 = u0, u1
-            out[p, 2 * block] = v0
-            if 2 * block + 1 < count:
-                out[p, 2 * block + 1] = v1
-    return out
-
-
-def experiment_key(seed: int | np.random.Generator) -> tuple[int, int]:
-    """The two 32-bit Philox key words of an experiment seed (via ``SeedSequence``), or drawn
-    once from a generator."""
-    if isinstance(seed, np.random.Generator):
-        words = seed.integers(0, 2**32, size=2, dtype=np.uint64)
-    else:
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise TypeError(f"seed must be a non-negative int or a numpy Generator, got {seed!r}")
-        words = np.random.SeedSequence(int(seed)).generate_state(2, np.uint32)
-    return int(words[0]), int(words[1])
+from icenav.streams import VehicleStreams
 
 
 @dataclass(frozen=True)
-class VehicleStreams:
-    """Per-vehicle counter-based random numbers.
+class Observation:
+    """What a batch of vehicles knows at a decision: estimates, not ground truth.
 
     Attributes:
-        key: the experiment's two 32-bit Philox key words.
-        vehicle_ids: (n,) global index of each vehicle in the experiment (uint64); a vehicle's
-            numbers depend on its id, never on its place in a batch.
+        time_s: (n,) model time of the decision, s (the vehicle's clock is exact).
+        x, y: (n,) estimated horizontal position, local m; NaN for a vehicle no longer under way.
+        z: (n,) estimated depth, m, negative downward; NaN likewise.
     """
 
-    key: tuple[int, int]
-    vehicle_ids: np.ndarray
-
-    @classmethod
-    def from_seed(cls, seed: int | np.random.Generator, vehicle_ids) -> VehicleStreams:
-        ids = np.asarray(vehicle_ids)
-        if ids.ndim != 1 or (ids.size and (not np.issubdtype(ids.dtype, np.integer)
-                                           or ids.min() < 0)):
-            raise ValueError("vehicle_ids must be a 1-D array of non-negative integers, "
-                             f"got {ids!r}")
-        return cls(experiment_key(seed), np.ascontiguousarray(ids, dtype=np.uint64))
+    time_s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
 
     @property
     def n(self) -> int:
-        return int(self.vehicle_ids.size)
+        """Number of vehicles."""
+        return int(self.x.size)
 
-    def subset(self, index) -> VehicleStreams:
-        """The streams of some of the vehicles (same numbers as in the full batch)."""
-        return VehicleStreams(self.key, np.ascontiguousarray(self.vehicle_ids[index]))
-
-    def _check(self, stream: int, step: int, count: int) -> None:
-        if not (0 <= int(stream) < 2**16 and 0 <= int(step) < 2**32 and 0 < count < 2**17):
-            raise ValueError(f"random draw out of range: stream {stream} (0..65535), step "
-                             f"{step} (0..2^32-1), count {count} (1..131071)")
-
-    def uniform(self, stream: int, step: int, count: int = 1) -> np.ndarray:
-        """(n, count) uniform numbers in (0, 1) of draw ``step`` of ``stream``."""
-        self._check(stream, step, count)
-        return _draw(self.vehicle_ids, int(stream), int(step), int(count),
-                     np.uint64(self.key[0]), np.uint64(self.key[1]), False)
-
-    def normal(self, stream: int, step: int, count: int = 1) -> np.ndarray:
-        """(n, count) standard normal numbers of draw ``step`` of ``stream``."""
-        self._check(stream, step, count)
-        return _draw(self.vehicle_ids, int(stream), int(step), int(count),
-                     np.uint64(self.key[0]), np.uint64(self.key[1]), True)
+    @property
+    def live(self) -> np.ndarray:
+        """(n,) whether each vehicle is still under way (has a finite estimate)."""
+        return np.isfinite(self.x) & np.isfinite(self.y) & np.isfinite(self.z)
 
 
 @runtime_checkable
@@ -160,10 +58,9 @@ class Controller(Protocol):
     def reset(self, n: int, streams: VehicleStreams) -> None:
         """Start a batch of ``n`` vehicles with their random streams."""
 
-    def command(self, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-                t: np.ndarray) -> np.ndarray:
-        """Commanded depth (n,) in m (z negative down) for vehicles at true positions x, y, z
-        (local m) and model times t (s); NaN means uncontrolled (neutrally buoyant)."""
+    def command(self, observation: Observation) -> np.ndarray:
+        """Commanded depth (n,) in m (z negative down) for the vehicles of ``observation``
+        (what they know, not the truth); NaN means uncontrolled (neutrally buoyant)."""
 
 
 @runtime_checkable

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from icenav.guidance.base import VehicleStreams
+from icenav.guidance.base import Observation
 from icenav.ocean.geometry import Geometry
+from icenav.streams import VehicleStreams
 
 
 class Drift:
@@ -16,17 +17,18 @@ class Drift:
     def reset(self, n: int, streams: VehicleStreams) -> None:
         """Stateless: nothing to reset."""
 
-    def command(self, x, y, z, t) -> np.ndarray:
-        return np.full(np.shape(x), np.nan)
+    def command(self, observation: Observation) -> np.ndarray:
+        return np.full(observation.n, np.nan)
 
 
 class DepthFraction:
     """Hold a fixed fraction of the local water column, measured down from the ceiling.
 
-    The commanded depth is ``ceiling − fraction · (ceiling − floor)`` at the vehicle's true
-    position, with the ceiling and floor of the model geometry: the vehicle knows its position
-    and the cavity exactly, so this is an upper bound on the policy (as in the paper; the 2019
-    Dotson EM-APEX floats used 0.75). Outside navigable columns the vehicle is uncontrolled.
+    The commanded depth is ``ceiling − fraction · (ceiling − floor)`` at the vehicle's position
+    estimate, with the ceiling and floor of the model geometry. Flown with a perfect sensor (as
+    in the paper) the vehicle knows its position and the cavity exactly, so this is an upper
+    bound on the policy (the 2019 Dotson EM-APEX floats used 0.75). Outside navigable columns the
+    vehicle is uncontrolled.
 
     Attributes:
         fraction: 0 at the ceiling, 1 on the floor.
@@ -43,6 +45,6 @@ class DepthFraction:
     def reset(self, n: int, streams: VehicleStreams) -> None:
         """Stateless: nothing to reset."""
 
-    def command(self, x, y, z, t) -> np.ndarray:
-        ok, ceiling, floor = self.geometry.bounds_at(x, y)
+    def command(self, observation: Observation) -> np.ndarray:
+        ok, ceiling, floor = self.geometry.bounds_at(observation.x, observation.y)
         return np.where(ok, ceiling - self.fraction * (ceiling - floor), np.nan)

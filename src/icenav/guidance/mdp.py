@@ -1,15 +1,18 @@
-"""The MDP policy: the optimal action of the nearest lattice state, with perfect position."""
+"""The MDP policy: the optimal action of the lattice state nearest the vehicle's estimate (with a
+perfect sensor, its true position)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from icenav.guidance.base import PolicyLookup, VehicleStreams
+from icenav.guidance.base import Observation, PolicyLookup
+from icenav.streams import VehicleStreams
 
 
 class MDPController:
-    """a*(s̃) of the lattice state s̃ nearest to the vehicle's true position (paper eq. 5 with
-    the nearest-neighbour rule for states off the lattice).
+    """a*(s̃) of the lattice state s̃ nearest to the vehicle's position estimate (paper eq. 5 with
+    the nearest-neighbour rule for states off the lattice); the paper's MDP policy flies it with a
+    perfect sensor (``simulation.sensing.PerfectSensor``).
 
     Attributes:
         policy: the solved policy (``planning.PolicyStore`` or anything with its lookups).
@@ -23,10 +26,10 @@ class MDPController:
     def reset(self, n: int, streams: VehicleStreams) -> None:
         """Stateless: nothing to reset."""
 
-    def command(self, x, y, z, t) -> np.ndarray:
-        x, y, z = (np.asarray(a, dtype=np.float64) for a in (x, y, z))
-        target = np.full(x.shape, np.nan)
-        live = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    def command(self, observation: Observation) -> np.ndarray:
+        target = np.full(observation.n, np.nan)
+        live = observation.live
         if live.any():
-            target[live] = self.policy.target_depth(x[live], y[live], z[live])
+            target[live] = self.policy.target_depth(observation.x[live], observation.y[live],
+                                                    observation.z[live])
         return target

@@ -1,7 +1,8 @@
 """The QMDP policy (Littman et al. 1995; paper eq. 7): the best belief-expected Q*.
 
-At each decision a vehicle takes a fix, estimate = truth + fix error (``belief.FixErrors``),
-and holds the Gaussian belief N(estimate, diag(σx², σy², σz²)) represented by a tensor
+At each decision the vehicle's sensing model gives it a position estimate (in the paper's model,
+a noisy fix: ``simulation.sensing.GaussianFixSensor``), and it holds the Gaussian belief
+N(estimate, diag(σx², σy², σz²)) (σ from ``LocalisationConfig``) represented by a tensor
 Gauss–Hermite rule (``LocalisationConfig.quadrature_points`` per axis: 3 → 27 points). Belief
 points outside navigable water (or deeper than the depth rating) carry no probability: the
 weights of the others are renormalised. The action is
@@ -18,18 +19,19 @@ from __future__ import annotations
 import numpy as np
 
 from icenav.config import LocalisationConfig
-from icenav.guidance.base import PolicyLookup, VehicleStreams
-from icenav.guidance.belief import FixErrors, GaussHermiteBelief
+from icenav.guidance.base import Observation, PolicyLookup
+from icenav.guidance.belief import GaussHermiteBelief
 from icenav.ocean.geometry import Geometry
+from icenav.streams import VehicleStreams
 
 
 class QMDPController:
-    """QMDP over a Gaussian belief around a noisy position fix (see the module docstring).
+    """QMDP over a Gaussian belief around the position estimate (see the module docstring).
 
     Attributes:
         policy: the solved policy (Q*, feasible actions, levels).
         geometry: the cavity geometry, to truncate the belief to navigable water.
-        localisation: belief and fix-error parameters.
+        localisation: the belief's spread and quadrature.
         depth_rating_m: belief points deeper than this carry no probability, m.
         belief: the quadrature rule.
         decisions: decisions taken by running vehicles since ``reset``.
@@ -47,13 +49,11 @@ class QMDPController:
         self.localisation = localisation or LocalisationConfig()
         self.depth_rating_m = float(depth_rating_m)
         self.belief = GaussHermiteBelief.from_config(self.localisation)
-        self.fix_errors = FixErrors(self.localisation)
         self.levels = np.asarray(policy.levels, dtype=np.float64)
 
     def reset(self, n: int, streams: VehicleStreams) -> None:
         if streams.n != n:
             raise ValueError(f"QMDP reset for {n} vehicles with streams for {streams.n}")
-        self.fix_errors.reset(streams)
         self.decisions = 0
         self.fallback_decisions = 0
         self.no_probability_decisions = 0
@@ -67,19 +67,14 @@ class QMDPController:
             "no_probability_decisions": self.no_probability_decisions,
             "belief_points": self.belief.size,
             "quadrature": f"Gauss-Hermite {nx} x {ny} x {nz}",
-            "noise_model": self.localisation.noise_model,
         }
 
-    def command(self, x, y, z, t) -> np.ndarray:
-        x, y, z = (np.asarray(a, dtype=np.float64) for a in (x, y, z))
-        t = np.broadcast_to(np.asarray(t, dtype=np.float64), x.shape)
-        target = np.full(x.shape, np.nan)
-        live = np.flatnonzero(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
-        if live.size == 0:
-            return target
-        error = self.fix_errors.next(live, t[live])
-        ex, ey, ez = x[live] + error[:, 0], y[live] + error[:, 1], z[live] + error[:, 2]
-        target[live] = self.select(ex, ey, ez)
+    def command(self, observation: Observation) -> np.ndarray:
+        target = np.full(observation.n, np.nan)
+        live = observation.live
+        if live.any():
+            target[live] = self.select(observation.x[live], observation.y[live],
+                                       observation.z[live])
         return target
 
     def select(self, ex: np.ndarray, ey: np.ndarray, ez: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.geometry import Geometry
-from icenav.ocean.grid import CavityDataError, CGrid
+from icenav.errors import CavityDataError
+from icenav.ocean.grid import CGrid
 
 __all__ = ["Cavity", "CavityDataError", "CGrid", "Geometry"]

@@ -4,48 +4,14 @@ from __future__ import annotations
 
 import hashlib
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from icenav.ocean.dataset import validate_velocities
 from icenav.ocean.flow import FlowField
 from icenav.ocean.geometry import Geometry
-from icenav.ocean.grid import CavityDataError, CGrid
-
-VELOCITY_DIMS = {
-    "U": ("time", "Z", "YC", "XG"),
-    "V": ("time", "Z", "YG", "XC"),
-    "W": ("time", "Zl", "YC", "XC"),
-}
-
-
-def _validate_velocities(ds: xr.Dataset, where: str) -> None:
-    for name, dims in VELOCITY_DIMS.items():
-        if name not in ds.data_vars:
-            raise CavityDataError(f"{where}: velocity variable {name!r} is missing")
-        if tuple(ds[name].dims) != dims:
-            raise CavityDataError(
-                f"{where}: {name} has dims {tuple(ds[name].dims)}, expected {dims}"
-            )
-    sizes = {d: ds.sizes[d] for d in ("Z", "Zl", "YC", "YG", "XC", "XG")}
-    if sizes["Zl"] != sizes["Z"]:
-        raise CavityDataError(f"{where}: Zl has {sizes['Zl']} levels but Z has {sizes['Z']}")
-    if "time" not in ds.variables:
-        raise CavityDataError(f"{where}: coordinate 'time' is missing")
-    times = np.asarray(ds["time"].values)
-    if not np.issubdtype(times.dtype, np.number):
-        raise CavityDataError(
-            f"{where}: time must be model time in seconds (numeric), got dtype {times.dtype}"
-        )
-    if times.size < 1:
-        raise CavityDataError(f"{where}: the record holds no snapshot")
-    if times.size > 1 and not np.all(np.diff(times) > 0):
-        k = int(np.argmax(np.diff(times) <= 0))
-        raise CavityDataError(
-            f"{where}: time must be strictly increasing; snapshot {k + 1} "
-            f"(t = {times[k + 1]!r} s) does not follow snapshot {k} (t = {times[k]!r} s)"
-        )
+from icenav.ocean.grid import CGrid
 
 
 class Cavity:
@@ -62,7 +28,7 @@ class Cavity:
     def __init__(self, dataset: xr.Dataset, *, cyclic: bool | None = None,
                  where: str | None = None):
         where = where or str(dataset.attrs.get("icenav_source", "cavity dataset"))
-        _validate_velocities(dataset, where)
+        validate_velocities(dataset, where)
         self.dataset = dataset
         self.source = where
         self.grid = CGrid.from_dataset(dataset, where=where)
@@ -92,9 +58,3 @@ class Cavity:
                 values = self.dataset[name].isel(time=index).values
                 digest.update(np.ascontiguousarray(values, dtype=np.float64).tobytes())
         return digest.hexdigest()
-
-    def save(self, path: str | Path) -> Path:
-        """Write the cavity dataset to NetCDF (``.nc``) or Zarr (``.zarr``); see ``files``."""
-        from icenav.ocean.files import save_dataset
-
-        return save_dataset(self.dataset, path)

@@ -1,4 +1,4 @@
-"""Cavity datasets in NetCDF (``.nc``) and Zarr (``.zarr``) files, and opening any source.
+"""Cavity datasets in NetCDF (``.nc``) and Zarr (``.zarr``) files.
 
 The files hold the cavity dataset of ``docs/data-model.md`` as it is, with the same names,
 values and attributes, so ``read_dataset(save_dataset(ds, path))`` gives ``ds`` back. Writes go
@@ -16,42 +16,12 @@ import numpy as np
 import xarray as xr
 
 from icenav.ocean.cavity import Cavity
-from icenav.ocean.grid import CavityDataError
+from icenav.errors import CavityDataError
+from icenav.ocean.dataset import zero_closed_faces
 
 FORMATS = {".nc": "NetCDF", ".zarr": "Zarr"}
 REQUIRED_VARIABLES = ("U", "V", "W", "hFacC", "hFacW", "hFacS")
 TIME_UNITS = ("s", "seconds", "second", "sec")
-#: The open fraction that says where each field lives (W: top faces of wet cells), and the
-#: renaming of its dims onto the field's.
-_OPEN_FRACTION = {"U": ("hFacW", {}), "V": ("hFacS", {}), "W": ("hFacC", {"Z": "Zl"}),
-                  "THETA": ("hFacC", {}), "SALT": ("hFacC", {})}
-
-
-def open_masks(ds: xr.Dataset) -> dict[str, xr.DataArray]:
-    """Where U, V, W (and THETA, SALT) live: open faces / wet cells, as coordinate-free masks
-    (W's ``Zl`` faces pair with hFacC's ``Z`` cells by position, not by value)."""
-    masks = {}
-    for name, (hfac_name, rename) in _OPEN_FRACTION.items():
-        if name in ds.data_vars and hfac_name in ds.variables:
-            hfac = ds[hfac_name]
-            masks[name] = xr.DataArray(np.asarray(hfac.values) > 0,
-                                       dims=[rename.get(d, d) for d in hfac.dims])
-    return masks
-
-
-def zero_closed_faces(ds: xr.Dataset) -> xr.Dataset:
-    """Set velocities on closed faces (and tracers in dry cells) to 0, lazily.
-
-    The cavity dataset holds 0 there (``docs/data-model.md``); sources that write NaN or a fill
-    value in dry cells (MITgcm writes 0) are made to agree, so no NaN can leak into the
-    interpolation from a closed face.
-    """
-    masked = ds.copy()
-    for name, mask in open_masks(ds).items():
-        masked[name] = ds[name].where(mask, 0)
-    return masked
-
-
 def _format_of(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
@@ -172,65 +142,3 @@ def open_cavity(path: str | Path, *, cyclic: bool | None = None) -> Cavity:
     """A :class:`Cavity` from a ``.nc``/``.zarr`` cavity file; ``cyclic`` None: from the file's
     ``icenav_cyclic`` attribute."""
     return Cavity(read_dataset(path), cyclic=cyclic, where=str(path))
-
-
-def open_any(path: str | Path, delta_t: float | None = None,
-             cyclic: bool | None = None) -> Cavity:
-    """A :class:`Cavity` from any supported source.
-
-    A ``.nc`` file or ``.zarr`` store opens with :func:`open_cavity`; a folder of MITgcm MDS
-    output (``*.meta`` files) with :func:`icenav.ocean.mitgcm.open_mitgcm` (``delta_t`` is the
-    model time step there, s). ``cyclic`` None: from the file, or not cyclic for MITgcm output.
-    """
-    from icenav.ocean.mitgcm import open_mitgcm
-
-    path = Path(path)
-    if path.suffix.lower() in FORMATS:
-        return open_cavity(path, cyclic=cyclic)
-    if path.is_dir() and any(path.glob("*.meta")):
-        return open_mitgcm(path, delta_t=delta_t, cyclic=bool(cyclic))
-    if not path.exists():
-        raise CavityDataError(f"{path}: no such file or folder")
-    raise CavityDataError(
-        f"{path}: not a cavity source; expected a .nc file, a .zarr store, or a folder of "
-        "MITgcm MDS output (.data/.meta files)"
-    )
-
-
-# ----------------------------------------------------------------------------- validation
-def validate_record(record: Cavity | xr.Dataset, *, where: str | None = None) -> None:
-    """Scan every snapshot, chunk by chunk, for NaN or Inf in wet cells.
-
-    Checks U, V, W on open faces (and THETA, SALT in wet cells when present). Only one chunk
-    per dask task is held in memory at a time.
-
-    Raises:
-        CavityDataError: naming the variable, the first bad snapshot and time, and the cell.
-    """
-    ds = record.dataset if isinstance(record, Cavity) else record
-    where = where or (record.source if isinstance(record, Cavity)
-                      else str(ds.attrs.get("icenav_source", "cavity dataset")))
-    masks = open_masks(ds)
-    names = list(masks)
-    bad = {n: (~np.isfinite(ds[n]) & masks[n]) for n in names}
-    counts = xr.Dataset(
-        {n: b.sum(dim=[d for d in b.dims if not d.startswith("time")]) for n, b in bad.items()}
-    ).compute()
-    for name in names:
-        per_snapshot = counts[name].values
-        if per_snapshot.any():
-            index = int(np.argmax(per_snapshot > 0))
-            time_dim = ds[name].dims[0]
-            snapshot = bad[name].isel({time_dim: index}).values
-            cell = np.unravel_index(int(np.argmax(snapshot)), snapshot.shape)
-            dims = ds[name].dims[1:]
-            position = ", ".join(
-                f"{d}={float(ds[d].values[c]):.6g}" if d in ds.coords else f"{d}[{c}]"
-                for d, c in zip(dims, cell)
-            )
-            raise CavityDataError(
-                f"{where}: {name} holds NaN/Inf in {int(per_snapshot[index])} wet cell(s) at "
-                f"snapshot {index} ({time_dim} = {float(ds[time_dim].values[index]):.10g} s), "
-                f"first at {position} (index {tuple(int(c) for c in cell)}); "
-                f"{int((per_snapshot > 0).sum())} of {per_snapshot.size} snapshots affected"
-            )

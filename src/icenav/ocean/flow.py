@@ -50,7 +50,8 @@ import numpy as np
 import xarray as xr
 from numba import njit, prange
 
-from icenav.ocean.grid import CavityDataError, CGrid
+from icenav.errors import CavityDataError
+from icenav.ocean.grid import CGrid
 
 #: Default byte budget of the snapshot cache (U, V and W of all cached snapshots together).
 DEFAULT_CACHE_BYTES = 2 * 1024**3
@@ -321,6 +322,16 @@ class FlowField:
         steady = self.times.size == 1
         self.t_end = float("inf") if self._cyclic or steady else float(self.times[-1])
 
+    def horizon_problem(self, horizon_s: float) -> str | None:
+        """Why rollouts of ``horizon_s`` seconds do not fit in the record (a non-cyclic record
+        with several snapshots, shorter than the horizon), or None when they do. The one check
+        of record length against the horizon."""
+        span = float(self.times[-1] - self.times[0])
+        if self.cyclic or self.times.size == 1 or span >= horizon_s:
+            return None
+        return (f"the record spans {span / 86400.0:.4g} days ({self.times.size} snapshots), "
+                "shorter than the horizon")
+
     # ------------------------------------------------------------------ validation
     def _checked_variable(self, dataset: xr.Dataset, name: str) -> xr.DataArray:
         dims = COMPONENT_DIMS[name]
@@ -542,3 +553,16 @@ class FlowField:
         if self.grid.spherical:
             u = u * self.grid.metric_factor(np.broadcast_to(y, u.shape))
         return u, v, w
+
+
+def sample_indices(n_snapshots: int, fraction: float) -> np.ndarray:
+    """Evenly spaced snapshot indices: round(fraction · n) of them, at least one, starting at 0.
+
+    Index k of m is floor(k · n / m), so fraction 0.2 of 8760 takes every fifth snapshot.
+    """
+    if n_snapshots < 1:
+        raise ValueError(f"need at least one snapshot, got n_snapshots={n_snapshots}")
+    if not 0 < fraction <= 1:
+        raise ValueError(f"sample_fraction must be in (0, 1], got {fraction}")
+    m = min(n_snapshots, max(1, int(round(fraction * n_snapshots))))
+    return np.floor(np.arange(m) * (n_snapshots / m)).astype(np.int64)

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from icenav.ocean.grid import CavityDataError, CGrid
+from icenav.errors import CavityDataError
+from icenav.ocean.grid import CGrid
 
 #: A wall column counts as grounding line where its water column is at most this fraction of the
 #: thickest ice-covered column: there the ice base has come down to (nearly) meet the sea bed.

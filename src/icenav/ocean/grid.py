@@ -12,12 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
+from icenav.errors import CavityDataError
+
 EARTH_RADIUS_M = 6_371_000.0
 GEOMETRIES = ("cartesian", "sphericalpolar")
-
-
-class CavityDataError(ValueError):
-    """Cavity data that cannot be used; the message names the file or variable at fault."""
 
 
 def _coordinate(ds: xr.Dataset, name: str, where: str) -> np.ndarray:

@@ -39,7 +39,8 @@ from xmitgcm.utils import parse_meta_file, read_mds
 
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import zero_closed_faces
-from icenav.ocean.grid import EARTH_RADIUS_M, GEOMETRIES, CavityDataError, CGrid
+from icenav.errors import CavityDataError
+from icenav.ocean.grid import EARTH_RADIUS_M, GEOMETRIES, CGrid
 
 #: Canonical name -> MDS file prefixes / field names that hold it (state output, diagnostics).
 VELOCITY_ALIASES = {"U": ("U", "UVEL"), "V": ("V", "VVEL"), "W": ("W", "WVEL")}

@@ -1,17 +1,22 @@
-"""End regions (landing targets) and the automatic grounding zone.
+"""End regions (landing targets), the automatic grounding zone, and where a vehicle may start.
 
 A region is a set of navigable points: a horizontal mask on the model's water columns (a box, a
 distance from the grounding line, ...) combined with an optional depth range. Positions are
-local metres, z negative downward.
+local metres, z negative downward. :func:`build_region` is the one place that turns a mission's
+``[[end_regions]]`` entry (``EndRegionConfig``, in the dataset's coordinates) into a
+:class:`Region`, the default grounding zone included.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from matplotlib.path import Path as PolygonPath
 
+from icenav.config import EndRegionConfig, Mission, PlannerConfig
 from icenav.ocean.geometry import Geometry
 
 
@@ -105,3 +110,90 @@ def grounding_zone(geometry: Geometry, distance_km: float, reward: float) -> Reg
         name="grounding_zone", reward=reward, column_distance_m=distance,
         max_distance_m=distance_km * 1000.0, description=how,
     )
+
+
+def build_region(geometry: Geometry, spec: EndRegionConfig, planner: PlannerConfig) -> Region:
+    """The end region ``spec`` in local metres (see ``EndRegionConfig``): a box or polygon in the
+    dataset's coordinates, optionally limited to the grounding zone and a depth range; a spec
+    with neither box nor polygon is the grounding zone within ``planner.grounding_zone_km``.
+    The reward defaults to ``planner.end_reward``.
+
+    Raises:
+        ValueError: a grounding zone cannot be placed in this geometry.
+    """
+    g = geometry.grid
+    reward = planner.end_reward if spec.reward is None else spec.reward
+    km = spec.grounding_zone_km
+    if km is None and spec.box is None and spec.polygon is None:
+        km = planner.grounding_zone_km
+    words = []
+    box = polygon = None
+    if spec.box is not None:
+        (x0, x1), (y0, y1) = g.to_local(spec.box[:2], spec.box[2:])
+        box = (float(x0), float(x1), float(y0), float(y1))
+        words.append(f"box {list(spec.box)}")
+    if spec.polygon is not None:
+        px, py = g.to_local([v[0] for v in spec.polygon], [v[1] for v in spec.polygon])
+        polygon = tuple((float(a), float(b)) for a, b in zip(px, py, strict=True))
+        words.append(f"polygon of {len(spec.polygon)} vertices")
+    if words:
+        words[-1] += " (dataset coordinates)"
+    zmin = -np.inf if spec.zmin_m is None else spec.zmin_m
+    zmax = np.inf if spec.zmax_m is None else spec.zmax_m
+    if spec.zmin_m is not None or spec.zmax_m is not None:
+        words.append(f"z {zmin:g}..{zmax:g} m")
+    region = Region(name=spec.name, reward=reward, box=box, polygon=polygon, zmin=zmin, zmax=zmax)
+    if km is not None:
+        zone = grounding_zone(geometry, km, reward)
+        words.insert(0, zone.description)
+        region = dataclasses.replace(region, column_distance_m=zone.column_distance_m,
+                                     max_distance_m=zone.max_distance_m)
+    return dataclasses.replace(region, description="; ".join(words) + f"; reward {reward:g}")
+
+
+def default_regions(geometry: Geometry, planner: PlannerConfig) -> list[Region]:
+    """The end regions of a mission that names none: ``Mission().end_regions`` (the grounding
+    zone) built by :func:`build_region`."""
+    return [build_region(geometry, spec, planner) for spec in Mission().end_regions]
+
+
+#: Points per axis laid over a box or polygon's extent when looking for its water.
+REGION_SAMPLES = 17
+
+
+def region_water(geometry: Geometry, region: Region) -> tuple[float, float] | None:
+    """(shallowest, deepest) z (m) of the region's navigable water, sampled at cell centres
+    and faces (and ``REGION_SAMPLES`` points per axis across a box or polygon) on every level
+    centre and face; None when it holds none."""
+    g = geometry.grid
+    xs, ys = [g.xc, g.xg[1:]], [g.yc, g.yg[1:]]
+    corners = np.array(region.polygon) if region.polygon is not None else (
+        np.array(region.box).reshape(2, 2).T if region.box is not None else None)
+    if corners is not None:
+        xs.append(np.linspace(corners[:, 0].min(), corners[:, 0].max(), REGION_SAMPLES))
+        ys.append(np.linspace(corners[:, 1].min(), corners[:, 1].max(), REGION_SAMPLES))
+    xs, ys = np.unique(np.concatenate(xs)), np.unique(np.concatenate(ys))
+    zs = np.sort(np.concatenate([g.zc, g.zf]))[::-1]
+    zz, yy, xx = np.meshgrid(zs, ys, xs, indexing="ij")
+    inside = region.contains(geometry, xx, yy, zz)
+    if not inside.any():
+        return None
+    return float(zz[inside].max()), float(zz[inside].min())
+
+
+def start_problem(geometry: Geometry, regions: Sequence[Region], x: float, y: float,
+                  z: float) -> str | None:
+    """Why a vehicle cannot start at (x, y, z) (local m, z negative down), or None when it can:
+    the point must lie in navigable water and outside every end region. This is the one check
+    of a start position (the mission's ``start.position`` and ``simulate``'s ``start_xyz``)."""
+    ok, ceiling, floor = (np.asarray(v).item() for v in geometry.bounds_at(x, y))
+    if not bool(ok):
+        return ("not in navigable water: that column is rock, land or within half a cell of "
+                "the model's edge")
+    if not floor <= z <= ceiling:
+        what = "above the ice base / sea surface" if z > ceiling else "below the sea bed"
+        return f"z is {what}: the water column there spans z = {floor:.1f} .. {ceiling:.1f} m"
+    inside = [r.name for r in regions if bool(r.contains(geometry, x, y, z))]
+    if inside:
+        return f"lies inside the end region {inside[0]!r}"
+    return None

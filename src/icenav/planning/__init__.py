@@ -5,10 +5,10 @@ solution (Rossi et al., "Continuous-space MDP", "Approximate Dynamic Programming
 :class:`GuidanceMDP` → :func:`solve` → :class:`PolicyStore`.
 """
 
-from icenav.planning.flowstats import FlowStatistics, sample_indices
+from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP
-from icenav.planning.solve import DEFAULT_METHOD, METHODS, Solution, plan, solve
+from icenav.planning.solve import DEFAULT_METHOD, METHODS, Plan, Solution, plan, solve
 from icenav.planning.store import PolicyStore
 
 __all__ = [
@@ -18,9 +18,9 @@ __all__ = [
     "GuidanceMDP",
     "Lattice",
     "NodeKind",
+    "Plan",
     "PolicyStore",
     "Solution",
     "plan",
-    "sample_indices",
     "solve",
 ]

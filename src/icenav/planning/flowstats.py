@@ -24,23 +24,11 @@ import xarray as xr
 from tqdm import tqdm
 
 from icenav.atomic import atomic_path
-from icenav.ocean.grid import CavityDataError
+from icenav.errors import CavityDataError
+from icenav.ocean.flow import sample_indices
 from icenav.planning.lattice import Lattice
 
 FORMAT = "icenav-flow-statistics-1"
-
-
-def sample_indices(n_snapshots: int, fraction: float) -> np.ndarray:
-    """Evenly spaced snapshot indices: round(fraction · n) of them, at least one, starting at 0.
-
-    Index k of m is floor(k · n / m), so fraction 0.2 of 8760 takes every fifth snapshot.
-    """
-    if n_snapshots < 1:
-        raise ValueError(f"need at least one snapshot, got n_snapshots={n_snapshots}")
-    if not 0 < fraction <= 1:
-        raise ValueError(f"sample_fraction must be in (0, 1], got {fraction}")
-    m = min(n_snapshots, max(1, int(round(fraction * n_snapshots))))
-    return np.floor(np.arange(m) * (n_snapshots / m)).astype(np.int64)
 
 
 def sample_snapshots(flow, x: np.ndarray, y: np.ndarray, z: np.ndarray, indices,

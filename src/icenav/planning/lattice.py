@@ -32,6 +32,7 @@ from typing import Sequence
 import numpy as np
 import xarray as xr
 
+from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.regions import Region
 
@@ -175,6 +176,14 @@ class Lattice:
         object.__setattr__(self, "stride_z_m", float(self.stride_z_m))
 
     # ---------------------------------------------------------------- construction
+    @classmethod
+    def for_planner(cls, geometry: Geometry, regions: Sequence[Region], planner: PlannerConfig,
+                    vehicle: VehicleConfig) -> Lattice:
+        """The lattice of a planning problem: ``build`` with the planner's strides and sea
+        margin and the vehicle's depth rating."""
+        return cls.build(geometry, regions, planner.stride_xy_m, planner.stride_z_m,
+                         vehicle.depth_rating_m, sea_margin_m=planner.sea_margin_km * 1000.0)
+
     @classmethod
     def build(cls, geometry: Geometry, regions: Sequence[Region], stride_xy_m: float,
               stride_z_m: float, depth_rating_m: float,

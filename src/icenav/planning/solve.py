@@ -37,8 +37,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -46,7 +45,6 @@ from scipy.sparse.linalg import spsolve
 from tqdm import tqdm
 
 from icenav.config import PlannerConfig, VehicleConfig
-from icenav.ocean.regions import Region, grounding_zone
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice
 from icenav.planning.mdp import (
@@ -239,30 +237,38 @@ def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, max_iterations: int,
 
 
 # ----------------------------------------------------------------------------- the pipeline
-def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
-         vehicle: VehicleConfig, progress: bool = True, *, input_hash: str = "",
-         flow_statistics: FlowStatistics | None = None,
-         flow_statistics_cache: str | Path | None = None,
-         method: str = DEFAULT_METHOD, sampler=None) -> tuple[PolicyStore, dict]:
-    """Lattice → flow statistics → MDP → solve, for ``cavity`` (an ``icenav.ocean.Cavity``).
+class Plan(NamedTuple):
+    """What ``plan`` produced.
+
+    Attributes:
+        store: the solved policy (V*, Q*, a*, parameters, provenance).
+        flow_statistics: the velocity samples the MDP was built on.
+        report: time per stage (s), sizes and solver figures, JSON-ready.
+    """
+
+    store: PolicyStore
+    flow_statistics: FlowStatistics
+    report: dict
+
+
+def plan(cavity, lattice: Lattice, planner: PlannerConfig, vehicle: VehicleConfig, *,
+         flow_statistics: FlowStatistics | None = None, sampler=None,
+         method: str = DEFAULT_METHOD, progress: bool = True, input_hash: str = "") -> Plan:
+    """Flow statistics → MDP → solve on ``lattice`` (``Lattice.for_planner``) for ``cavity``
+    (an ``icenav.ocean.Cavity``): a pure function of its arguments, with no files. Caching the
+    stages is the caller's business (``icenav.experiment.stages``).
 
     Args:
         cavity: the cavity (geometry and flow field).
-        regions: end regions; ``None`` for the automatic grounding zone
-            (``PlannerConfig.grounding_zone_km``, reward ``PlannerConfig.end_reward``).
+        lattice: the lattice with its end regions.
         planner, vehicle: the parameters.
-        progress: show progress bars.
-        input_hash: the caller's hash of the input data and configuration, kept as provenance.
-        flow_statistics: precomputed samples for this lattice (skips that stage).
-        flow_statistics_cache: a NetCDF path: samples are read from it when it holds samples
-            for this lattice, fraction and ``input_hash``, else computed and written there.
+        flow_statistics: samples for this lattice (skips that stage), else computed.
+        sampler: computes the flow statistics when they are not given, called as
+            ``FlowStatistics.compute`` (e.g. ``icenav.parallel.Cluster.flow_statistics`` to
+            sample on a dask cluster: the same bits).
         method: the solver method (``METHODS``).
-        sampler: computes the flow statistics when they are not given or cached, called as
-            ``FlowStatistics.compute`` is (default); e.g. ``icenav.parallel.Cluster``'s
-            ``flow_statistics`` to sample on a dask cluster (same bits).
-
-    Returns:
-        The policy store and a report: time per stage (s), sizes, solver figures.
+        progress: show progress bars.
+        input_hash: the caller's hash of the inputs, kept in the store as provenance.
     """
     stages: dict[str, float] = {}
     clock = time.perf_counter()
@@ -273,32 +279,13 @@ def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
         stages[name] = now - clock
         clock = now
 
-    if regions is None:
-        regions = [grounding_zone(cavity.geometry, planner.grounding_zone_km, planner.end_reward)]
-    regions = list(regions)
-    if not regions:
-        raise ValueError("plan: give at least one end region (or None for the grounding zone)")
-    lattice = Lattice.build(cavity.geometry, regions, planner.stride_xy_m, planner.stride_z_m,
-                            vehicle.depth_rating_m, sea_margin_m=planner.sea_margin_km * 1000.0)
-    lap("lattice")
-    cache_used = False
-    if flow_statistics is None and flow_statistics_cache is not None:
-        cache = Path(flow_statistics_cache)
-        if cache.exists():
-            cached = FlowStatistics.load(cache)
-            try:
-                cached.check_matches(lattice)
-                if cached.input_hash == input_hash and cached.sample_fraction == \
-                        planner.sample_fraction:
-                    flow_statistics, cache_used = cached, True
-            except ValueError:
-                pass
+    given = flow_statistics is not None
     if flow_statistics is None:
         compute = FlowStatistics.compute if sampler is None else sampler
         flow_statistics = compute(lattice, cavity.flow, planner.sample_fraction,
-                                  progress=progress, input_hash=input_hash)
-        if flow_statistics_cache is not None:
-            flow_statistics.save(flow_statistics_cache)
+                                  progress=progress)
+    else:
+        flow_statistics.check_matches(lattice)
     lap("flow_statistics")
     mdp = GuidanceMDP.build(lattice, cavity.geometry, flow_statistics, planner, vehicle)
     lap("mdp")
@@ -317,9 +304,9 @@ def plan(cavity, regions: Sequence[Region] | None, planner: PlannerConfig,
         "lattice": lattice.describe(),
         "flow_statistics": {"samples_per_state": flow_statistics.n_samples,
                             "snapshots_in_record": int(len(cavity.flow.times)),
-                            "bytes": flow_statistics.nbytes, "from_cache": cache_used},
+                            "bytes": flow_statistics.nbytes, "given": given},
         "mdp": mdp.summary(),
         "solver": solution.describe(),
         "array_hash": store.array_hash,
     }
-    return store, report
+    return Plan(store, flow_statistics, report)

@@ -87,8 +87,8 @@ def trajectory_segments(rollouts: Rollouts, max_segments: int | None = MAX_SEGME
         xy: (m, 2, 2) segment end points (x, y), m.
         dz: (m,) depth change along each segment, m (positive up).
     """
-    x, y, z = (np.asarray(a, dtype=np.float64) for a in (rollouts.obs_x, rollouts.obs_y,
-                                                          rollouts.obs_z))
+    x, y, z = (np.asarray(a, dtype=np.float64) for a in (rollouts.track_x, rollouts.track_y,
+                                                          rollouts.track_z))
     valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
     n, n_obs = x.shape
     stride = 1
@@ -234,8 +234,8 @@ def _extent(geometry: Geometry | None, batches: list[Rollouts]
     if geometry is not None:
         g = geometry.grid
         return g.xg[0], g.x_east, g.yg[0], g.y_north
-    xs = np.concatenate([np.ravel(b.obs_x) for b in batches])
-    ys = np.concatenate([np.ravel(b.obs_y) for b in batches])
+    xs = np.concatenate([np.ravel(b.track_x) for b in batches])
+    ys = np.concatenate([np.ravel(b.track_y) for b in batches])
     xs, ys = xs[np.isfinite(xs)], ys[np.isfinite(ys)]
     if not xs.size:
         return 0.0, 1000.0, 0.0, 1000.0
@@ -283,7 +283,7 @@ def figure_trajectories(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], c
         draw_segments(ax, xy / 1000, depth_change_class(dz, tolerance_m))
         fx, fy, _ = batch.final_positions()
         ax.scatter(fx / 1000, fy / 1000, s=5, c=FINAL_COLOUR, zorder=4, linewidths=0)
-        starts = np.stack([np.asarray(batch.obs_x)[:, 0], np.asarray(batch.obs_y)[:, 0]], axis=1)
+        starts = np.stack([np.asarray(batch.track_x)[:, 0], np.asarray(batch.track_y)[:, 0]], axis=1)
         starts = np.unique(starts[np.isfinite(starts).all(axis=1)], axis=0)
         ax.scatter(starts[:, 0] / 1000, starts[:, 1] / 1000, s=90, marker="*", c="white",
                    edgecolors="black", linewidths=0.8, zorder=5)

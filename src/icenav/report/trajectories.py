@@ -40,7 +40,7 @@ DEFAULT_TIME_UNITS = "seconds since 1970-01-01 00:00:00"
 _FLAG_WORD = re.compile(r"^[A-Za-z0-9_.+\-@]+$")
 _PER_VEHICLE = ("status", "start_time_s", "end_time_s", "arrival_time_s", "region_index",
                 "energy_j")
-_PER_RECORD = ("obs_time_s", "obs_x", "obs_y", "obs_z", "obs_target_z")
+_PER_RECORD = ("track_time_s", "track_x", "track_y", "track_z", "track_target_z")
 _COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
 
 
@@ -63,13 +63,13 @@ def _batches(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts]) -> list[Roll
                     f"write_trajectories: policy {batch.policy!r}: {name} has shape {shape}, "
                     f"expected ({n},) like status"
                 )
-        obs_shape = np.shape(batch.obs_time_s)
+        obs_shape = np.shape(batch.track_time_s)
         for name in _PER_RECORD:
             shape = np.shape(getattr(batch, name))
             if len(shape) != 2 or shape[0] != n or shape != obs_shape:
                 raise ValueError(
                     f"write_trajectories: policy {batch.policy!r}: {name} has shape {shape}, "
-                    f"expected ({n}, n_obs) like obs_time_s {obs_shape}"
+                    f"expected ({n}, n_obs) like track_time_s {obs_shape}"
                 )
     if not batches:
         raise ValueError("write_trajectories: no rollouts given")
@@ -121,7 +121,7 @@ def write_trajectories(
         title: the file's title attribute.
     """
     batches = _batches(rollouts)
-    width = max(b.obs_time_s.shape[1] for b in batches)
+    width = max(b.track_time_s.shape[1] for b in batches)
     policy_code = np.concatenate([np.full(b.n, k, dtype=np.int8) for k, b in enumerate(batches)])
     vehicle = np.concatenate([np.arange(b.n, dtype=np.int32) for b in batches])
 
@@ -129,8 +129,8 @@ def write_trajectories(
         return np.concatenate([np.asarray(getattr(b, name)).astype(dtype) for b in batches])
 
     start = per_vehicle("start_time_s", np.float64)
-    elapsed = _padded(batches, "obs_time_s", width)
-    x, y, z = (_padded(batches, name, width) for name in ("obs_x", "obs_y", "obs_z"))
+    elapsed = _padded(batches, "track_time_s", width)
+    x, y, z = (_padded(batches, name, width) for name in ("track_x", "track_y", "track_z"))
     spherical = grid is not None and grid.spherical
     coordinates = "time lat lon z y x" if spherical else "time y x z"
     outcome_values = np.array([int(o) for o in Outcome], dtype=np.int8)
@@ -150,7 +150,7 @@ def write_trajectories(
                            "surface (negative below). Records after a rollout ended are NaN.",
                 "icenav_parameters": json.dumps(jsonable(parameters or {}), allow_nan=False),
                 "icenav_obs_per_policy": json.dumps(
-                    {b.policy: int(b.obs_time_s.shape[1]) for b in batches}),
+                    {b.policy: int(b.track_time_s.shape[1]) for b in batches}),
                 "icenav_diagnostics": json.dumps(
                     {b.policy: jsonable(b.diagnostics) for b in batches}, allow_nan=False),
             })
@@ -216,7 +216,7 @@ def write_trajectories(
                 _variable(ds, "lat", np.float64, ("trajectory", "obs"), lat, {
                     "standard_name": "latitude", "units": "degrees_north"}, fill=True)
             _variable(ds, "target_z", np.float64, ("trajectory", "obs"),
-                      _padded(batches, "obs_target_z", width), {
+                      _padded(batches, "track_target_z", width), {
                           "long_name": "commanded z, negative below the sea surface (NaN when "
                                        "uncontrolled)", "units": "m",
                           "coordinates": coordinates}, fill=True)
@@ -261,8 +261,8 @@ def read_trajectories(path: str | Path) -> dict[str, Rollouts]:
         rows = data["policy"] == code
         width = int(obs_per_policy[name])
         per_record = {field: data[variable][rows, :width] for field, variable in (
-            ("obs_time_s", "time_since_release"), ("obs_x", "x"), ("obs_y", "y"),
-            ("obs_z", "z"), ("obs_target_z", "target_z"))}
+            ("track_time_s", "time_since_release"), ("track_x", "x"), ("track_y", "y"),
+            ("track_z", "z"), ("track_target_z", "target_z"))}
         result[name] = Rollouts(
             policy=name,
             status=data["outcome"][rows].astype(np.int8),

@@ -1,17 +1,10 @@
-"""Monte Carlo simulation of buoyancy-controlled vehicles in the cavity's full flow record."""
+"""Monte Carlo simulation of buoyancy-controlled vehicles in the cavity's full flow record, and
+the sensing models between the true state and the controllers."""
 
-from icenav.simulation.integrate import (
-    INTEGRATORS,
-    InternalStep,
-    internal_step,
-    max_horizontal_speed,
-)
-from icenav.simulation.montecarlo import Domain, simulate, start_time_window
+from icenav.simulation.integrate import INTEGRATORS, internal_step
+from icenav.simulation.montecarlo import simulate, start_time_window
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
-from icenav.simulation.vehicle import VehicleDynamics, relative_vertical_speed
+from icenav.simulation.sensing import GaussianFixSensor, PerfectSensor, Sensor, sensor_for
 
-__all__ = [
-    "Domain", "INTEGRATORS", "InternalStep", "OUTCOME_MEANINGS", "Outcome", "Rollouts",
-    "VehicleDynamics", "internal_step", "max_horizontal_speed", "relative_vertical_speed",
-    "simulate", "start_time_window",
-]
+__all__ = ["INTEGRATORS", "OUTCOME_MEANINGS", "GaussianFixSensor", "Outcome", "PerfectSensor",
+           "Rollouts", "Sensor", "internal_step", "sensor_for", "simulate", "start_time_window"]

@@ -18,10 +18,15 @@ integrator, then classified:
 4. GROUNDED — carried into a column that is not navigable (a wall, the grounding line).
 5. TIMEOUT — still under way ``horizon_days`` after release.
 
-Records: positions at every decision (elapsed k·δ) and the final position when a rollout ends.
+At every decision the sensing model (``simulation.sensing``; default: perfect) turns the true
+positions of the vehicles under way into an observation, and the controller commands a depth
+from that alone: it never sees the truth.
 
-Random draws (start times; the controllers' fix errors) are counter-based per vehicle
-(``guidance.base.VehicleStreams``) from ``ExperimentConfig.seed`` (or the given generator), so a
+Records: true positions at every decision (elapsed k·δ) and the final position when a rollout
+ends.
+
+Random draws (start times; the sensors' fix errors) are counter-based per vehicle
+(``icenav.streams.VehicleStreams``) from ``ExperimentConfig.seed`` (or the given generator), so a
 vehicle's result depends on its id, never on the batch it runs in: split a run with
 ``vehicle_ids`` and the same seed to get identical rows.
 """
@@ -35,12 +40,14 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
-from icenav.guidance.base import Controller, Stream, VehicleStreams
+from icenav.guidance.base import Controller
 from icenav.ocean.geometry import Geometry
-from icenav.ocean.regions import Region
+from icenav.ocean.regions import Region, start_problem
 from icenav.simulation.integrate import internal_step, stepper
 from icenav.simulation.outcomes import Outcome, Rollouts
+from icenav.simulation.sensing import PerfectSensor, Sensor
 from icenav.simulation.vehicle import VehicleDynamics, clip_to_rating, energy_used
+from icenav.streams import Stream, VehicleStreams
 
 SECONDS_PER_DAY = 86400.0
 
@@ -80,11 +87,9 @@ def _start_positions(start_xyz, n: int, geometry: Geometry) -> np.ndarray:
     ok = geometry.navigable(start[:, 0], start[:, 1], start[:, 2])
     if not ok.all():
         k = int(np.argmax(~ok))
-        _, ceiling, floor = geometry.bounds_at(start[k:k + 1, 0], start[k:k + 1, 1])
-        raise ValueError(
-            f"start_xyz of vehicle {k}, {tuple(float(v) for v in start[k])} (local m), is not in "
-            f"navigable water (there ceiling {float(ceiling[0]):.1f} m, floor "
-            f"{float(floor[0]):.1f} m, or the column is dry/outside the grid)")
+        point = tuple(float(v) for v in start[k])
+        raise ValueError(f"start_xyz of vehicle {k}, {point} (local m), is not in navigable "
+                         f"water: {start_problem(geometry, (), *point)}")
     return start
 
 
@@ -98,13 +103,10 @@ def start_time_window(flow, horizon_s: float) -> tuple[float, float]:
         return flow.t_start, flow.t_start
     if flow.cyclic:
         return flow.t_start, flow.t_start + flow.period
-    span = flow.t_end - flow.t_start
-    if span < horizon_s:
-        raise ValueError(
-            f"the velocity record spans {span / SECONDS_PER_DAY:.6g} days "
-            f"({flow.times.size} snapshots), shorter than the rollout horizon of "
-            f"{horizon_s / SECONDS_PER_DAY:.6g} days: loop the record with --cyclic "
-            "(ExperimentConfig.cyclic, Cavity(..., cyclic=True)) or shorten horizon_days")
+    problem = flow.horizon_problem(horizon_s)
+    if problem:
+        raise ValueError(f"{problem} ({horizon_s / SECONDS_PER_DAY:.6g} days): loop the record "
+                         "(Cavity(..., cyclic=True), --cyclic) or shorten horizon_days")
     return flow.t_start, flow.t_end - horizon_s
 
 
@@ -139,6 +141,7 @@ def simulate(
     vehicle: VehicleConfig,
     planner: PlannerConfig,
     experiment: ExperimentConfig,
+    sensor: Sensor | None = None,
     rng: np.random.Generator | None = None,
     start_times=None,
     progress: bool = True,
@@ -155,6 +158,7 @@ def simulate(
         vehicle: rates, depth rating, energy model, depth-keeping time constant.
         planner: its ``decision_period_s`` is the time between commands.
         experiment: horizon, integrator, step resolution, sea margin, seed.
+        sensor: what the vehicles know (``simulation.sensing``); None: a perfect sensor.
         rng: if given, the experiment key is drawn from it instead of ``experiment.seed``.
         start_times: release model times (n,) or one for all, s; default: uniform per vehicle
             over ``start_time_window``.
@@ -186,7 +190,9 @@ def simulate(
     advance = stepper(experiment.integrator)
     dynamics = VehicleDynamics(flow, vehicle)
     t_limit = flow.t_end  # absorbs rounding of t0 + elapsed at the very end of the record
+    sensor = PerfectSensor() if sensor is None else sensor
     controller.reset(n, streams)
+    sensor.reset(streams)
 
     n_decisions = max(1, math.ceil(horizon / period * (1 - 1e-12)))
     n_obs = n_decisions + 1
@@ -244,10 +250,10 @@ def simulate(
         h = length / n_steps
         if k > 0:
             record(run, k, elapsed0)
-        seen = np.full((3, n), np.nan)
-        seen[:, run] = x[run], y[run], z[run]
-        command = np.asarray(controller.command(seen[0], seen[1], seen[2], t0 + elapsed0),
-                             dtype=np.float64)
+        truth = np.full((3, n), np.nan)
+        truth[:, run] = x[run], y[run], z[run]
+        observation = sensor.observe(t0 + elapsed0, truth[0], truth[1], truth[2])
+        command = np.asarray(controller.command(observation), dtype=np.float64)
         if command.shape != (n,):
             raise ValueError(f"controller {controller.name!r} returned shape {command.shape} "
                              f"for {n} vehicles")
@@ -300,6 +306,7 @@ def simulate(
     report = getattr(controller, "diagnostics", None)
     if callable(report):
         diagnostics.update({f"controller_{key}": value for key, value in report().items()})
+    diagnostics.update({f"sensor_{key}": value for key, value in sensor.diagnostics().items()})
     return Rollouts(
         policy=controller.name,
         status=status,
@@ -308,10 +315,10 @@ def simulate(
         arrival_time_s=arrival,
         region_index=region_index,
         energy_j=energy_used(end_time - t0, ascent, vehicle),
-        obs_time_s=obs["time"],
-        obs_x=obs["x"],
-        obs_y=obs["y"],
-        obs_z=obs["z"],
-        obs_target_z=obs["target"],
+        track_time_s=obs["time"],
+        track_x=obs["x"],
+        track_y=obs["y"],
+        track_z=obs["z"],
+        track_target_z=obs["target"],
         diagnostics=diagnostics,
     )

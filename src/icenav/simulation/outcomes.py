@@ -33,13 +33,15 @@ class Rollouts:
         arrival_time_s: (n,) time from release to reaching an end region, s (NaN if not reached).
         region_index: (n,) index of the end region reached, −1 if none.
         energy_j: (n,) energy used (hotel load plus ascent), J.
-        obs_time_s: (n, n_obs) elapsed time since release of each recorded position, s
-            (NaN after the rollout ended).
-        obs_x, obs_y, obs_z: (n, n_obs) recorded positions, local metres, z negative down
-            (NaN after the rollout ended); the last valid entry is the final position.
-        obs_target_z: (n, n_obs) commanded depth at each record, m (NaN when uncontrolled).
+        track_time_s: (n, n_obs) elapsed time since release of each record of the true
+            track, s (NaN after the rollout ended).
+        track_x, track_y, track_z: (n, n_obs) true positions (the simulator's ground truth, not
+            what the vehicle knew), local metres, z negative down (NaN after the rollout ended);
+            the last valid entry is the final position.
+        track_target_z: (n, n_obs) commanded depth at each record, m (NaN when uncontrolled).
         diagnostics: how the batch was run (integrator, internal step, the controller's own
-            counters such as QMDP fallbacks); JSON-ready scalars.
+            counters such as QMDP fallbacks with prefix ``controller_``, the sensing model's
+            with ``sensor_``); JSON-ready scalars.
     """
 
     policy: str
@@ -49,11 +51,11 @@ class Rollouts:
     arrival_time_s: np.ndarray
     region_index: np.ndarray
     energy_j: np.ndarray
-    obs_time_s: np.ndarray
-    obs_x: np.ndarray
-    obs_y: np.ndarray
-    obs_z: np.ndarray
-    obs_target_z: np.ndarray
+    track_time_s: np.ndarray
+    track_x: np.ndarray
+    track_y: np.ndarray
+    track_z: np.ndarray
+    track_target_z: np.ndarray
     diagnostics: dict[str, float | int | str] = field(default_factory=dict)
 
     @property
@@ -62,8 +64,8 @@ class Rollouts:
 
     def final_positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, z) of each vehicle's last recorded position."""
-        valid = np.isfinite(self.obs_x)
+        valid = np.isfinite(self.track_x)
         last = np.where(valid.any(axis=1), valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1),
                         0)
         rows = np.arange(self.n)
-        return self.obs_x[rows, last], self.obs_y[rows, last], self.obs_z[rows, last]
+        return self.track_x[rows, last], self.track_y[rows, last], self.track_z[rows, last]

@@ -1,0 +1,126 @@
+"""The commands of ``icenav`` as library calls: init, inspect, solve, run, report.
+
+Each command takes a checked :class:`~icenav.config.Mission` (``icenav.mission.load_mission``),
+takes the output folder's lock once (before it loads anything, so a second run into the same
+folder stops at once), opens the dask cluster when asked, resolves the mission against its data
+once, and hands the resolved mission to :mod:`icenav.experiment`. ``icenav.cli`` only parses
+arguments and calls these.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from icenav.config import DataConfig, Mission
+from icenav.errors import InputError, MissionError
+from icenav.experiment import ExperimentResult, redraw_report, run_experiment, solve_guidance
+from icenav.mission import load_mission, resolve, write_mission
+from icenav.ocean.dataset import validate_record
+from icenav.ocean.summary import describe
+from icenav.outputs import output_lock, recorded_fingerprint
+
+
+@contextlib.contextmanager
+def open_cluster(data: DataConfig, scheduler: str | None, workers: int | None,
+            worker_memory: str) -> Iterator[Any]:
+    """An ``icenav.parallel.Cluster`` on ``scheduler`` or a local cluster of ``workers``
+    processes (``worker_memory`` each), or None (in-process) when neither is given."""
+    if scheduler is None and workers is None:
+        yield None
+        return
+    from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
+
+    with connect(scheduler, workers, memory_limit=worker_memory) as client:
+        yield Cluster(client, CavityRecipe(data=data, cache_bytes=worker_cache_bytes(client)))
+
+
+def init(path: str | Path, mission: Mission | None = None, *, overwrite: bool = False) -> Path:
+    """``icenav init``: write ``mission`` (default: all defaults) as a commented mission file."""
+    return write_mission(path, mission, overwrite=overwrite)
+
+
+def inspect_data(mission: Mission, source: str = "mission") -> dict:
+    """``icenav inspect``: the summary of the mission's data source, after the same NaN/Inf
+    scan of the whole record as ``run``.
+
+    Raises:
+        MissionError: the source cannot be opened, or holds NaN/Inf in a wet cell (naming the
+            variable, snapshot and cell).
+    """
+    cavity = resolve(mission, "data", source).cavity
+    try:
+        validate_record(cavity.dataset, cavity.source)
+    except InputError as error:
+        raise MissionError([f"data.path: {error}"], source) from None
+    return describe(cavity)
+
+
+def solve(mission: Mission, out_dir: str | Path, *, progress: bool = True,
+          source: str = "mission", scheduler: str | None = None, workers: int | None = None,
+          worker_memory: str = "2GB") -> str:
+    """``icenav solve``: check the mission, then build and solve the MDP in ``out_dir`` (the
+    flow statistics on dask workers with ``scheduler`` / ``workers``, as in ``run``)."""
+    with output_lock(out_dir):
+        resolved = resolve(mission, "solve", source)
+        with open_cluster(mission.data, scheduler, workers, worker_memory) as dask_cluster:
+            return solve_guidance(resolved, out_dir, progress=progress, cluster=dask_cluster)
+
+
+def run(mission: Mission, out_dir: str | Path, *, progress: bool = True,
+        source: str = "mission", scheduler: str | None = None, workers: int | None = None,
+        worker_memory: str = "2GB") -> ExperimentResult:
+    """``icenav run``: check the mission, then run the experiment into ``out_dir``.
+
+    The output folder's lock is taken first, so a second run into the same folder stops
+    before it loads anything; the stages cached in ``<out>/cache`` make a rerun resume.
+    ``scheduler`` (a dask scheduler address or scheduler file) or ``workers`` (a local cluster
+    of that many processes, ``worker_memory`` each) run the flow statistics and the rollouts
+    on dask workers (``icenav.parallel``), with the same results; these are run options, not
+    mission keys, since they do not change any result.
+    """
+    with output_lock(out_dir):
+        resolved = resolve(mission, "run", source)
+        with open_cluster(mission.data, scheduler, workers, worker_memory) as dask_cluster:
+            return run_experiment(resolved, out_dir, progress=progress, cluster=dask_cluster)
+
+
+def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Sequence[str] = (),
+           overrides: Mapping[str, Any] | None = None) -> str:
+    """``icenav report``: re-draw the table and figures of a finished run without recomputing.
+
+    The cavity background (and the end-region outlines) come from the data source of the
+    folder's ``mission.toml`` (or ``config``, with ``sets`` and ``overrides``), provided it
+    still opens and has the fingerprint the run recorded; otherwise the figures are drawn
+    without it and the returned text says why.
+    """
+    out = Path(out_dir)
+    if not (out / "trajectories.nc").is_file():
+        raise InputError(f"{out}: no trajectories.nc here; is it the output folder of a "
+                         "finished `icenav run`?")
+    mission_file = Path(config) if config is not None else out / "mission.toml"
+    notes = []
+    cavity, regions = None, ()
+    with output_lock(out):
+        if not mission_file.is_file() and config is None:
+            notes.append(f"no {mission_file.name} in {out}, so the data source is unknown: "
+                         "figures drawn without the cavity background")
+        else:
+            try:
+                mission = load_mission(mission_file, sets=sets, overrides=overrides)
+                resolved = resolve(mission, "regions", str(mission_file))
+            except MissionError as error:
+                notes.append(f"the data source is unavailable ({error}): figures drawn without "
+                             "the cavity background")
+            else:
+                recorded = recorded_fingerprint(out)
+                if recorded is not None and recorded != resolved.cavity.fingerprint:
+                    notes.append(f"the data at {resolved.cavity.source} changed since the run "
+                                 "(its fingerprint differs): figures drawn without the cavity "
+                                 "background")
+                else:
+                    cavity, regions = resolved.cavity, resolved.regions
+        text = redraw_report(out, cavity=cavity, regions=regions)
+    return "\n".join([text, *notes])

@@ -1,0 +1,14 @@
+"""The experiment: the paper's protocol of stages (plan → roll out → report) over a resolved
+mission, and the stage cache that owns every cached stage."""
+
+from icenav.experiment.protocol import (
+    ExperimentResult,
+    redraw_report,
+    run_experiment,
+    solve_guidance,
+    start_outlook,
+)
+from icenav.experiment.stages import PlanningStages, StageCache
+
+__all__ = ["ExperimentResult", "PlanningStages", "StageCache", "redraw_report",
+           "run_experiment", "solve_guidance", "start_outlook"]

@@ -1,0 +1,250 @@
+"""The paper's Monte Carlo guidance experiment as a protocol of stages: plan → roll out → report.
+
+Protocol (Rossi et al., "Numerical Experiments"): build and solve the guidance MDP on the
+record's flow statistics; release ``rollouts`` vehicles per policy at one start point, each at a
+random time of the record, into the full time-varying flow; each has ``horizon_days`` to reach
+an end region. The policies share the vehicles' start times and random streams (common random
+numbers), so their differences are the policies' and not the draws'. Each policy flies with its
+sensing model (``simulation.sensing.sensor_for``): the perfect-knowledge policies with a perfect
+sensor, QMDP with the paper's Gaussian fix.
+
+The functions here take a :class:`~icenav.mission.ResolvedMission`, whose checks against the
+data they trust (start, regions, lattice, record length); the stage cache
+(:mod:`icenav.experiment.stages`) is the one owner of cached stages. The output folder's lock
+is the caller's (``icenav.app`` takes it once per command).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from icenav import __version__
+from icenav.experiment.stages import PlanningStages, StageCache
+from icenav.guidance.registry import build_controller
+from icenav.mission.render import render_mission
+from icenav.mission.resolve import ResolvedMission
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.regions import Region
+from icenav.outputs import output_folder, write_provenance
+from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
+from icenav.report.figures import write_figures, write_policy_maps
+from icenav.report.table import format_table, read_results, summarise_all, write_results, \
+    write_table
+from icenav.report.trajectories import (
+    read_trajectories,
+    read_trajectory_parameters,
+    write_trajectories,
+)
+from icenav.simulation.montecarlo import simulate
+from icenav.simulation.sensing import sensor_for
+
+log = logging.getLogger("icenav")
+
+
+@dataclass
+class ExperimentResult:
+    """What ``run_experiment`` produced.
+
+    Attributes:
+        results: the content of ``results.json``.
+        table_text: the results as a readable text table.
+        out_dir: the output folder.
+    """
+
+    results: dict
+    table_text: str
+    out_dir: Path
+
+
+def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
+    """Whether an end region is reachable from the lattice state nearest the start (see
+    ``GuidanceMDP.reaches_end``, on the MDP rebuilt from the flow statistics), with V* there."""
+    m = resolved.mission
+    store: PolicyStore = stages.store
+    statistics: FlowStatistics = stages.flow_statistics
+    state, distance = store.nearest_state(*resolved.start)
+    mdp = GuidanceMDP.build(store.lattice, resolved.cavity.geometry, statistics, m.planner,
+                            m.vehicle)
+    return {"start_state": int(state[0]), "nearest_state_distance_m": float(distance[0]),
+            "v_star_at_start": float(store.value[int(state[0])]),
+            "reaches_end_region": mdp.reaches_end(int(state[0]))}
+
+
+def _planning_summary(stages: PlanningStages) -> str:
+    report = stages.report
+    if stages.policy_from_cache:
+        return f"policy: loaded from cache {report['path']}"
+    lat, mdp, sol = report["lattice"], report["mdp"], report["solver"]
+    times = ", ".join(f"{k} {v:.1f} s" for k, v in report["stages_s"].items())
+    cached = " (flow statistics from the cache)" if stages.statistics_from_cache else ""
+    return (
+        f"MDP: {json.dumps(lat, default=str)}\n"
+        f"     {json.dumps(mdp, default=str)}\n"
+        f"solver: {json.dumps(sol, default=str)}\n"
+        f"stages: {times}{cached}\n"
+        f"policy store: {report['path']}"
+    )
+
+
+def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> PlanningStages:
+    """Provenance, the record scan and the planning stages, through the stage cache."""
+    cavity, m = resolved.cavity, resolved.mission
+    if resolved.lattice is None:
+        raise ValueError("the mission was resolved without a lattice: resolve it for 'solve' "
+                         "or 'run'")
+    write_provenance(out, cavity, render_mission(m))
+    cache = StageCache(out / "cache")
+    cache.check_record(cavity)
+    for r in resolved.regions:
+        log.info("end region: %s", r.description)
+    return cache.plan(cavity, resolved.lattice, resolved.regions, m.planner, m.vehicle,
+                      progress=progress,
+                      sampler=None if cluster is None else cluster.flow_statistics)
+
+
+def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: bool = True,
+                   cluster=None) -> str:
+    """``icenav solve``: build and solve the MDP of a mission resolved for ``"solve"``, keep the
+    policy store and draw its value and policy maps; returns a summary.
+
+    ``cluster``: an ``icenav.parallel.Cluster`` to sample the flow statistics on (None:
+    in-process; the same bits).
+    """
+    out = output_folder(out_dir)
+    stages = _plan(resolved, out, progress, cluster)
+    write_policy_maps(out, stages.store, resolved.cavity, regions=resolved.regions)
+    return (_planning_summary(stages) +
+            f"\nmaps: {out / 'value_map.png'}, {out / 'policy_map.png'}")
+
+
+def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: bool = True,
+                   cluster=None) -> ExperimentResult:
+    """Run the paper's protocol for a mission resolved for ``"run"`` and write every output into
+    ``out_dir`` (the stage cache in ``out_dir/cache``).
+
+    Args:
+        resolved: the mission checked against its data (``icenav.mission.resolve``); its
+            cavity's flow is the truth the vehicles drift in.
+        out_dir: output folder.
+        progress: show progress bars.
+        cluster: an ``icenav.parallel.Cluster``: flow statistics and rollouts run on its dask
+            workers (None: in-process); the results are identical.
+
+    Scans the record for NaN/Inf once per data fingerprint; warns (and records in
+    ``results.json``) when the solved policy expects no arrival from the start
+    (``start_outlook``).
+    """
+    if resolved.start is None:
+        raise ValueError("the mission was resolved without a start: resolve it for 'run'")
+    cavity, m = resolved.cavity, resolved.mission
+    regions = list(resolved.regions)
+    start = resolved.start
+    experiment = m.experiment.model_copy(update={"cyclic": cavity.flow.cyclic})
+    out = output_folder(out_dir)
+    timings: dict[str, float] = {}
+
+    clock = time.perf_counter()
+    log.info(resolved.start_text)
+    stages = _plan(resolved, out, progress, cluster)
+    store = stages.store
+    timings["planning"] = time.perf_counter() - clock
+    log.info(_planning_summary(stages))
+    outlook = start_outlook(resolved, stages)
+    warning = None
+    if not outlook["reaches_end_region"]:
+        warning = (f"warning: no end region is reachable from the start: on this lattice no "
+                   f"sequence of depth commands leads from the state nearest the start (V* = "
+                   f"{outlook['v_star_at_start']:.4g}, the value of never arriving) to an end "
+                   "region; every vehicle will time out or fail")
+        log.warning(warning)
+
+    rollouts = {}
+    diagnostics = {}
+    for name in experiment.policies:
+        clock = time.perf_counter()
+        log.info("rollouts: %s (%d vehicles, %g days)", name, experiment.rollouts,
+                 experiment.horizon_days)
+        arguments = {"start_xyz": start, "n": experiment.rollouts, "regions": regions,
+                     "vehicle": m.vehicle, "planner": m.planner, "experiment": experiment,
+                     "progress": progress}
+        if cluster is None:
+            controller = build_controller(name, store, cavity.geometry, experiment, m.vehicle,
+                                          m.localisation)
+            rollouts[name] = simulate(cavity, controller,
+                                      sensor=sensor_for(name, m.localisation), **arguments)
+        else:
+            rollouts[name] = cluster.simulate(name, store, localisation=m.localisation,
+                                              **arguments)
+        timings[f"rollouts_{name}"] = time.perf_counter() - clock
+        reported = {key.removeprefix("controller_"): value
+                    for key, value in rollouts[name].diagnostics.items()
+                    if key.startswith("controller_")}
+        if reported:
+            diagnostics[name] = reported
+
+    clock = time.perf_counter()
+    native_start = [float(v) for v in cavity.grid.to_native(start[0], start[1])]
+    parameters = {
+        "icenav_version": __version__,
+        "data": {"source": cavity.source, "fingerprint": cavity.fingerprint,
+                 "geometry": cavity.grid.geometry, "cyclic": cavity.flow.cyclic},
+        "start": {"local_m": list(start), "native": native_start + [start[2]],
+                  "how": resolved.start_text},
+        "end_regions": [r.describe() for r in regions],
+        "experiment": experiment.model_dump(),
+        "planner": m.planner.model_dump(),
+        "vehicle": m.vehicle.model_dump(),
+        "localisation": m.localisation.model_dump(),
+        "policy_store": {"path": stages.report["path"], "from_cache": stages.policy_from_cache,
+                         "input_hash": store.input_hash, "array_hash": store.array_hash,
+                         "solver": store.solver},
+        "stages_from_cache": {"flow_statistics": stages.statistics_from_cache,
+                              "policy": stages.policy_from_cache},
+        "start_outlook": outlook,
+        "controller_diagnostics": diagnostics,
+    }
+    summaries = summarise_all(rollouts)
+    table_text = format_table(summaries) + (f"\n\n{warning}" if warning else "")
+    write_trajectories(out / "trajectories.nc", rollouts, parameters=parameters,
+                       grid=cavity.grid, regions=regions)
+    write_table(out, summaries)
+    write_policy_maps(out, store, cavity, regions=regions, start_xy=start[:2])
+    write_figures(out, rollouts, cavity, regions=regions)
+    timings["report"] = time.perf_counter() - clock
+    timings["total"] = sum(timings.values())
+    write_results(out / "results.json", rollouts, parameters=parameters, timings_s=timings)
+    return ExperimentResult(results=read_results(out / "results.json"), table_text=table_text,
+                            out_dir=out)
+
+
+def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
+                  regions: Sequence[Region] = ()) -> str:
+    """``icenav report``: re-draw the table, the trajectory figures and, from the cached policy
+    store, the value and policy maps of a finished run, without recomputing anything.
+
+    ``cavity`` draws the cavity background (None: tracks and maps alone) and ``regions`` the
+    end-region outlines. Returns the table, with a note when the maps could not be re-drawn.
+    """
+    out = Path(out_dir)
+    path = out / "trajectories.nc"
+    rollouts = read_trajectories(path)
+    summaries = summarise_all(rollouts)
+    write_table(out, summaries)
+    write_figures(out, rollouts, cavity, regions=regions)
+    lines = [format_table(summaries)]
+    parameters = read_trajectory_parameters(path)
+    store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
+    try:
+        store = PolicyStore.load(store_path)
+    except (OSError, ValueError, KeyError) as error:
+        lines.append(f"value and policy maps not re-drawn: the policy store {store_path} "
+                     f"cannot be read ({error})")
+    else:
+        write_policy_maps(out, store, cavity, regions=regions,
+                          start_xy=tuple(parameters["start"]["local_m"][:2]))
+    return "\n".join(lines)

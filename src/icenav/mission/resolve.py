@@ -1,0 +1,173 @@
+"""A mission checked against its data, once: the source opens, the lattice strides fit the domain,
+every end region holds navigable water within the depth rating and lattice nodes, the start lies
+in navigable water outside the end regions (or is found automatically), and a non-periodic
+record covers the horizon. Every problem is reported at once, each naming its key path.
+
+The :class:`ResolvedMission` it returns carries what these checks established (the opened
+cavity, the end regions in local metres, the lattice, the start in local metres), and the
+experiment trusts it rather than establishing any of it again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from icenav.config import Mission
+from icenav.errors import CavityDataError, MissionError
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.inflow import choose_start
+from icenav.ocean.regions import Region, build_region, region_water, start_problem
+from icenav.ocean.sources import open_source
+from icenav.planning.lattice import Lattice
+
+Purpose = Literal["data", "regions", "solve", "run"]
+
+
+@dataclass(frozen=True)
+class ResolvedMission:
+    """A mission checked against its data (see the module docstring).
+
+    Attributes:
+        mission: the mission.
+        cavity: the opened data source.
+        regions: the end regions in local metres (empty for purpose ``"data"``).
+        lattice: the planning lattice (purposes ``"solve"`` and ``"run"``), else None.
+        start: the release point (x, y, z) in local metres, z negative down (purpose
+            ``"run"``), else None.
+        start_text: how the start was chosen, for the record.
+    """
+
+    mission: Mission
+    cavity: Cavity
+    regions: tuple[Region, ...] = ()
+    lattice: Lattice | None = None
+    start: tuple[float, float, float] | None = None
+    start_text: str = ""
+
+
+def _native_text(cavity: Cavity) -> str:
+    g = cavity.grid
+    (x0, x1), (y0, y1) = (np.round(v, 6) for v in g.to_native([g.xg[0], g.x_east],
+                                                               [g.yg[0], g.y_north]))
+    unit = "°" if g.spherical else " m"
+    return f"x {x0:.6g}..{x1:.6g}{unit}, y {y0:.6g}..{y1:.6g}{unit}"
+
+
+def _stride_problems(mission: Mission, cavity: Cavity) -> list[str]:
+    problems: list[str] = []
+    g, geo = cavity.grid, cavity.geometry
+    planner, vehicle = mission.planner, mission.vehicle
+    extent_x, extent_y = float(g.xc[-1] - g.xc[0]), float(g.yc[-1] - g.yc[0])
+    if planner.stride_xy_m > min(extent_x, extent_y):
+        problems.append(
+            f"planner.stride_xy_m = {planner.stride_xy_m:g}: larger than the domain "
+            f"({extent_x / 1e3:.4g} km x {extent_y / 1e3:.4g} km between the outer cell "
+            f"centres); allowed: at most {min(extent_x, extent_y):.6g} m")
+    z_top = float(geo.ceiling[geo.wet].max())
+    z_bottom = max(float(geo.floor[geo.wet].min()), -vehicle.depth_rating_m)
+    if planner.stride_z_m > z_top - z_bottom:
+        problems.append(
+            f"planner.stride_z_m = {planner.stride_z_m:g}: larger than the usable depth range "
+            f"({z_top:.1f} .. {z_bottom:.1f} m, within the depth rating); allowed: at most "
+            f"{z_top - z_bottom:.6g} m")
+    return problems
+
+
+def _region_problems(mission: Mission, cavity: Cavity) -> tuple[list[str], list[Region]]:
+    problems: list[str] = []
+    geo = cavity.geometry
+    vehicle = mission.vehicle
+    z_top = float(geo.ceiling[geo.wet].max())
+    if max(float(geo.floor[geo.wet].min()), -vehicle.depth_rating_m) > z_top:
+        problems.append(f"vehicle.depth_rating_m = {vehicle.depth_rating_m:g}: no navigable "
+                        f"water above it (the highest ceiling is at {z_top:.1f} m)")
+    regions: list[Region] = []
+    for k, spec in enumerate(mission.end_regions):
+        where = f"end_regions[{k}] ({spec.name!r})"
+        try:
+            region = build_region(geo, spec, mission.planner)
+        except ValueError as error:
+            problems.append(f"{where}: {error}")
+            continue
+        water = region_water(geo, region)
+        if water is None:
+            problems.append(f"{where}: holds no navigable water ({region.description}; the "
+                            f"domain spans {_native_text(cavity)}, water columns reach "
+                            f"z = {float(geo.floor[geo.wet].min()):.1f} m)")
+            continue
+        if water[0] < -vehicle.depth_rating_m:
+            problems.append(
+                f"{where}: unreachable by the depth rating: its water lies at z = "
+                f"{water[0]:.1f} .. {water[1]:.1f} m, all deeper than vehicle.depth_rating_m = "
+                f"{vehicle.depth_rating_m:g} m")
+            continue
+        regions.append(region)
+    return problems, regions
+
+
+def _start(mission: Mission, cavity: Cavity, regions: list[Region]
+           ) -> tuple[tuple[float, float, float] | None, str, list[str]]:
+    """(start in local m, how it was chosen, problems)."""
+    position = mission.start.position
+    if position is None:
+        try:
+            start, text = choose_start(cavity, regions, mission.planner.sample_fraction)
+        except MissionError as error:
+            return None, "", error.problems
+        return start, text, []
+    x, y = (float(v) for v in cavity.grid.to_local(position[0], position[1]))
+    problem = start_problem(cavity.geometry, regions, x, y, position[2])
+    if problem is None:
+        return (x, y, float(position[2])), f"given start {list(position)}", []
+    if problem.startswith("not in navigable water"):
+        problem += f" (the domain spans {_native_text(cavity)})"
+    return None, "", [f"start.position = {list(position)}: {problem}"]
+
+
+def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission", *,
+            cavity: Cavity | None = None) -> ResolvedMission:
+    """Open the mission's data and check the mission against it (module docstring).
+
+    ``purpose`` says how much is needed: ``"data"`` the source only, ``"regions"`` also the end
+    regions, ``"solve"`` also the lattice, ``"run"`` also the start and the record length.
+    ``cavity``: check against this opened cavity instead of opening ``mission.data`` (a
+    notebook's in-memory dataset).
+
+    Raises:
+        MissionError: listing every problem found (data errors under ``data.path``).
+    """
+    if cavity is None:
+        try:
+            cavity = open_source(mission.data)
+        except MissionError as error:
+            raise MissionError(error.problems, source) from None
+        except CavityDataError as error:
+            raise MissionError([f"data.path: {error}"], source) from None
+    if purpose == "data":
+        return ResolvedMission(mission, cavity)
+    planning = purpose in ("solve", "run")
+    problems = _stride_problems(mission, cavity) if planning else []
+    region_problems, regions = _region_problems(mission, cavity)
+    problems += region_problems
+    lattice = None
+    if planning and not problems:
+        try:
+            lattice = Lattice.for_planner(cavity.geometry, regions, mission.planner,
+                                          mission.vehicle)
+        except ValueError as error:
+            problems.append(f"end_regions / planner.stride_xy_m, stride_z_m: {error}")
+    start, start_text = None, ""
+    if purpose == "run":
+        start, start_text, start_problems = _start(mission, cavity, regions)
+        problems += start_problems
+        horizon = mission.experiment.horizon_days
+        problem = cavity.flow.horizon_problem(horizon * 86400.0)
+        if problem:
+            problems.append(f"experiment.horizon_days = {horizon:g}: {problem}: loop it with "
+                            "data.cyclic = true (--cyclic) or shorten the horizon")
+    if problems:
+        raise MissionError(problems, source)
+    return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text)
