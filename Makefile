@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench clean
+.PHONY: run test bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,6 +18,17 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q
+
+# Benchmarks print their figures (ratios against a baseline run in the same process); sizes
+# here fit a 2-core, 24 GB machine in a few minutes. Each script's --help lists larger settings.
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_interpolation.py
+	$(BIN)/python benchmarks/bench_solver.py --scales default
+	$(BIN)/python benchmarks/bench_rollouts.py
+	$(BIN)/python benchmarks/bench_scale.py --gigabytes 1
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
 
 clean:
 	rm -rf $(VENV) icenav-output

@@ -16,7 +16,7 @@ import pytest
 import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from mdscopy import copy_run
+from support import copy_run
 from scipy.sparse.csgraph import breadth_first_order
 
 from icenav.config import (

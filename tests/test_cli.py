@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from missionkit import (
+from support import (
     RULES,
     TINY_DOCUMENT,
     assert_complete,

@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 import pytest
-from missionkit import TINY_DOCUMENT
+from support import TINY_DOCUMENT
 
 from icenav.app import run as run_mission
 from icenav.app import solve as solve_mission

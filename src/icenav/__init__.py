@@ -2,12 +2,59 @@
 
 Plans depth commands for a vehicle that can only change its depth and rides the ocean currents
 of an ice-shelf cavity, following Rossi et al. (JPL), "Stochastic Guidance of Buoyancy
-Controlled Vehicles under Ice Shelves using Ocean Currents".
+Controlled Vehicles under Ice Shelves using Ocean Currents". Units are SI throughout: metres,
+seconds, m/s; z is negative downward.
+
+The names a notebook needs, from data to results::
+
+    import icenav
+
+    cavity = icenav.open_source(icenav.DataConfig(path="runs/pig", delta_t_s=300.0))
+    mission = icenav.Mission(planner=icenav.PlannerConfig(stride_xy_m=2000.0))
+    resolved = icenav.resolve(mission, cavity=cavity)             # checked against the data
+    planned = icenav.plan(cavity, resolved.lattice, mission.planner, mission.vehicle)
+    rollouts = icenav.simulate(cavity, icenav.MDPController(planned.store),
+                               start_xyz=resolved.start, n=100, regions=resolved.regions,
+                               vehicle=mission.vehicle, planner=mission.planner,
+                               experiment=mission.experiment)
+    result = icenav.run_experiment(resolved, "out")               # the paper's whole protocol
+
+Data: :func:`open_source`, :class:`Cavity`. Missions: :class:`Mission` and its sections,
+:func:`load_mission`, :func:`resolve`. Planning: :func:`plan`, :class:`Lattice`,
+:class:`PolicyStore`. Guidance: :class:`Drift`, :class:`DepthFraction`, :class:`MDPController`,
+:class:`QMDPController`, fed by a sensor (:class:`PerfectSensor`, :class:`GaussianFixSensor`).
+Simulation: :func:`simulate`, :class:`Rollouts`, :class:`Outcome`. The experiment:
+:func:`run_experiment`. Errors: :class:`InputError` and its kinds.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from icenav._version import __version__
+from icenav.config import (
+    DataConfig,
+    EndRegionConfig,
+    ExperimentConfig,
+    LocalisationConfig,
+    Mission,
+    PlannerConfig,
+    StartConfig,
+    SyntheticConfig,
+    VehicleConfig,
+)
+from icenav.errors import CavityDataError, InputError, MissionError, OutputFolderBusy
+from icenav.experiment import ExperimentResult, run_experiment
+from icenav.guidance import DepthFraction, Drift, MDPController, Observation, QMDPController
+from icenav.mission import ResolvedMission, load_mission, resolve
+from icenav.ocean import Cavity
+from icenav.ocean.regions import Region
+from icenav.ocean.sources import open_source
+from icenav.planning import Lattice, PolicyStore, plan
+from icenav.simulation import GaussianFixSensor, Outcome, PerfectSensor, Rollouts, simulate
 
-try:
-    __version__ = version("icenav")
-except PackageNotFoundError:  # running from a source tree without installation
-    __version__ = "0+unknown"
+__all__ = [
+    "Cavity", "CavityDataError", "DataConfig", "DepthFraction", "Drift", "EndRegionConfig",
+    "ExperimentConfig", "ExperimentResult", "GaussianFixSensor", "InputError", "Lattice",
+    "LocalisationConfig", "MDPController", "Mission", "MissionError", "Observation", "Outcome",
+    "OutputFolderBusy", "PerfectSensor", "PlannerConfig", "PolicyStore", "QMDPController",
+    "Region", "ResolvedMission", "Rollouts", "StartConfig", "SyntheticConfig", "VehicleConfig",
+    "__version__", "load_mission", "open_source", "plan", "resolve", "run_experiment",
+    "simulate",
+]

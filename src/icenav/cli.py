@@ -25,7 +25,8 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from icenav import __version__, app
+from icenav import app
+from icenav._version import __version__
 from icenav.errors import InputError, UsageError
 from icenav.mission import load_mission, render_mission, target_region
 

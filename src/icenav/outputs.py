@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
-from icenav import __version__
+from icenav._version import __version__
 from icenav.atomic import write_text
 from icenav.errors import InputError, OutputFolderBusy
 from icenav.ocean.cavity import Cavity

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from icenav import __version__
+from icenav._version import __version__
 from icenav.experiment.stages import PlanningStages, StageCache
 from icenav.guidance.registry import build_controller
 from icenav.mission.render import render_mission

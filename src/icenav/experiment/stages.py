@@ -4,12 +4,13 @@ Each stage is stored under a name that carries a hash of exactly what it depends
 checked against that hash when loaded:
 
 - the record scan (NaN/Inf in wet cells): once per data fingerprint (``record-ok-*.json``);
-- the flow statistics: the data fingerprint, the end regions, the lattice strides, the sample
-  fraction, the sea margin and the depth rating (``flowstats-<statistics key>.nc``);
-- the policy: the statistics key, every planner and vehicle parameter
+- the flow statistics: the data fingerprint, the extent of the end regions (not their rewards),
+  the lattice strides, the sample fraction, the sea margin and the depth rating
+  (``flowstats-<statistics key>.nc``);
+- the policy: the statistics key, the regions' rewards, every planner and vehicle parameter
   (``policy-<policy key>.nc``).
 
-So a change that only the policy depends on (the discount, a reward, the ascent rate, ...)
+So a change that only the policy depends on (the discount, a reward, the ascent energy, ...)
 reuses the flow statistics, the costliest planning stage, and solves again; any changed input
 of the statistics samples them again. A run stopped by Ctrl-C or a kill resumes from its last
 finished stage when rerun; every file is written under a temporary name and renamed into place,
@@ -75,14 +76,16 @@ class StageCache:
     def statistics_key(cavity: Cavity, regions: list[Region] | tuple[Region, ...],
                        planner: PlannerConfig, vehicle: VehicleConfig) -> str:
         """Hash of everything the flow statistics depend on."""
-        return _hash("flowstats", cavity.fingerprint, [r.describe() for r in regions],
+        return _hash("flowstats", cavity.fingerprint, [r.extent_record() for r in regions],
                      planner.stride_xy_m, planner.stride_z_m, planner.sample_fraction,
                      planner.sea_margin_km, vehicle.depth_rating_m)
 
     @staticmethod
-    def policy_key(statistics_key: str, planner: PlannerConfig, vehicle: VehicleConfig) -> str:
+    def policy_key(statistics_key: str, regions: list[Region] | tuple[Region, ...],
+                   planner: PlannerConfig, vehicle: VehicleConfig) -> str:
         """Hash of everything the policy depends on."""
-        return _hash("policy", statistics_key, planner.model_dump(), vehicle.model_dump())
+        return _hash("policy", statistics_key, [r.reward for r in regions], planner.model_dump(),
+                     vehicle.model_dump())
 
     # ------------------------------------------------------------------ stages
     def check_record(self, cavity: Cavity) -> None:
@@ -145,7 +148,7 @@ class StageCache:
         """
         self.folder.mkdir(parents=True, exist_ok=True)
         statistics_key = self.statistics_key(cavity, regions, planner, vehicle)
-        policy_key = self.policy_key(statistics_key, planner, vehicle)
+        policy_key = self.policy_key(statistics_key, regions, planner, vehicle)
         statistics_path = self.folder / f"flowstats-{statistics_key}.nc"
         policy_path = self.folder / f"policy-{policy_key}.nc"
         paths = {"path": str(policy_path), "flow_statistics_path": str(statistics_path)}

@@ -10,6 +10,7 @@ local metres, z negative downward. :func:`build_region` is the one place that tu
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -64,6 +65,15 @@ class Region:
             j, i = geometry.column_of(x, y)
             inside &= self.column_distance_m[j, i] <= self.max_distance_m
         return inside
+
+    def extent_record(self) -> dict:
+        """JSON-ready record of which points the region holds (everything but its reward):
+        what a lattice over it depends on."""
+        record = {k: v for k, v in self.describe().items() if k not in ("reward", "description")}
+        if self.column_distance_m is not None:
+            record["column_distance_sha256"] = hashlib.sha256(
+                np.ascontiguousarray(self.column_distance_m, dtype=np.float64)).hexdigest()
+        return record
 
     def describe(self) -> dict:
         """JSON-ready description of the region."""

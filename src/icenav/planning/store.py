@@ -33,7 +33,7 @@ import numpy as np
 import xarray as xr
 from scipy.spatial import cKDTree
 
-from icenav import __version__
+from icenav._version import __version__
 from icenav.planning.flowstats import read_netcdf, write_netcdf
 from icenav.planning.lattice import VERTEX_SNAP_FRACTION, Lattice, inverse_distance_weights
 

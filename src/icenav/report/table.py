@@ -14,7 +14,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
-from scipy.special import ndtri
+from scipy.stats import binomtest
 
 from icenav.atomic import write_text
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
@@ -36,29 +36,19 @@ CSV_COLUMNS = (
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``successes / n``.
+    """Wilson score interval of a binomial proportion ``successes / n`` (scipy's
+    ``binomtest(...).proportion_ci(method="wilson")``); exactly 0 when k = 0 and 1 when k = n.
 
-    With p̂ = k/n and z the standard normal quantile at (1 + confidence)/2::
-
-        centre = (p̂ + z²/2n) / (1 + z²/n)
-        half   = z / (1 + z²/n) · sqrt(p̂(1 − p̂)/n + z²/4n²)
-
-    The bounds are exactly 0 when k = 0 and 1 when k = n.
+    Raises:
+        ValueError: n < 1, successes outside [0, n], or confidence outside (0, 1).
     """
     if n < 1:
         raise ValueError(f"wilson_interval: n must be at least 1, got {n}")
     if not 0 <= successes <= n:
         raise ValueError(f"wilson_interval: successes must lie in [0, n={n}], got {successes}")
-    if not 0 < confidence < 1:
-        raise ValueError(f"wilson_interval: confidence must lie in (0, 1), got {confidence}")
-    z = float(ndtri(0.5 + confidence / 2))
-    p = successes / n
-    denominator = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denominator
-    half = z / denominator * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == n else min(1.0, centre + half)
-    return low, high
+    interval = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence,
+                                                               method="wilson")
+    return float(interval.low), float(interval.high)
 
 
 def _fraction(count: int, n: int) -> float | None:

@@ -25,7 +25,7 @@ from pathlib import Path
 import netCDF4
 import numpy as np
 
-from icenav import __version__
+from icenav._version import __version__
 from icenav.atomic import atomic_path
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region

@@ -20,29 +20,32 @@ from icenav.ocean.analytic import make_dataset
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region, grounding_zone
-from icenav.report import (
-    atomic_path,
+from icenav.atomic import atomic_path, write_text
+from icenav.report.figures import (
     depth_change_class,
     figure_arrival_times,
     figure_policy_map,
     figure_trajectories,
     figure_value_map,
-    format_table,
     lattice_maps,
-    read_results,
-    read_trajectories,
-    read_trajectory_parameters,
     save_figure,
+    trajectory_segments,
+    write_figures,
+    write_policy_maps,
+)
+from icenav.report.table import (
+    format_table,
+    read_results,
     summarise,
     summarise_all,
     table_csv,
-    trajectory_segments,
     wilson_interval,
-    write_figures,
-    write_policy_maps,
     write_results,
     write_table,
-    write_text,
+)
+from icenav.report.trajectories import (
+    read_trajectories,
+    read_trajectory_parameters,
     write_trajectories,
 )
 from icenav.report.figures import nearest_level, region_footprint
@@ -129,16 +132,6 @@ def assert_rollouts_equal(a: Rollouts, b: Rollouts) -> None:
 def test_wilson_interval_hand_values(k, n, low, high):
     got = wilson_interval(k, n)
     assert got == pytest.approx((low, high), abs=1e-6)
-
-
-def test_wilson_interval_matches_scipy_binomtest():
-    for n in (1, 2, 7, 50, 500):
-        for k in sorted({0, 1, n // 3, n // 2, n - 1, n}):
-            for confidence in (0.9, 0.95, 0.99):
-                ref = binomtest(k, n).proportion_ci(confidence_level=confidence,
-                                                    method="wilson")
-                got = wilson_interval(k, n, confidence)
-                assert got == pytest.approx((ref.low, ref.high), abs=1e-12), (k, n, confidence)
 
 
 def test_wilson_interval_rejects_bad_counts():

@@ -1,16 +1,12 @@
 """The guidance MDP: flow statistics, action sets, rewards and transitions against a slow,
-obviously correct reference built here with loops (paper eqs. 2–3 and 6).
-
-The helpers ``random_problem`` and ``dense_model`` are shared with ``test_solve.py``.
-"""
+obviously correct reference built here with loops (paper eqs. 2–3 and 6)."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import dask.array as da
 import numpy as np
 import pytest
+from support import Problem, dense_model, random_problem
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
@@ -22,109 +18,6 @@ from icenav.ocean.flow import sample_indices
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
-
-
-@dataclass
-class Problem:
-    lattice: Lattice
-    geometry: Geometry
-    statistics: FlowStatistics
-    planner: PlannerConfig
-    vehicle: VehicleConfig
-    mdp: GuidanceMDP
-
-
-def random_problem(seed: int, *, end_reward: float = 20.0, n_samples: int = 5,
-                   discount: float = 0.9, **planner_overrides) -> Problem:
-    """A small random cavity (ice draft, sea bed, a dry column, partial cells), a lattice that
-    does not match the model grid (700 m x 7 m on 1 km x 10 m cells) and random flow samples."""
-    rng = np.random.default_rng(seed)
-    nz, ny, nx = 6, 5, 7
-    hfac = np.ones((nz, ny, nx))
-    top = rng.integers(0, 2, size=(ny, nx))
-    bottom = nz - 1 - rng.integers(0, 2, size=(ny, nx))
-    for j in range(ny):
-        for i in range(nx):
-            hfac[:top[j, i], j, i] = 0.0
-            hfac[top[j, i], j, i] = rng.uniform(0.3, 1.0) if top[j, i] else 1.0
-            hfac[bottom[j, i] + 1:, j, i] = 0.0
-            hfac[bottom[j, i], j, i] = rng.uniform(0.3, 1.0)
-    hfac[:, rng.integers(1, ny - 1), rng.integers(1, nx - 2)] = 0.0
-    ds = make_dataset(shape=(nz, ny, nx), spacing=(10.0, 1000.0, 1000.0), hfac_c=hfac)
-    geometry = Geometry(CGrid.from_dataset(ds))
-    planner = PlannerConfig(decision_period_s=3600.0, discount=discount, stride_xy_m=700.0,
-                            stride_z_m=7.0, failure_penalty=-30.0, energy_weight_per_kj=0.5,
-                            **planner_overrides)
-    vehicle = VehicleConfig(ascent_rate_m_s=0.004, descent_rate_m_s=0.003, depth_rating_m=55.0)
-    lattice = Lattice.build(geometry, [Region("east", end_reward, box=(5200.0, 1e9, -1e9, 1e9))],
-                            planner.stride_xy_m, planner.stride_z_m, vehicle.depth_rating_m)
-    n = lattice.n_states
-    x, y, z = lattice.state_positions()
-    statistics = FlowStatistics(
-        u=rng.normal(0.15, 0.12, size=(n, n_samples)), v=rng.normal(0.0, 0.1, size=(n, n_samples)),
-        snapshot_index=np.arange(n_samples), snapshot_time=3600.0 * np.arange(n_samples),
-        state_x=x, state_y=y, state_z=z, sample_fraction=1.0)
-    mdp = GuidanceMDP.build(lattice, geometry, statistics, planner, vehicle)
-    return Problem(lattice, geometry, statistics, planner, vehicle, mdp)
-
-
-def dense_model(problem: Problem):
-    """(P, R, feasible) by a slow obvious loop over states, actions, samples and vertices.
-
-    P: (n_levels, n, n + 2) with column n the failure terminal and n + 1 the end terminal;
-    R: (n, n_levels) immediate reward plus the discounted expected lump reward of the step.
-    """
-    lat, geometry = problem.lattice, problem.geometry
-    planner, vehicle, stats = problem.planner, problem.vehicle, problem.statistics
-    delta, gamma = planner.decision_period_s, planner.discount
-    hotel = vehicle.hotel_power_w * delta / 1000.0 * planner.energy_weight_per_kj
-    alpha = vehicle.ascent_energy_j_per_m / 1000.0 * planner.energy_weight_per_kj
-    n, n_levels, k_samples = lat.n_states, lat.n_levels, stats.n_samples
-    xs, ys, zs = lat.state_positions()
-    fail, end = n, n + 1
-    P = np.zeros((n_levels, n, n + 2))
-    R = np.zeros((n, n_levels))
-    feasible = np.zeros((n, n_levels), dtype=bool)
-    for s in range(n):
-        i_s = int(np.argmin(np.abs(lat.x - xs[s])))
-        j_s = int(np.argmin(np.abs(lat.y - ys[s])))
-        for a in range(n_levels):
-            change = lat.z[a] - zs[s]
-            ok = (-delta * vehicle.descent_rate_m_s <= change < delta * vehicle.ascent_rate_m_s
-                  and lat.kind[a, j_s, i_s] != NodeKind.OUTSIDE)
-            feasible[s, a] = ok
-            if not ok:
-                continue
-            lump = 0.0
-            for k in range(k_samples):
-                x1 = xs[s] + float(stats.u[s, k]) * delta
-                y1 = ys[s] + float(stats.v[s, k]) * delta
-                inside = lat.x[0] <= x1 <= lat.x[-1] and lat.y[0] <= y1 <= lat.y[-1]
-                if not (inside and geometry.navigable(x1, y1, lat.z[a])):
-                    P[a, s, fail] += 1.0 / k_samples
-                    lump += planner.failure_penalty / k_samples
-                    continue
-                i = min(int(np.searchsorted(lat.x, x1, side="right")) - 1, lat.x.size - 2)
-                j = min(int(np.searchsorted(lat.y, y1, side="right")) - 1, lat.y.size - 2)
-                vertices = [(i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)]
-                dist = [np.hypot(x1 - lat.x[vi], y1 - lat.y[vj]) for vi, vj in vertices]
-                if min(dist) < 1e-6:
-                    lam = [1.0 if d == min(dist) else 0.0 for d in dist]
-                else:
-                    lam = [(1.0 / d) / sum(1.0 / e for e in dist) for d in dist]
-                for (vi, vj), weight in zip(vertices, lam):
-                    p = weight / k_samples
-                    kind = lat.kind[a, vj, vi]
-                    if kind == NodeKind.STATE:
-                        P[a, s, lat.state_index[a, vj, vi]] += p
-                    elif kind == NodeKind.END:
-                        P[a, s, end] += p
-                        lump += p * lat.region_rewards[lat.region[a, vj, vi]]
-                    else:
-                        P[a, s, fail] += p
-                        lump += p * planner.failure_penalty
-            R[s, a] = -hotel - alpha * max(change, 0.0) + gamma * lump
-    return P, R, feasible
 
 
 @pytest.fixture(scope="module")

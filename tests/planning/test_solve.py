@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hiive.mdptoolbox.mdp import ValueIteration
-from test_mdp import dense_model, random_problem
+from support import channel_cavity, dense_model, random_problem
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
@@ -29,15 +29,6 @@ def references(problems):
 
 
 # ----------------------------------------------------------------------------- known answer
-def channel_cavity(stride: float, delta: float) -> Cavity:
-    """A 12 km x 3 km x 100 m open channel with uniform eastward u such that u·δ = one stride."""
-    speed = stride / delta
-    ds = make_dataset(shape=(4, 3, 12), spacing=(25.0, 1000.0, 1000.0),
-                      times=3600.0 * np.arange(6),
-                      u=lambda x, y, z, t: speed + 0 * x, mask_closed_faces=False)
-    return Cavity(ds)
-
-
 @pytest.mark.parametrize("method", METHODS)
 def test_uniform_channel_flow_has_the_hand_computed_values(method):
     """u·δ = one stride: a state n strides before the end region reaches it in n steps, with

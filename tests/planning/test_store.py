@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import xarray as xr
-from test_mdp import random_problem
+from support import random_problem
 
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import NodeKind

@@ -10,7 +10,7 @@ import dask
 import dask.array as da
 import numpy as np
 import pytest
-from mdscopy import copy_run, read_field, set_meta_sizes, truncate, write_field
+from support import copy_run, read_field, set_meta_sizes, truncate, write_field
 
 from icenav.errors import CavityDataError
 from icenav.ocean import Cavity

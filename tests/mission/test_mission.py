@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from missionkit import RULES, TINY_DOCUMENT
+from support import RULES, TINY_DOCUMENT
 
 from icenav.config import (
     DataConfig,

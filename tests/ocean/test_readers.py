@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import xarray as xr
-from mdscopy import copy_run, read_field, write_diagnostics_file
+from support import copy_run, read_field, write_diagnostics_file
 
 from icenav.config import DataConfig
 from icenav.errors import CavityDataError, MissionError

@@ -1,0 +1,373 @@
+"""Shared test helpers (one module; test modules never import each other):
+
+- a tiny mission for fast end-to-end tests, the ``icenav`` command as a user runs it, and checks
+  that output files are complete;
+- small copies of real MITgcm run folders, and ways to break them, for reader tests (everything
+  is copied, never linked, so breaking a copy cannot touch the shared data);
+- random planning problems with a slow, obviously correct dense reference model built with
+  loops (paper eqs. 2–3 and 6), and a uniform channel flow with hand-computable values.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from icenav.config import PlannerConfig, VehicleConfig
+from icenav.ocean.analytic import make_dataset
+from icenav.ocean.cavity import Cavity
+from icenav.ocean.geometry import Geometry
+from icenav.ocean.grid import CGrid
+from icenav.ocean.regions import Region
+from icenav.planning.flowstats import FlowStatistics
+from icenav.planning.lattice import Lattice, NodeKind
+from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
+
+
+# ----------------------------------------------------------------------------- missions and CLI
+#: A coarse, short built-in scenario: 20 x 14 cells of 4 km, 19 levels of 60 m, 16 snapshots
+#: (2 days, periodic), a 4 km x 60 m lattice, 4 vehicles per policy for 1 day.
+TINY_MISSION = """\
+[data.synthetic]
+cell_size_m = 4000.0
+width_m = 56000.0
+duration_days = 2.0
+eddy_modes = 4
+levels = 19
+level_thickness_m = 60.0
+
+[planner]
+stride_xy_m = 4000.0
+stride_z_m = 60.0
+
+[experiment]
+rollouts = 4
+horizon_days = 1.0
+"""
+
+TINY_DOCUMENT = tomllib.loads(TINY_MISSION)
+
+#: Mission documents that break one schema rule each, and what the error must say.
+RULES = [
+    ({"planer": {"discount": 0.9}}, ["planer: unknown key", "did you mean 'planner'"]),
+    ({"planner": {"stride_xy": 840}}, ["planner.stride_xy: unknown key",
+                                       "did you mean 'stride_xy_m'"]),
+    ({"planner": {"decision_period_h": 4}}, ["planner.decision_period_h", "'decision_period_s'",
+                                             "keys carry their unit"]),
+    ({"experiment": {"horizon_hours": 4}}, ["did you mean 'horizon_days'"]),
+    ({"planner": {"discount": 1.0}}, ["planner.discount = 1.0", "less than 1",
+                                      "allowed: number, > 0, < 1"]),
+    ({"planner": {"discount": 0}}, ["planner.discount = 0", "greater than 0"]),
+    ({"vehicle": {"ascent_rate_m_s": -0.1}}, ["vehicle.ascent_rate_m_s = -0.1",
+                                              "allowed: number, > 0"]),
+    ({"vehicle": {"depth_rating_m": "2000"}}, ['vehicle.depth_rating_m = "2000"',
+                                               "valid number"]),
+    ({"experiment": {"rollouts": 10.5}}, ["experiment.rollouts = 10.5", "valid integer"]),
+    ({"experiment": {"policies": ["mdp", "greedy"]}}, ["experiment.policies[1]", "'qmdp'"]),
+    ({"experiment": {"policies": ["mdp", "mdp"]}}, ["experiment", "must not repeat"]),
+    ({"experiment": {"horizon_days": float("nan")}}, ["experiment.horizon_days = nan",
+                                                      "finite"]),
+    ({"planner": {"tolerance": float("inf")}}, ["planner.tolerance = inf", "finite"]),
+    ({"experiment": {"cyclic": True}}, ["experiment.cyclic: set data.cyclic instead"]),
+    ({"localisation": {"noise_model": "gaussian"}}, ["localisation.noise_model",
+                                                     "'independent' or 'correlated'"]),
+    ({"planner": 5}, ["planner: expected a table"]),
+    ({"data": {"synthetic": {"cell_size_m": 3000.0}}}, ["data.synthetic", "whole number"]),
+    ({"data": {"path": "/x.nc", "synthetic": {"seed": 1}}}, ["data.synthetic: applies only"]),
+    ({"data": {"format": "netcdf"}}, ["data.format / data.delta_t_s: apply only to a data"]),
+    ({"data": {"path": ""}}, ["data.path", "at least 1 character"]),
+    ({"start": {"position": [1.0, 2.0]}}, ["start.position[2]: missing", "array of 3 numbers"]),
+    ({"start": {"position": [1.0, 2.0, 30.0]}}, ["start.position", "z must be <= 0"]),
+    ({"end_regions": []}, ["end_regions: expected an array of one or more tables"]),
+    ({"end_regions": [{"box": [0, 1, 0, 1]}]}, ["end_regions[0].name: missing"]),
+    ({"end_regions": [{"name": "a b"}]}, ["end_regions[0].name", "letters, digits"]),
+    ({"end_regions": [{"name": "a", "box": [5, 1, 0, 1]}]}, ["end_regions[0].box",
+                                                            "xmin < xmax"]),
+    ({"end_regions": [{"name": "a", "polygon": [[0, 0], [1, 1]]}]},
+     ["end_regions[0].polygon", "at least 3"]),
+    ({"end_regions": [{"name": "a", "polygon": [[0, 0], [1, 1], [2, 2]]}]},
+     ["end_regions[0].polygon: its vertices enclose no area"]),
+    ({"end_regions": [{"name": "a", "box": [0, 1, 0, 1], "polygon": [[0, 0], [1, 0], [0, 1]]}]},
+     ["end_regions[0]: give a box or a polygon, not both"]),
+    ({"end_regions": [{"name": "a", "zmin_m": -10.0, "zmax_m": -20.0}]},
+     ["end_regions[0]: need zmin_m < zmax_m"]),
+    ({"end_regions": [{"name": "a", "zmin_m": 100.0}]}, ["end_regions[0].zmin_m = 100.0",
+                                                         "<= 0"]),
+    ({"end_regions": [{"name": "a"}, {"name": "a", "box": [0, 1, 0, 1]}]},
+     ["the name 'a' is used more than once"]),
+    ({"end_regions": [{"name": "a", "grounding_zone_km": -1.0}]},
+     ["end_regions[0].grounding_zone_km = -1.0", "> 0"]),
+]
+
+
+def toml_inline(value) -> str:
+    """``value`` as a TOML inline value (for ``--set``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)  # nan and inf are TOML too
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_inline(v) for v in value) + "]"
+    return "{" + ", ".join(f"{k} = {toml_inline(v)}" for k, v in value.items()) + "}"
+
+
+def rule_assignments(document: dict) -> list[str]:
+    """``--set`` assignments that build ``document`` (one per key of each section)."""
+    sets = []
+    for section, content in document.items():
+        if isinstance(content, dict):
+            sets += [f"{section}.{key}={toml_inline(v)}" for key, v in content.items()]
+        else:
+            sets.append(f"{section}={toml_inline(content)}")
+    return sets
+
+
+def write_tiny_mission(folder: Path, extra: str = "") -> Path:
+    path = folder / "tiny.toml"
+    path.write_text(TINY_MISSION + extra)
+    return path
+
+
+def icenav_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "icenav.cli", *args]
+
+
+def environment() -> dict:
+    return {**os.environ, "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
+
+
+def icenav(*args: str, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
+    """Run ``icenav ARGS`` in ``cwd`` as a user would, capturing its output."""
+    return subprocess.run(icenav_command(*args), cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, env=environment())
+
+
+def assert_user_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
+    """Exit code 2, a message naming every fragment, and no traceback."""
+    assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
+    assert "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.startswith("icenav: error:"), result.stderr
+    for fragment in fragments:
+        assert fragment in result.stderr, (fragment, result.stderr)
+
+
+def final_files(folder: Path) -> list[Path]:
+    """Files under final names (not the hidden temporaries and lock) in ``folder`` and below."""
+    return sorted(p for p in folder.rglob("*") if p.is_file() and not p.name.startswith("."))
+
+
+def assert_complete(path: Path) -> None:
+    """``path`` reads back whole in its format (NetCDF, PNG, JSON, TOML, text)."""
+    suffix = path.suffix
+    if suffix == ".nc":
+        import netCDF4
+
+        with netCDF4.Dataset(path) as ds:
+            for variable in ds.variables.values():
+                variable[...]
+    elif suffix == ".png":
+        import matplotlib.image
+
+        assert matplotlib.image.imread(path).size > 0
+    elif suffix == ".json":
+        json.loads(path.read_text())
+    elif suffix == ".toml":
+        tomllib.loads(path.read_text())
+    else:
+        assert path.read_text().strip(), path
+
+
+# ----------------------------------------------------------------------------- MITgcm copies
+_SNAPSHOT = re.compile(r"^(?P<prefix>.+)\.(?P<iteration>\d{10})\.(data|meta)$")
+
+
+def copy_run(source: Path, target: Path, iterations: list[int],
+             prefixes: tuple[str, ...] = ("U", "V", "W", "T", "S"),
+             skip: tuple[str, ...] = ()) -> Path:
+    """Copy the grid files of ``source`` and the snapshots of ``prefixes`` at ``iterations``
+    (those that exist) into ``target``; files whose prefix is in ``skip`` are left out."""
+    target.mkdir(parents=True, exist_ok=True)
+    for entry in source.iterdir():
+        match = _SNAPSHOT.match(entry.name)
+        prefix = match["prefix"] if match else entry.name.split(".")[0]
+        if prefix in skip or entry.name == "README.txt":
+            continue
+        if match and not (prefix in prefixes and int(match["iteration"]) in iterations):
+            continue
+        shutil.copyfile(entry, target / entry.name)
+    return target
+
+
+def meta_sizes(meta: Path) -> tuple[int, ...]:
+    """Global sizes (Fortran order: nx, ny[, nz]) of an MDS header."""
+    text = meta.read_text()
+    block = re.search(r"dimList\s*=\s*\[(.*?)\]", text, re.S)[1]
+    numbers = [int(v) for v in re.findall(r"-?\d+", block)]
+    return tuple(numbers[0::3])
+
+
+def read_field(folder: Path, name: str) -> np.ndarray:
+    """The array of ``name`` (``"hFacC"`` or ``"U.0000077760"``), C order, float64."""
+    sizes = meta_sizes(folder / f"{name}.meta")
+    dtype = ">f8" if "float64" in (folder / f"{name}.meta").read_text() else ">f4"
+    values = np.fromfile(folder / f"{name}.data", dtype=dtype)
+    return values.astype(np.float64).reshape(sizes[::-1])
+
+
+def write_field(folder: Path, name: str, values: np.ndarray) -> None:
+    """Overwrite ``name.data`` with ``values`` in the dtype its header announces."""
+    dtype = ">f8" if "float64" in (folder / f"{name}.meta").read_text() else ">f4"
+    np.asarray(values, dtype=dtype).tofile(folder / f"{name}.data")
+
+
+def truncate(path: Path, keep_bytes: int) -> None:
+    with open(path, "r+b") as handle:
+        handle.truncate(keep_bytes)
+
+
+def set_meta_sizes(meta: Path, sizes: tuple[int, ...]) -> None:
+    """Rewrite the dimList of a header to global sizes ``sizes`` (Fortran order)."""
+    rows = ",\n".join(f"{s:6d},{1:6d},{s:6d}" for s in sizes)
+    text = re.sub(r"dimList\s*=\s*\[(.*?)\]", f"dimList = [\n{rows}\n ]", meta.read_text(),
+                  flags=re.S)
+    meta.write_text(text)
+
+
+def write_diagnostics_file(folder: Path, prefix: str, iteration: int,
+                           fields: dict[str, np.ndarray]) -> None:
+    """Write several 3-D (nz, ny, nx) fields as one multi-record MDS file, as MITgcm's
+    diagnostics package does (``fldList`` in the header)."""
+    arrays = list(fields.values())
+    nz, ny, nx = arrays[0].shape
+    names = " ".join(f"'{name:<8s}'" for name in fields)
+    (folder / f"{prefix}.{iteration:010d}.meta").write_text(
+        f" nDims = [   3 ];\n dimList = [\n{nx:6d},{1:6d},{nx:6d},\n{ny:6d},{1:6d},{ny:6d},\n"
+        f"{nz:6d},{1:6d},{nz:6d}\n ];\n dataprec = [ 'float32' ];\n"
+        f" nrecords = [ {len(arrays):5d} ];\n timeStepNumber = [ {iteration:10d} ];\n"
+        f" nFlds = [ {len(arrays):4d} ];\n fldList = {{\n {names}\n }};\n"
+    )
+    np.stack(arrays).astype(">f4").tofile(folder / f"{prefix}.{iteration:010d}.data")
+
+
+# ----------------------------------------------------------------------------- planning problems
+@dataclass
+class Problem:
+    lattice: Lattice
+    geometry: Geometry
+    statistics: FlowStatistics
+    planner: PlannerConfig
+    vehicle: VehicleConfig
+    mdp: GuidanceMDP
+
+
+def random_problem(seed: int, *, end_reward: float = 20.0, n_samples: int = 5,
+                   discount: float = 0.9, **planner_overrides) -> Problem:
+    """A small random cavity (ice draft, sea bed, a dry column, partial cells), a lattice that
+    does not match the model grid (700 m x 7 m on 1 km x 10 m cells) and random flow samples."""
+    rng = np.random.default_rng(seed)
+    nz, ny, nx = 6, 5, 7
+    hfac = np.ones((nz, ny, nx))
+    top = rng.integers(0, 2, size=(ny, nx))
+    bottom = nz - 1 - rng.integers(0, 2, size=(ny, nx))
+    for j in range(ny):
+        for i in range(nx):
+            hfac[:top[j, i], j, i] = 0.0
+            hfac[top[j, i], j, i] = rng.uniform(0.3, 1.0) if top[j, i] else 1.0
+            hfac[bottom[j, i] + 1:, j, i] = 0.0
+            hfac[bottom[j, i], j, i] = rng.uniform(0.3, 1.0)
+    hfac[:, rng.integers(1, ny - 1), rng.integers(1, nx - 2)] = 0.0
+    ds = make_dataset(shape=(nz, ny, nx), spacing=(10.0, 1000.0, 1000.0), hfac_c=hfac)
+    geometry = Geometry(CGrid.from_dataset(ds))
+    planner = PlannerConfig(decision_period_s=3600.0, discount=discount, stride_xy_m=700.0,
+                            stride_z_m=7.0, failure_penalty=-30.0, energy_weight_per_kj=0.5,
+                            **planner_overrides)
+    vehicle = VehicleConfig(ascent_rate_m_s=0.004, descent_rate_m_s=0.003, depth_rating_m=55.0)
+    lattice = Lattice.build(geometry, [Region("east", end_reward, box=(5200.0, 1e9, -1e9, 1e9))],
+                            planner.stride_xy_m, planner.stride_z_m, vehicle.depth_rating_m)
+    n = lattice.n_states
+    x, y, z = lattice.state_positions()
+    statistics = FlowStatistics(
+        u=rng.normal(0.15, 0.12, size=(n, n_samples)), v=rng.normal(0.0, 0.1, size=(n, n_samples)),
+        snapshot_index=np.arange(n_samples), snapshot_time=3600.0 * np.arange(n_samples),
+        state_x=x, state_y=y, state_z=z, sample_fraction=1.0)
+    mdp = GuidanceMDP.build(lattice, geometry, statistics, planner, vehicle)
+    return Problem(lattice, geometry, statistics, planner, vehicle, mdp)
+
+
+def dense_model(problem: Problem):
+    """(P, R, feasible) by a slow obvious loop over states, actions, samples and vertices.
+
+    P: (n_levels, n, n + 2) with column n the failure terminal and n + 1 the end terminal;
+    R: (n, n_levels) immediate reward plus the discounted expected lump reward of the step.
+    """
+    lat, geometry = problem.lattice, problem.geometry
+    planner, vehicle, stats = problem.planner, problem.vehicle, problem.statistics
+    delta, gamma = planner.decision_period_s, planner.discount
+    hotel = vehicle.hotel_power_w * delta / 1000.0 * planner.energy_weight_per_kj
+    alpha = vehicle.ascent_energy_j_per_m / 1000.0 * planner.energy_weight_per_kj
+    n, n_levels, k_samples = lat.n_states, lat.n_levels, stats.n_samples
+    xs, ys, zs = lat.state_positions()
+    fail, end = n, n + 1
+    P = np.zeros((n_levels, n, n + 2))
+    R = np.zeros((n, n_levels))
+    feasible = np.zeros((n, n_levels), dtype=bool)
+    for s in range(n):
+        i_s = int(np.argmin(np.abs(lat.x - xs[s])))
+        j_s = int(np.argmin(np.abs(lat.y - ys[s])))
+        for a in range(n_levels):
+            change = lat.z[a] - zs[s]
+            ok = (-delta * vehicle.descent_rate_m_s <= change < delta * vehicle.ascent_rate_m_s
+                  and lat.kind[a, j_s, i_s] != NodeKind.OUTSIDE)
+            feasible[s, a] = ok
+            if not ok:
+                continue
+            lump = 0.0
+            for k in range(k_samples):
+                x1 = xs[s] + float(stats.u[s, k]) * delta
+                y1 = ys[s] + float(stats.v[s, k]) * delta
+                inside = lat.x[0] <= x1 <= lat.x[-1] and lat.y[0] <= y1 <= lat.y[-1]
+                if not (inside and geometry.navigable(x1, y1, lat.z[a])):
+                    P[a, s, fail] += 1.0 / k_samples
+                    lump += planner.failure_penalty / k_samples
+                    continue
+                i = min(int(np.searchsorted(lat.x, x1, side="right")) - 1, lat.x.size - 2)
+                j = min(int(np.searchsorted(lat.y, y1, side="right")) - 1, lat.y.size - 2)
+                vertices = [(i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)]
+                dist = [np.hypot(x1 - lat.x[vi], y1 - lat.y[vj]) for vi, vj in vertices]
+                if min(dist) < 1e-6:
+                    lam = [1.0 if d == min(dist) else 0.0 for d in dist]
+                else:
+                    lam = [(1.0 / d) / sum(1.0 / e for e in dist) for d in dist]
+                for (vi, vj), weight in zip(vertices, lam):
+                    p = weight / k_samples
+                    kind = lat.kind[a, vj, vi]
+                    if kind == NodeKind.STATE:
+                        P[a, s, lat.state_index[a, vj, vi]] += p
+                    elif kind == NodeKind.END:
+                        P[a, s, end] += p
+                        lump += p * lat.region_rewards[lat.region[a, vj, vi]]
+                    else:
+                        P[a, s, fail] += p
+                        lump += p * planner.failure_penalty
+            R[s, a] = -hotel - alpha * max(change, 0.0) + gamma * lump
+    return P, R, feasible
+
+
+def channel_cavity(stride: float, delta: float) -> Cavity:
+    """A 12 km x 3 km x 100 m open channel with uniform eastward u such that u·δ = one stride."""
+    speed = stride / delta
+    ds = make_dataset(shape=(4, 3, 12), spacing=(25.0, 1000.0, 1000.0),
+                      times=3600.0 * np.arange(6),
+                      u=lambda x, y, z, t: speed + 0 * x, mask_closed_faces=False)
+    return Cavity(ds)
