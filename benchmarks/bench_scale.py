@@ -33,9 +33,9 @@ import xarray as xr
 from icenav.config import DataConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.files import open_cavity
+from icenav.ocean.flow import sample_indices
 from icenav.ocean.regions import grounding_zone
 from icenav.parallel import CavityRecipe, Cluster, connect, worker_cache_bytes
-from icenav.ocean.flow import sample_indices
 from icenav.planning import Lattice
 
 SNAPSHOT_S = 3600.0

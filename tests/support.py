@@ -30,8 +30,7 @@ from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
-from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
-
+from icenav.planning.mdp import GuidanceMDP
 
 # ----------------------------------------------------------------------------- missions and CLI
 #: A coarse, short built-in scenario: 20 x 14 cells of 4 km, 19 levels of 60 m, 16 snapshots
@@ -349,7 +348,7 @@ def dense_model(problem: Problem):
                     lam = [1.0 if d == min(dist) else 0.0 for d in dist]
                 else:
                     lam = [(1.0 / d) / sum(1.0 / e for e in dist) for d in dist]
-                for (vi, vj), weight in zip(vertices, lam):
+                for (vi, vj), weight in zip(vertices, lam, strict=True):
                     p = weight / k_samples
                     kind = lat.kind[a, vj, vi]
                     if kind == NodeKind.STATE:

@@ -16,8 +16,8 @@ import pytest
 import scipy.sparse as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from support import copy_run
 from scipy.sparse.csgraph import breadth_first_order
+from support import copy_run
 
 from icenav.config import (
     DataConfig,
@@ -91,6 +91,7 @@ def damaged_names(pristine: Path) -> list[str]:
     return sorted({p.stem for p in pristine.glob("*.data")})
 
 
+@pytest.mark.slow
 @settings(max_examples=40,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(data=st.data())
@@ -205,6 +206,8 @@ def test_an_unreachable_end_region_is_reported_in_the_results(tmp_path):
     assert outlook["reaches_end_region"] is False
     assert "warning: no end region is reachable from the start" in result.table_text
     assert result.results["policies"]["mdp"]["reached_fraction"] == 0.0
+    recorded = (tmp_path / "mission.toml").read_text()
+    assert "was given to icenav.resolve\n# directly, not opened from [data] below" in recorded
     # the same flow from the eastern basin does reach it
     east = resolve(two_basin_mission((7500.0, 5500.0, -75.0), ("mdp",)), cavity=cavity)
     east = run_experiment(east, tmp_path / "east", progress=False)

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from support import (
     RULES,
@@ -33,6 +34,9 @@ from icenav.config import Mission
 from icenav.mission import load_mission
 from icenav.ocean.files import open_cavity, save_dataset
 from icenav.ocean.synthetic import make_synthetic_dataset
+
+#: Subprocesses and end-to-end runs: the slow part of the suite (``-m 'not slow'`` skips it).
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -109,6 +113,19 @@ def test_inspect_prints_the_summary(workspace):
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
     assert info["grid_cells"] == {"nx": 20, "ny": 14, "nz": 19}
+
+
+def test_inspect_scans_the_record_and_names_a_nan(workspace, tmp_path):
+    dataset = open_cavity(workspace / "tiny.nc").dataset.load()
+    u = dataset["U"].values.copy()
+    wet = np.argwhere(dataset["hFacW"].values > 0)[5]
+    u[(3, *wet)] = np.nan
+    bad = save_dataset(dataset.assign(U=(dataset["U"].dims, u, dataset["U"].attrs)),
+                       tmp_path / "bad.nc")
+    result = icenav("inspect", str(bad), cwd=tmp_path)
+    assert_user_error(result, f"data.path: {bad}: U holds NaN/Inf in 1 wet cell(s) at snapshot 3",
+                      f"index ({wet[0]}, {wet[1]}, {wet[2]})")
+    assert result.stdout == ""
 
 
 def test_report_redraws_from_the_folder_with_and_without_its_data(finished, workspace):

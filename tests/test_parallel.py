@@ -6,6 +6,8 @@ in-process path, and ``icenav run`` through a scheduler address writes the same 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -25,6 +27,10 @@ from icenav.simulation.montecarlo import simulate
 from icenav.simulation.sensing import sensor_for
 
 distributed = pytest.importorskip("distributed")
+
+#: Clusters, subprocesses and end-to-end runs: the slow part of the suite (``-m "not slow"``
+#: skips it).
+pytestmark = pytest.mark.slow
 
 MISSION = validate(TINY_DOCUMENT)
 
@@ -77,7 +83,8 @@ def test_out_of_core_statistics_equal_in_memory(tiny, reference, zarr_record):
         assert info.loads == cavity.flow.times.size and info.resident_bytes <= 2 * snapshot_bytes
         assert bitwise_equal(statistics.u, reference.u) and bitwise_equal(statistics.v,
                                                                            reference.v)
-    assert np.abs(reference.u).max() > 0 and np.array_equal(reference.snapshot_index, np.arange(cavity.flow.times.size))
+    assert np.abs(reference.u).max() > 0
+    assert np.array_equal(reference.snapshot_index, np.arange(cavity.flow.times.size))
 
 
 def test_distributed_flow_statistics_equal_in_process(tiny, reference, zarr_record, client):
@@ -104,7 +111,7 @@ def test_distributed_rollouts_equal_single_process(tiny, client):
     cavity, regions, lattice, start = tiny
     m = MISSION
     store = plan(cavity, lattice, m.planner, m.vehicle, progress=False).store
-    experiment = m.experiment.model_copy(update={"cyclic": cavity.flow.cyclic})
+    experiment = m.experiment
     cluster = Cluster(client, CavityRecipe(data=m.data), vehicles_per_task=2)
     n = 5  # slices of 2, 2, 1 vehicles
     for name in experiment.policies:
@@ -117,7 +124,8 @@ def test_distributed_rollouts_equal_single_process(tiny, client):
         got = cluster.simulate(name, store, localisation=m.localisation, progress=False,
                                **common)
         for field in ("status", "start_time_s", "end_time_s", "arrival_time_s", "region_index",
-                      "energy_j", "track_time_s", "track_x", "track_y", "track_z", "track_target_z"):
+                      "energy_j", "track_time_s", "track_x", "track_y", "track_z",
+                      "track_target_z"):
             assert bitwise_equal(getattr(got, field), getattr(want, field)), (name, field)
         assert got.diagnostics == want.diagnostics, name
 
@@ -125,7 +133,7 @@ def test_distributed_rollouts_equal_single_process(tiny, client):
 def test_concatenate_rollouts_adds_counters_and_rejects_mismatch(tiny):
     cavity, regions, _, start = tiny
     m = MISSION
-    experiment = ExperimentConfig(rollouts=3, horizon_days=0.25, cyclic=True)
+    experiment = ExperimentConfig(rollouts=3, horizon_days=0.25)
     controller = build_controller("uncontrolled", None, cavity.geometry, experiment, m.vehicle,
                                   m.localisation)
     parts = [simulate(cavity, controller, start_xyz=start, n=ids.size, vehicle_ids=ids,
@@ -182,3 +190,29 @@ def test_cli_cluster_options(command):
             parser.parse_args([command, *bad])
     with pytest.raises(ValueError, match="not both"), connect("tcp://h:1", 2):
         pass
+
+
+def test_the_core_runs_without_distributed(tmp_path):
+    """``distributed`` is an extra (icenav[cluster]): without it a run works in-process and a
+    cluster option says what to install."""
+    code = f"""
+import sys
+sys.modules["distributed"] = None  # as if not installed
+from icenav.app import run
+from icenav.errors import InputError
+from icenav.mission import validate
+from icenav.parallel import connect
+mission = validate({TINY_DOCUMENT!r})
+result = run(mission, {str(tmp_path / "out")!r}, progress=False)
+assert result.results["policies"]["mdp"]["n"] == mission.experiment.rollouts
+try:
+    with connect(workers=2):
+        pass
+except InputError as error:
+    print("refused:", error)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "refused: running on a dask cluster (--workers, --scheduler) needs the " \
+           "'distributed' package: pip install 'icenav[cluster]'" in done.stdout

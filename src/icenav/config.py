@@ -133,7 +133,8 @@ class ExperimentConfig(_Strict):
         integrator: ``"rk4"`` (space and time) or ``"euler"``.
         max_cell_fraction: the internal step moves a vehicle at most this fraction of a model
             cell at the fastest current of the record.
-        cyclic: loop a record shorter than the horizon.
+
+    Whether the record loops is the data source's (``DataConfig.cyclic``), not the experiment's.
     """
 
     rollouts: int = Field(500, gt=0)
@@ -143,7 +144,6 @@ class ExperimentConfig(_Strict):
     depth_fraction: float = Field(0.75, ge=0, le=1)
     integrator: Literal["rk4", "euler"] = "rk4"
     max_cell_fraction: float = Field(0.25, gt=0, le=1)
-    cyclic: bool = False
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:

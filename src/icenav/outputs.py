@@ -15,7 +15,7 @@ import os
 import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from icenav._version import __version__
@@ -66,7 +66,7 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
     handle.seek(0)
     handle.truncate()
     handle.write(f"pid {os.getpid()} on {socket.gethostname()} since "
-                 f"{datetime.now(timezone.utc).isoformat(timespec='seconds')}\n")
+                 f"{datetime.now(UTC).isoformat(timespec='seconds')}\n")
     handle.flush()
     try:
         yield out
@@ -82,7 +82,7 @@ def write_provenance(out_dir: Path, cavity: Cavity, mission_text: str | None) ->
             "geometry": cavity.grid.geometry, "cyclic": cavity.flow.cyclic,
             "snapshots": int(cavity.flow.times.size)}
     record = {"icenav_version": __version__, "data": data,
-              "written": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+              "written": datetime.now(UTC).isoformat(timespec="seconds")}
     write_text(out / "provenance.json", json.dumps(record, indent=2) + "\n")
     if mission_text is not None:
         header = (f"# The mission of this output folder, as run by icenav {__version__} on data "

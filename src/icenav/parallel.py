@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import xarray as xr
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from icenav.config import (
     DataConfig,
@@ -41,6 +41,7 @@ from icenav.config import (
     PlannerConfig,
     VehicleConfig,
 )
+from icenav.errors import InputError
 from icenav.guidance.registry import build_controller
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import FlowField, sample_indices
@@ -135,7 +136,11 @@ def connect(scheduler: str | None = None, workers: int | None = None, *,
     if scheduler is None and workers is None:
         yield None
         return
-    from distributed import Client, LocalCluster
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError("running on a dask cluster (--workers, --scheduler) needs the "
+                         "'distributed' package: pip install 'icenav[cluster]'") from None
 
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:  # dask's chatter with -v only
         logging.getLogger("distributed").setLevel(logging.WARNING)
@@ -153,7 +158,8 @@ def connect(scheduler: str | None = None, workers: int | None = None, *,
         raise ValueError(f"workers must be a positive number of workers, got {workers!r}")
     with LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
                       processes=processes, memory_limit=memory_limit,
-                      dashboard_address=":0", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
+            Client(cluster) as client:
         yield client
 
 
@@ -211,8 +217,8 @@ def concatenate_rollouts(parts: Sequence[Rollouts]) -> Rollouts:
                                  f"batches ({diagnostics[key]!r} and {value!r})")
     arrays = {name: np.concatenate([getattr(p, name) for p in parts], axis=0)
               for name in ("status", "start_time_s", "end_time_s", "arrival_time_s",
-                           "region_index", "energy_j", "track_time_s", "track_x", "track_y", "track_z",
-                           "track_target_z")}
+                           "region_index", "energy_j", "track_time_s", "track_x", "track_y",
+                           "track_z", "track_target_z")}
     return Rollouts(policy=first.policy, diagnostics=diagnostics, **arrays)
 
 

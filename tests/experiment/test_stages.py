@@ -84,6 +84,7 @@ def test_statistics_from_other_inputs_are_not_trusted(tmp_path):
     assert again.store.array_hash == first.store.array_hash
 
 
+@pytest.mark.slow
 def test_a_run_with_another_discount_samples_no_flow_statistics(tmp_path):
     mission = validate(TINY_DOCUMENT)
     first = run(mission, tmp_path, progress=False)

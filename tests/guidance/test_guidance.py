@@ -144,9 +144,9 @@ def test_mdp_controller_takes_the_nearest_state_action():
 def reference_qmdp(policy, geometry, belief, ex, ey, ez, depth_rating=np.inf):
     """Paper eq. 7, one vehicle and one belief point at a time."""
     actions = []
-    for e in zip(ex, ey, ez):
+    for e in zip(ex, ey, ez, strict=True):
         probs, qs, feas = [], [], []
-        for w, off in zip(belief.weights, belief.offsets):
+        for w, off in zip(belief.weights, belief.offsets, strict=True):
             p = np.array(e) + off
             ok = bool(geometry.navigable(p[:1], p[1:2], p[2:])[0]) and p[2] >= -depth_rating
             q, f = policy.q_at(p[:1], p[1:2], p[2:])
@@ -159,7 +159,7 @@ def reference_qmdp(policy, geometry, belief, ex, ey, ez, depth_rating=np.inf):
             continue
         probs /= probs.sum()
         allowed = np.ones(policy.levels.size, bool)
-        for p, f in zip(probs, feas):
+        for p, f in zip(probs, feas, strict=True):
             if p > 0:
                 allowed &= f
         if not allowed.any():
@@ -167,7 +167,7 @@ def reference_qmdp(policy, geometry, belief, ex, ey, ez, depth_rating=np.inf):
             continue
         best, best_value = None, -np.inf
         for a in np.flatnonzero(allowed):
-            value = sum(p * q[a] for p, q in zip(probs, qs) if p > 0)
+            value = sum(p * q[a] for p, q in zip(probs, qs, strict=True) if p > 0)
             if value > best_value:
                 best, best_value = a, value
         actions.append(policy.levels[best])
@@ -232,7 +232,7 @@ def test_qmdp_equals_mdp_as_sigma_goes_to_zero(sigma):
 
 
 # ----------------------------------------------------------------------------- with the planner
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def planned():
     """A small cavity whose eastward current is fastest near the ice, with a solved policy for
     a box in the east."""
@@ -300,7 +300,8 @@ def test_noisy_qmdp_rollouts_reproduce_and_split():
 
     whole = fly(n=6, seed=9)
     again = fly(n=6, seed=9)
-    parts = [fly(n=ids.size, seed=9, vehicle_ids=ids) for ids in (np.array([0, 1]), np.arange(2, 6))]
+    parts = [fly(n=ids.size, seed=9, vehicle_ids=ids)
+             for ids in (np.array([0, 1]), np.arange(2, 6))]
     other = fly(n=6, seed=10)
     for name in ("status", "start_time_s", "energy_j", "track_x", "track_y", "track_z",
                  "track_target_z"):

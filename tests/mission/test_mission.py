@@ -34,10 +34,9 @@ from icenav.mission import (
     set_key,
     validate,
 )
-from icenav.ocean.regions import build_region
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
-from icenav.ocean.regions import Region
+from icenav.ocean.regions import Region, build_region
 
 MODELS = (Mission, DataConfig, StartConfig, EndRegionConfig, VehicleConfig, PlannerConfig,
           LocalisationConfig, ExperimentConfig, SyntheticConfig)
@@ -78,7 +77,7 @@ def test_default_file_loads_back_to_the_defaults(tmp_path):
     document = tomllib.loads(text)
     assert document["planner"] == PlannerConfig().model_dump()
     assert document["data"]["synthetic"] == SyntheticConfig().model_dump()
-    assert set(document["experiment"]) == set(ExperimentConfig.model_fields) - {"cyclic"}
+    assert set(document["experiment"]) == set(ExperimentConfig.model_fields)
     assert "# delta_t_s = " in text and "# position = [" in text
     assert "γ per decision step, in (0, 1)" in text and "[number, > 0, < 1]" in text
 

@@ -8,9 +8,9 @@ import pytest
 import xarray as xr
 from scipy.interpolate import RegularGridInterpolator
 
+from icenav.errors import CavityDataError
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.flow import FlowField, FlowTimeError
-from icenav.errors import CavityDataError
 from icenav.ocean.grid import CGrid
 
 SHAPE = (6, 7, 8)
@@ -215,11 +215,12 @@ def test_cyclic_record_wraps_from_last_to_first_snapshot(linear_dataset):
     assert flow.period == 800.0 and flow.t_end == np.inf
     x, y, z = interior_points(flow.grid, 300, seed=6)
     t = np.random.default_rng(7).uniform(-2000.0, 5000.0, x.size)
-    for a, b in zip(flow.velocity(x, y, z, t), flow.velocity(x, y, z, t + flow.period)):
+    for a, b in zip(flow.velocity(x, y, z, t), flow.velocity(x, y, z, t + flow.period),
+                    strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
     last, first = TIMES[-1], TIMES[0]
     between = flow.velocity(x, y, z, last + 0.25 * 200.0)
-    for value, component in zip(between, (U_LINEAR, V_LINEAR, W_LINEAR)):
+    for value, component in zip(between, (U_LINEAR, V_LINEAR, W_LINEAR), strict=True):
         expected = 0.75 * component(x, y, z, last) + 0.25 * component(x, y, z, first)
         np.testing.assert_allclose(value, expected, rtol=1e-10)
     before = flow.velocity(x, y, z, first - 50.0)  # = 150 s after the last snapshot
@@ -296,7 +297,7 @@ def test_dask_record_matches_numpy_and_loads_only_needed_snapshots(linear_datase
     assert not lazy.cache_info().whole_record and eager.cache_info().whole_record
     x, y, z = interior_points(eager.grid, 500, seed=10)
     t = np.random.default_rng(11).uniform(110.0, 290.0, x.size)  # snapshots 1 and 2 only
-    for a, b in zip(lazy.velocity(x, y, z, t), eager.velocity(x, y, z, t)):
+    for a, b in zip(lazy.velocity(x, y, z, t), eager.velocity(x, y, z, t), strict=True):
         np.testing.assert_array_equal(a, b)
     assert reads == {1, 2}
     info = lazy.cache_info()
@@ -314,7 +315,7 @@ def test_small_cache_evicts_and_still_answers_every_time(linear_dataset):
     assert lazy.cache_info().capacity == 2
     x, y, z = interior_points(lazy.grid, 800, seed=12)
     t = np.random.default_rng(13).uniform(0.0, 600.0, x.size)  # needs all 4 snapshots
-    for a, component in zip(lazy.velocity(x, y, z, t), (U_LINEAR, V_LINEAR, W_LINEAR)):
+    for a, component in zip(lazy.velocity(x, y, z, t), (U_LINEAR, V_LINEAR, W_LINEAR), strict=True):
         np.testing.assert_allclose(a, component(x, y, z, t), rtol=1e-10)
     info = lazy.cache_info()
     assert info.resident <= 2 and info.evictions >= 2 and reads == {0, 1, 2, 3}
@@ -323,7 +324,8 @@ def test_small_cache_evicts_and_still_answers_every_time(linear_dataset):
                           cache_bytes=2 * snapshot_bytes)
     cyclic_eager = flow_of(linear_dataset, cyclic=True)
     t = np.random.default_rng(14).uniform(-800.0, 1600.0, x.size)  # across the wrap, too
-    for a, b in zip(cyclic_lazy.velocity(x, y, z, t), cyclic_eager.velocity(x, y, z, t)):
+    for a, b in zip(cyclic_lazy.velocity(x, y, z, t), cyclic_eager.velocity(x, y, z, t),
+                    strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -363,5 +365,6 @@ def test_nan_in_dry_cell_is_ignored():
     dirty["U"].values[:, :, :, 3:5] = np.nan  # closed faces either side of the dry column
     dirty["W"].values[:, :, :, 3] = np.nan
     x, y, z = interior_points(clean.grid, 300, seed=16)
-    for a, b in zip(flow_of(dirty).velocity(x, y, z, 123.0), clean.velocity(x, y, z, 123.0)):
+    for a, b in zip(flow_of(dirty).velocity(x, y, z, 123.0), clean.velocity(x, y, z, 123.0),
+                    strict=True):
         np.testing.assert_array_equal(a, b)

@@ -15,13 +15,13 @@ from icenav.config import DataConfig
 from icenav.errors import CavityDataError, MissionError
 from icenav.ocean import Cavity
 from icenav.ocean.files import open_cavity, read_dataset, save_dataset
-from icenav.ocean.sources import open_source, source_kind
 from icenav.ocean.mitgcm import (
     open_mitgcm,
     parse_namelist,
     read_mitgcm_dataset,
     read_run_parameters,
 )
+from icenav.ocean.sources import open_source, source_kind
 
 PIG_DT, ISO_DT = 300.0, 1800.0
 PIG_ITERS = [77760, 77832, 77904]

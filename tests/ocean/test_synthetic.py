@@ -14,8 +14,8 @@ import xarray as xr
 from scipy import ndimage
 
 from icenav.config import PlannerConfig, SyntheticConfig
-from icenav.ocean.geometry import GROUNDING_LINE_THIN_FRACTION, Geometry
 from icenav.ocean.files import save_dataset
+from icenav.ocean.geometry import GROUNDING_LINE_THIN_FRACTION, Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.synthetic import make_synthetic_dataset, synthetic_cavity
 
@@ -298,6 +298,7 @@ def test_w_vanishes_at_ice_base_and_sea_bed(default, velocities):
     assert np.abs(w[:, k_top + 1, jj, ii]).max() > 1e-4
 
 
+@pytest.mark.slow
 def test_discrete_divergence_vanishes_in_every_cell(default, velocities):
     net, magnitude = divergence_residual(default, *velocities)
     assert magnitude.max() > 1e3

@@ -11,10 +11,9 @@ from support import Problem, dense_model, random_problem
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
+from icenav.ocean.flow import sample_indices
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
-from icenav.ocean.regions import Region
-from icenav.ocean.flow import sample_indices
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs

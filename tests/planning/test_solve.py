@@ -9,8 +9,6 @@ from hiive.mdptoolbox.mdp import ValueIteration
 from support import channel_cavity, dense_model, random_problem
 
 from icenav.config import PlannerConfig, VehicleConfig
-from icenav.ocean.analytic import make_dataset
-from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
 from icenav.planning.lattice import Lattice
 from icenav.planning.solve import METHODS, plan, solve
@@ -59,7 +57,7 @@ def test_uniform_channel_flow_has_the_hand_computed_values(method):
 # ----------------------------------------------------------------------------- references
 @pytest.mark.parametrize("method", METHODS)
 def test_returned_policy_value_solves_the_dense_linear_system(problems, references, method):
-    for problem, (P, R, feasible) in zip(problems, references):
+    for problem, (P, R, feasible) in zip(problems, references, strict=True):
         sol = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method=method)
         n = problem.lattice.n_states
         s = np.arange(n)
@@ -77,7 +75,7 @@ def test_returned_policy_value_solves_the_dense_linear_system(problems, referenc
 
 
 def test_value_iteration_agrees_with_mdptoolbox_hiive(problems, references):
-    for problem, (P, R, feasible) in zip(problems, references):
+    for problem, (P, R, feasible) in zip(problems, references, strict=True):
         n, n_levels = R.shape
         gamma = problem.planner.discount
         # mdptoolbox form: absorbing zero-reward failure and end states; infeasible actions

@@ -14,13 +14,12 @@ import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
-from scipy.stats import binomtest
 
+from icenav.atomic import atomic_path, write_text
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region, grounding_zone
-from icenav.atomic import atomic_path, write_text
 from icenav.report.figures import (
     depth_change_class,
     figure_arrival_times,
@@ -28,6 +27,8 @@ from icenav.report.figures import (
     figure_trajectories,
     figure_value_map,
     lattice_maps,
+    nearest_level,
+    region_footprint,
     save_figure,
     trajectory_segments,
     write_figures,
@@ -48,7 +49,6 @@ from icenav.report.trajectories import (
     read_trajectory_parameters,
     write_trajectories,
 )
-from icenav.report.figures import nearest_level, region_footprint
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 
 R, S, G, T = Outcome.REACHED, Outcome.SWEPT, Outcome.GROUNDED, Outcome.TIMEOUT

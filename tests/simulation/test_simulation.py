@@ -86,7 +86,7 @@ CENTRE = 15000.0
 RADIUS = 5000.0
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rotation_run(integrator: str):
     cavity = ice_cavity(lambda x, y, z, t: -OMEGA * (y - CENTRE),
                         lambda x, y, z, t: OMEGA * (x - CENTRE))
@@ -272,10 +272,6 @@ def test_without_an_ice_front_open_water_is_not_sea():
 
 def test_bad_arguments_are_named():
     cavity = ice_cavity()
-    with pytest.raises(ValueError, match="experiment.cyclic"):
-        simulate(cavity, Drift(), start_xyz=(5000.0, 15000.0, -90.0), n=1, regions=[],
-                 vehicle=VehicleConfig(), planner=PlannerConfig(),
-                 experiment=ExperimentConfig(horizon_days=1.0, cyclic=True), progress=False)
     with pytest.raises(ValueError, match="start_xyz must be"):
         run(cavity, start=np.zeros((2, 3)), n=3)
     with pytest.raises(ValueError, match=r"start_times\[0\]"):
@@ -447,7 +443,7 @@ def test_a_split_batch_gives_identical_per_vehicle_results():
     whole = run(cavity, DepthFraction(cavity.geometry), start=starts, n=7, **kw)
     parts = [run(cavity, DepthFraction(cavity.geometry), start=starts[ids], n=ids.size,
                  vehicle_ids=ids, **kw) for ids in (np.array([0, 1, 2]), np.arange(3, 7))]
-    for name in ("status", "start_time_s", "end_time_s", "energy_j", "track_x", "track_y", "track_z",
-                 "track_target_z", "track_time_s"):
+    for name in ("status", "start_time_s", "end_time_s", "energy_j", "track_x", "track_y",
+                 "track_z", "track_target_z", "track_time_s"):
         np.testing.assert_array_equal(getattr(whole, name),
                                       np.concatenate([getattr(p, name) for p in parts]))

@@ -19,22 +19,26 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 from icenav._version import __version__
 from icenav.experiment.stages import PlanningStages, StageCache
 from icenav.guidance.registry import build_controller
-from icenav.mission.render import render_mission
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
 from icenav.outputs import output_folder, write_provenance
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
 from icenav.report.figures import write_figures, write_policy_maps
-from icenav.report.table import format_table, read_results, summarise_all, write_results, \
-    write_table
+from icenav.report.table import (
+    format_table,
+    read_results,
+    summarise_all,
+    write_results,
+    write_table,
+)
 from icenav.report.trajectories import (
     read_trajectories,
     read_trajectory_parameters,
@@ -97,7 +101,7 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> Plan
     if resolved.lattice is None:
         raise ValueError("the mission was resolved without a lattice: resolve it for 'solve' "
                          "or 'run'")
-    write_provenance(out, cavity, render_mission(m))
+    write_provenance(out, cavity, resolved.mission_text)
     cache = StageCache(out / "cache")
     cache.check_record(cavity)
     for r in resolved.regions:
@@ -144,7 +148,7 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     cavity, m = resolved.cavity, resolved.mission
     regions = list(resolved.regions)
     start = resolved.start
-    experiment = m.experiment.model_copy(update={"cyclic": cavity.flow.cyclic})
+    experiment = m.experiment
     out = output_folder(out_dir)
     timings: dict[str, float] = {}
 

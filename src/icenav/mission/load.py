@@ -27,6 +27,7 @@ from icenav.mission.keys import (
     sub_model,
 )
 
+
 def _tuples(value):
     """TOML arrays as tuples, recursively (the schema's arrays are tuples; strict mode)."""
     if isinstance(value, list):

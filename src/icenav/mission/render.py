@@ -15,6 +15,7 @@ from icenav.config import DataConfig, EndRegionConfig, Mission
 from icenav.errors import InputError
 from icenav.mission.keys import REPLACED_KEYS, allowed_text, field_docs, sub_model
 
+
 def _toml_value(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"

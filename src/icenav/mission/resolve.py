@@ -17,6 +17,7 @@ import numpy as np
 
 from icenav.config import Mission
 from icenav.errors import CavityDataError, MissionError
+from icenav.mission.render import render_mission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.inflow import choose_start
 from icenav.ocean.regions import Region, build_region, region_water, start_problem
@@ -38,6 +39,8 @@ class ResolvedMission:
         start: the release point (x, y, z) in local metres, z negative down (purpose
             ``"run"``), else None.
         start_text: how the start was chosen, for the record.
+        cavity_given: the cavity was handed to ``resolve`` rather than opened from
+            ``mission.data`` (which then need not describe it).
     """
 
     mission: Mission
@@ -46,6 +49,18 @@ class ResolvedMission:
     lattice: Lattice | None = None
     start: tuple[float, float, float] | None = None
     start_text: str = ""
+    cavity_given: bool = False
+
+    @property
+    def mission_text(self) -> str:
+        """The mission as a commented file (``mission.toml`` of a run); a note at its top says
+        when the cavity was not opened from its ``[data]`` section."""
+        text = render_mission(self.mission)
+        if not self.cavity_given:
+            return text
+        return (f"# Note: this run's cavity ({self.cavity.source}) was given to icenav.resolve\n"
+                "# directly, not opened from [data] below: rerunning this file flies in [data].\n"
+                "\n" + text)
 
 
 def _native_text(cavity: Cavity) -> str:
@@ -139,6 +154,7 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
     Raises:
         MissionError: listing every problem found (data errors under ``data.path``).
     """
+    cavity_given = cavity is not None
     if cavity is None:
         try:
             cavity = open_source(mission.data)
@@ -147,7 +163,7 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         except CavityDataError as error:
             raise MissionError([f"data.path: {error}"], source) from None
     if purpose == "data":
-        return ResolvedMission(mission, cavity)
+        return ResolvedMission(mission, cavity, cavity_given=cavity_given)
     planning = purpose in ("solve", "run")
     problems = _stride_problems(mission, cavity) if planning else []
     region_problems, regions = _region_problems(mission, cavity)
@@ -170,4 +186,5 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
                             "data.cyclic = true (--cyclic) or shorten the horizon")
     if problems:
         raise MissionError(problems, source)
-    return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text)
+    return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text,
+                           cavity_given)

@@ -102,7 +102,7 @@ def validate_record(ds: xr.Dataset, where: str | None = None) -> None:
             dims = ds[name].dims[1:]
             position = ", ".join(
                 f"{d}={float(ds[d].values[c]):.6g}" if d in ds.coords else f"{d}[{c}]"
-                for d, c in zip(dims, cell)
+                for d, c in zip(dims, cell, strict=True)
             )
             raise CavityDataError(
                 f"{where}: {name} holds NaN/Inf in {int(per_snapshot[index])} wet cell(s) at "

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from icenav.ocean.cavity import Cavity
 from icenav.errors import CavityDataError
+from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import zero_closed_faces
 
 FORMATS = {".nc": "NetCDF", ".zarr": "Zarr"}

@@ -397,7 +397,7 @@ class FlowField:
                 if self._validated[index]:
                     self._hits += 1
                     continue
-                for name, block in zip(COMPONENTS, self._blocks):
+                for name, block in zip(COMPONENTS, self._blocks, strict=True):
                     self._validate_snapshot(name, block[index], int(index))
                 self._validated[index] = True
                 self._loads += 1
@@ -413,8 +413,8 @@ class FlowField:
         batch = max(1, READ_BATCH_BYTES // self._snapshot_bytes)
         for start in range(0, len(missing), batch):
             indices = missing[start:start + batch]
-            for index, snapshot in zip(indices, self._read_snapshots(indices)):
-                for name, values in zip(COMPONENTS, snapshot):
+            for index, snapshot in zip(indices, self._read_snapshots(indices), strict=True):
+                for name, values in zip(COMPONENTS, snapshot, strict=True):
                     self._validate_snapshot(name, values, index)
                 if self._free_slots:
                     slot = self._free_slots.pop()
@@ -422,7 +422,7 @@ class FlowField:
                     victim = next(i for i in self._slot_of if i not in needed_set)
                     slot = self._slot_of.pop(victim)
                     self._evictions += 1
-                for block, values in zip(self._blocks, snapshot):
+                for block, values in zip(self._blocks, snapshot, strict=True):
                     block[slot] = values
                 self._slot_of[index] = slot
                 self._loads += 1
@@ -437,7 +437,7 @@ class FlowField:
                  for name in COMPONENTS]
         lazy = [k for k, part in enumerate(parts) if part.chunks is not None]
         arrays = [None if part.chunks is not None else np.asarray(part.values) for part in parts]
-        for k, values in zip(lazy, dask.compute(*(parts[k].data for k in lazy))):
+        for k, values in zip(lazy, dask.compute(*(parts[k].data for k in lazy)), strict=True):
             arrays[k] = np.asarray(values)
         n = len(COMPONENTS)
         return [arrays[k:k + n] for k in range(0, len(arrays), n)]
@@ -498,7 +498,7 @@ class FlowField:
             needed = np.flatnonzero(np.bincount(a, minlength=nt) + np.bincount(b, minlength=nt))
             values = self._run_kernel(x[points], y[points], z[points], a, b, weight[points],
                                       needed)
-            for target, value in zip(out, values):
+            for target, value in zip(out, values, strict=True):
                 target[points] = value
         return out
 

@@ -122,7 +122,8 @@ class CGrid:
         )
 
     def metric_factor(self, y) -> np.ndarray:
-        """Projected-x rate per physical eastward m/s at local y: cos φ0 / cos φ (1 if Cartesian)."""
+        """Projected-x rate per physical eastward m/s at local y: cos φ0 / cos φ (1 if
+        Cartesian)."""
         y = np.asarray(y, dtype=np.float64)
         if not self.spherical:
             return np.ones_like(y)
@@ -150,7 +151,8 @@ class CGrid:
                 f"(got XG {xg.size} vs XC {xc.size}, YG {yg.size} vs YC {yc.size})"
             )
         if xc.size < 2 or yc.size < 2:
-            raise CavityDataError(f"{where}: need at least 2 x 2 columns, got {xc.size} x {yc.size}")
+            raise CavityDataError(f"{where}: need at least 2 x 2 columns, got "
+                                  f"{xc.size} x {yc.size}")
         if zf.size != zc.size + 1:
             raise CavityDataError(
                 f"{where}: Zp1 must have len(Z) + 1 = {zc.size + 1} values, got {zf.size}"

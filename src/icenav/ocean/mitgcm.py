@@ -37,9 +37,9 @@ import xarray as xr
 import xmitgcm
 from xmitgcm.utils import parse_meta_file, read_mds
 
+from icenav.errors import CavityDataError
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import zero_closed_faces
-from icenav.errors import CavityDataError
 from icenav.ocean.grid import EARTH_RADIUS_M, GEOMETRIES, CGrid
 
 #: Canonical name -> MDS file prefixes / field names that hold it (state output, diagnostics).
@@ -648,7 +648,7 @@ def read_mitgcm_dataset(
         if name in a:
             variables[name] = xr.DataArray(a[name], dims=("YC", "XC"))
     times: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for group, time_dim in zip(groups, ("time", "time_tracer")):
+    for group, time_dim in zip(groups, ("time", "time_tracer"), strict=False):
         opened = _open_group(folder, group, grid_files, geometry, delta_t)
         iterations = np.asarray(group.iterations, dtype=np.int64)
         times[time_dim] = (iterations, run.base_time + iterations * delta_t)

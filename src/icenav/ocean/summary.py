@@ -32,7 +32,8 @@ def describe(cavity: Cavity, n_depths: int = 4) -> dict:
     nz, ny, nx = g.shape
     times = flow.times
     n_t = times.size
-    indices = np.unique(np.linspace(0, n_t - 1, min(n_t, MAX_SUMMARY_SNAPSHOTS)).round().astype(int))
+    indices = np.unique(
+        np.linspace(0, n_t - 1, min(n_t, MAX_SUMMARY_SNAPSHOTS)).round().astype(int))
     wet_levels = np.flatnonzero((g.hfac_c > 0).any(axis=(1, 2)))
     pick = np.unique(np.linspace(wet_levels[0], wet_levels[-1], n_depths).round().astype(int))
     speeds = []
@@ -105,8 +106,10 @@ def format_summary(info: dict) -> str:
     ]
     t0, t1 = info["time_span_s"]
     interval = info["interval_s"]
-    interval_text = (f"every {interval:.0f} s ({interval / 3600:.2f} h)"
-                     + ("" if info["regular_interval"] else ", irregular")) if interval else "steady"
+    interval_text = "steady"
+    if interval:
+        interval_text = (f"every {interval:.0f} s ({interval / 3600:.2f} h)"
+                         + ("" if info["regular_interval"] else ", irregular"))
     lines.append(f"  record          {info['snapshots']} snapshots, t = {t0:.0f} .. {t1:.0f} s "
                  f"({(t1 - t0) / 86400:.2f} days), {interval_text}"
                  + (", cyclic" if info["cyclic"] else ""))

@@ -25,9 +25,9 @@ top level first within a column.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Sequence
 
 import numpy as np
 import xarray as xr
@@ -336,7 +336,7 @@ class Lattice:
                 {"name": n, "reward": float(r), "nodes": int((self.region == k).sum()),
                  "description": d}
                 for k, (n, r, d) in enumerate(zip(self.region_names, self.region_rewards,
-                                                  self.region_descriptions))],
+                                                  self.region_descriptions, strict=True))],
         }
 
     # ---------------------------------------------------------------- persistence

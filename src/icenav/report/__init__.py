@@ -1,8 +1,13 @@
 """icenav.report: the experiment's results table (text/CSV/JSON), figures and CF trajectories."""
 
 from icenav.report.figures import write_figures, write_policy_maps
-from icenav.report.table import format_table, read_results, summarise_all, write_results, \
-    write_table
+from icenav.report.table import (
+    format_table,
+    read_results,
+    summarise_all,
+    write_results,
+    write_table,
+)
 from icenav.report.trajectories import (
     read_trajectories,
     read_trajectory_parameters,

@@ -270,7 +270,7 @@ def figure_trajectories(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], c
     fig = Figure(figsize=size, layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True).ravel()
     mappable = None
-    for ax, batch in zip(axes, batches):
+    for ax, batch in zip(axes, batches, strict=False):  # a grid may hold spare panels
         if geometry is not None:
             mappable = draw_cavity(ax, geometry, background=background, regions=regions)
         else:
@@ -283,7 +283,8 @@ def figure_trajectories(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], c
         draw_segments(ax, xy / 1000, depth_change_class(dz, tolerance_m))
         fx, fy, _ = batch.final_positions()
         ax.scatter(fx / 1000, fy / 1000, s=5, c=FINAL_COLOUR, zorder=4, linewidths=0)
-        starts = np.stack([np.asarray(batch.track_x)[:, 0], np.asarray(batch.track_y)[:, 0]], axis=1)
+        starts = np.stack([np.asarray(batch.track_x)[:, 0], np.asarray(batch.track_y)[:, 0]],
+                          axis=1)
         starts = np.unique(starts[np.isfinite(starts).all(axis=1)], axis=0)
         ax.scatter(starts[:, 0] / 1000, starts[:, 1] / 1000, s=90, marker="*", c="white",
                    edgecolors="black", linewidths=0.8, zorder=5)
@@ -325,7 +326,7 @@ def figure_arrival_times(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], 
             everything.size))))) if everything.size else np.linspace(0.0, 1.0, 6))
     fig = Figure(figsize=(panel_width_in * len(batches), 3.2), layout="constrained")
     axes = fig.subplots(1, len(batches), squeeze=False, sharex=True, sharey=True).ravel()
-    for ax, batch in zip(axes, batches):
+    for ax, batch in zip(axes, batches, strict=True):
         values = hours[batch.policy]
         ax.hist(values, bins=bins, color="#4c72b0", edgecolor="white", linewidth=0.5)
         if values.size:

@@ -183,7 +183,8 @@ def format_table(summaries: Mapping[str, dict]) -> str:
 
     def line(cells):
         first = cells[0].ljust(widths[0])
-        return "  ".join([first, *(cell.rjust(w) for cell, w in zip(cells[1:], widths[1:]))])
+        rest = (cell.rjust(w) for cell, w in zip(cells[1:], widths[1:], strict=True))
+        return "  ".join([first, *rest])
 
     rule = "-" * len(line(header))
     return "\n".join([line(header), rule, *(line(r) for r in rows)]) + "\n"

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import netCDF4
@@ -141,7 +141,7 @@ def write_trajectories(
                 "featureType": "trajectory",
                 "title": title,
                 "source": f"icenav {__version__}",
-                "history": f"{datetime.now(timezone.utc).isoformat(timespec='seconds')} "
+                "history": f"{datetime.now(UTC).isoformat(timespec='seconds')} "
                            "written by icenav.report.trajectories",
                 "references": "Rossi et al. (JPL), Stochastic Guidance of Buoyancy Controlled "
                               "Vehicles under Ice Shelves using Ocean Currents",
@@ -233,7 +233,7 @@ def _flags(var, path: Path) -> dict[int, str]:
     if len(values) != len(meanings):
         raise ValueError(f"{path}: {var.name!r} has {len(values)} flag_values but "
                          f"{len(meanings)} flag_meanings")
-    return dict(zip((int(v) for v in values), meanings))
+    return dict(zip((int(v) for v in values), meanings, strict=True))
 
 
 def read_trajectories(path: str | Path) -> dict[str, Rollouts]:

@@ -36,7 +36,7 @@ def euler_step(f: RightHandSide, t: np.ndarray, state: tuple[np.ndarray, ...],
                dt: float) -> tuple[np.ndarray, ...]:
     """One forward-Euler step of length dt (s)."""
     k1 = f(t, *state)
-    return tuple(s + dt * d for s, d in zip(state, k1))
+    return tuple(s + dt * d for s, d in zip(state, k1, strict=True))
 
 
 def rk4_step(f: RightHandSide, t: np.ndarray, state: tuple[np.ndarray, ...],
@@ -44,12 +44,12 @@ def rk4_step(f: RightHandSide, t: np.ndarray, state: tuple[np.ndarray, ...],
     """One classical Runge–Kutta step of length dt (s), stages in space and time."""
     half = 0.5 * dt
     k1 = f(t, *state)
-    k2 = f(t + half, *(s + half * d for s, d in zip(state, k1)))
-    k3 = f(t + half, *(s + half * d for s, d in zip(state, k2)))
-    k4 = f(t + dt, *(s + dt * d for s, d in zip(state, k3)))
+    k2 = f(t + half, *(s + half * d for s, d in zip(state, k1, strict=True)))
+    k3 = f(t + half, *(s + half * d for s, d in zip(state, k2, strict=True)))
+    k4 = f(t + dt, *(s + dt * d for s, d in zip(state, k3, strict=True)))
     sixth = dt / 6.0
     return tuple(s + sixth * (a + 2.0 * b + 2.0 * c + d)
-                 for s, a, b, c, d in zip(state, k1, k2, k3, k4))
+                 for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True))
 
 
 STEPPERS = {"rk4": rk4_step, "euler": euler_step}

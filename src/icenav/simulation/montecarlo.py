@@ -37,7 +37,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.guidance.base import Controller
@@ -171,9 +171,6 @@ def simulate(
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n must be a positive number of vehicles, got {n!r}")
-    if experiment.cyclic and not cavity.flow.cyclic:
-        raise ValueError("experiment.cyclic is set but the cavity's flow is not cyclic: build "
-                         "the cavity with Cavity(dataset, cyclic=True)")
     regions = list(regions)
     geometry, flow = cavity.geometry, cavity.flow
     horizon = experiment.horizon_days * SECONDS_PER_DAY
