@@ -35,7 +35,7 @@ log = logging.getLogger("icenav")
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 #: Dedicated options and the mission key each one sets.
-OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
+OPTION_KEYS = {"data": "data.path", "plan_data": "plan.path", "delta_t": "data.delta_t_s",
                "rollouts": "experiment.rollouts", "seed": "experiment.seed",
                "horizon_days": "experiment.horizon_days"}
 
@@ -60,6 +60,8 @@ def _overrides(args: argparse.Namespace) -> dict:
             overrides[key] = str(value.absolute()) if isinstance(value, Path) else value
     if getattr(args, "cyclic", False):
         overrides["data.cyclic"] = True
+    if getattr(args, "compare_in_sample", False):
+        overrides["experiment.compare_in_sample"] = True
     if getattr(args, "start", None):
         overrides["start.position"] = _floats(args.start, (3,), "--start")
     if getattr(args, "target", None):
@@ -130,11 +132,15 @@ def _add_common(p: argparse.ArgumentParser, *, mission_help: str = "") -> None:
                            help="more detail")
 
 
-def _add_data_options(p: argparse.ArgumentParser) -> None:
+def _add_data_options(p: argparse.ArgumentParser, *, plan: bool = False) -> None:
     p.add_argument("--data", metavar="PATH", type=Path,
                    help="MITgcm output folder (.data/.meta), or a NetCDF (.nc) / Zarr (.zarr) "
-                        "cavity file (data.path; default: the built-in synthetic "
-                        "Pine-Island-like cavity)")
+                        "cavity file: the flow the vehicles fly in (data.path; default: the "
+                        "built-in synthetic Pine-Island-like cavity)")
+    if plan:
+        p.add_argument("--plan-data", metavar="PATH", type=Path,
+                       help="plan on this model output instead (plan.path; --delta-t and "
+                            "--cyclic apply to it too unless [plan] sets its own)")
     _add_time_options(p)
 
 
@@ -216,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("solve", help="build and solve the guidance MDP, write the policy store")
-    _add_data_options(p)
+    _add_data_options(p, plan=True)
     _add_out(p)
     _add_target(p)
     _add_cluster_options(p)
@@ -224,10 +230,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("run", help="the paper's Monte Carlo guidance experiment (main job)")
-    _add_data_options(p)
+    _add_data_options(p, plan=True)
     _add_out(p)
     p.add_argument("--rollouts", type=int, metavar="N",
                    help="vehicles per policy (experiment.rollouts)")
+    p.add_argument("--compare-in-sample", action="store_true",
+                   help="with --plan-data (or [plan]): also fly the policies in the planning "
+                        "model and report in- and out-of-sample rows side by side "
+                        "(experiment.compare_in_sample)")
     p.add_argument("--seed", type=int, help="random seed (experiment.seed)")
     p.add_argument("--horizon-days", type=float, metavar="D",
                    help="time limit of each rollout (experiment.horizon_days)")

@@ -133,6 +133,13 @@ class ExperimentConfig(_Strict):
         integrator: ``"rk4"`` (space and time) or ``"euler"``.
         max_cell_fraction: the internal step moves a vehicle at most this fraction of a model
             cell at the fastest current of the record.
+        release_window_days: [start, end] days since the first snapshot of the truth's record
+            ([data]) within which the vehicles are released, uniformly at random. Not set:
+            anywhere a rollout of the horizon fits (a non-cyclic record), or over one period
+            (a cyclic one).
+        compare_in_sample: when planning on a model other than the truth ([plan]), also fly
+            the same policies in the model itself and report both row sets (in-sample and
+            out-of-sample) side by side.
 
     Whether the record loops is the data source's (``DataConfig.cyclic``), not the experiment's.
     """
@@ -144,11 +151,17 @@ class ExperimentConfig(_Strict):
     depth_fraction: float = Field(0.75, ge=0, le=1)
     integrator: Literal["rk4", "euler"] = "rk4"
     max_cell_fraction: float = Field(0.25, gt=0, le=1)
+    release_window_days: tuple[float, float] | None = Field(None, examples=[(7.5, 15.0)])
+    compare_in_sample: bool = False
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:
         if len(set(self.policies)) != len(self.policies):
             raise ValueError(f"policies must not repeat, got {self.policies}")
+        window = self.release_window_days
+        if window is not None and not 0 <= window[0] <= window[1]:
+            raise ValueError(f"release_window_days must be [start, end] with 0 <= start <= end, "
+                             f"got {list(window)}")
         return self
 
 
@@ -382,6 +395,74 @@ class DataConfig(_Strict):
     synthetic: SyntheticConfig = Field(default_factory=SyntheticConfig)
 
 
+class PlanConfig(_Strict):
+    """Where the planning model comes from, when it is not the truth the vehicles fly in.
+
+    The flow statistics, the lattice and the policy come from this source; the vehicles drift in
+    [data], the truth, whose geometry decides what is navigable, grounded and reached. Both must
+    use the same kind of coordinates and cover the same place; they may differ in time window,
+    forcing, grid and geometry. The controllers know only the model: where the model has rock
+    but the truth has water (or the reverse), the outputs count the events. A record can also be
+    split in time: window_days alone plans on a window of [data] itself.
+
+    Attributes:
+        path: the planning model's output: an MITgcm folder, or a .nc / .zarr cavity file,
+            relative to the mission file's folder. Not set (and no [plan.synthetic]): plan on
+            [data].
+        format: "auto", "mitgcm", "netcdf" or "zarr", as data.format.
+        delta_t_s: MITgcm model time step of the planning output, s. Not set: data.delta_t_s,
+            else the folder's namelist.
+        cyclic: treat the planning record as periodic. Not set: data.cyclic, else the source
+            decides.
+        synthetic: plan on the built-in scenario with these parameters (an empty
+            [plan.synthetic] table: its defaults), e.g. while [data.synthetic] makes a
+            perturbed truth. Not with path.
+        window_days: [start, end] days since the planning record's first snapshot: plan on the
+            snapshots inside only. Not set: the whole record.
+        allow_overlap: when planning on a window of [data] itself, allow the release window
+            (experiment.release_window_days) to overlap the planning window (an in-sample
+            check); refused otherwise.
+    """
+
+    path: str | None = Field(None, min_length=1, examples=["/data/pig-run-2019"])
+    format: Literal["auto", "mitgcm", "netcdf", "zarr"] = "auto"
+    delta_t_s: float | None = Field(None, gt=0, examples=[300.0])
+    cyclic: bool | None = Field(None, examples=[True])
+    synthetic: SyntheticConfig | None = None
+    window_days: tuple[float, float] | None = Field(None, examples=[(0.0, 7.5)])
+    allow_overlap: bool = False
+
+    @model_validator(mode="after")
+    def _one_source(self) -> PlanConfig:
+        if self.path is not None and self.synthetic is not None:
+            raise ValueError("give plan.path or [plan.synthetic], not both")
+        window = self.window_days
+        if window is not None and not 0 <= window[0] < window[1]:
+            raise ValueError(f"window_days must be [start, end] with 0 <= start < end, got "
+                             f"{list(window)}")
+        return self
+
+    @property
+    def separate(self) -> bool:
+        """Whether the planning model is a source of its own (not [data])."""
+        return self.path is not None or self.synthetic is not None
+
+    def source(self, truth: DataConfig) -> DataConfig:
+        """The planning data source: [data] itself, or this section's with delta_t_s and
+        cyclic inherited from [data] where not set here."""
+        if not self.separate:
+            return truth
+        inherited = {"delta_t_s": self.delta_t_s, "cyclic": self.cyclic}
+        if self.path is not None and self.delta_t_s is None:
+            inherited["delta_t_s"] = truth.delta_t_s
+        if self.cyclic is None:
+            inherited["cyclic"] = truth.cyclic
+        if self.path is None:
+            inherited["delta_t_s"] = None
+        return DataConfig(path=self.path, format=self.format,
+                          synthetic=self.synthetic or SyntheticConfig(), **inherited)
+
+
 class StartConfig(_Strict):
     """Where the vehicles are released.
 
@@ -435,7 +516,9 @@ class Mission(_Strict):
     """Everything a run needs.
 
     Attributes:
-        data: the flow data source.
+        data: the flow data source: the truth the vehicles fly in (and, unless [plan] names
+            another, the planning model too).
+        plan: the planning model, when it is not [data].
         vehicle: the vehicle.
         planner: the MDP and its solution.
         localisation: the vehicle's position estimate (QMDP).
@@ -445,6 +528,7 @@ class Mission(_Strict):
     """
 
     data: DataConfig = Field(default_factory=DataConfig)
+    plan: PlanConfig = Field(default_factory=PlanConfig)
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     localisation: LocalisationConfig = Field(default_factory=LocalisationConfig)

@@ -74,15 +74,24 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
         handle.close()
 
 
-def write_provenance(out_dir: Path, cavity: Cavity, mission_text: str | None) -> None:
-    """Record what a run is made of: ``provenance.json`` (icenav version, data source and
-    fingerprint, time) and, when given, the resolved mission as ``mission.toml``."""
-    out = Path(out_dir)
-    data = {"source": cavity.source, "fingerprint": cavity.fingerprint,
+def data_record(cavity: Cavity) -> dict:
+    """JSON-ready record of a data source: where it is, its fingerprint, its kind of grid,
+    whether it loops and how many snapshots it holds."""
+    return {"source": cavity.source, "fingerprint": cavity.fingerprint,
             "geometry": cavity.grid.geometry, "cyclic": cavity.flow.cyclic,
             "snapshots": int(cavity.flow.times.size)}
-    record = {"icenav_version": __version__, "data": data,
-              "written": datetime.now(UTC).isoformat(timespec="seconds")}
+
+
+def write_provenance(out_dir: Path, cavity: Cavity, mission_text: str | None,
+                     model: Cavity | None = None) -> None:
+    """Record what a run is made of: ``provenance.json`` (icenav version, the data source the
+    vehicles fly in and, when it is another, the planning model, with their fingerprints; the
+    time) and, when given, the resolved mission as ``mission.toml``."""
+    out = Path(out_dir)
+    record = {"icenav_version": __version__, "data": data_record(cavity)}
+    if model is not None and model is not cavity:
+        record["planning_data"] = data_record(model)
+    record["written"] = datetime.now(UTC).isoformat(timespec="seconds")
     write_text(out / "provenance.json", json.dumps(record, indent=2) + "\n")
     if mission_text is not None:
         header = (f"# The mission of this output folder, as run by icenav {__version__} on data "

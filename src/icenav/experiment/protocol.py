@@ -8,6 +8,15 @@ numbers), so their differences are the policies' and not the draws'. Each policy
 sensing model (``simulation.sensing.sensor_for``): the perfect-knowledge policies with a perfect
 sensor, QMDP with the paper's Gaussian fix.
 
+Planning model and truth: the plan (flow statistics, lattice, policy) is made on the resolved
+mission's ``model`` and the vehicles fly in its ``cavity``, the truth; they are the same flow
+unless the mission's ``[plan]`` names another source or a time window. Flown in another truth,
+each controller is wrapped in a ``ModelFrameController`` (it sees its observations in its
+model's frame, and counts decisions where its model has no water), and the results count the
+vehicles grounded where the model has water; both say where plan and truth disagree. With
+``compare_in_sample`` the same policies are also flown in the model itself, so the in-sample
+and the out-of-sample rows stand side by side.
+
 The functions here take a :class:`~icenav.mission.ResolvedMission`, whose checks against the
 data they trust (start, regions, lattice, record length); the stage cache
 (:mod:`icenav.experiment.stages`) is the one owner of cached stages. The output folder's lock
@@ -24,12 +33,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from icenav._version import __version__
+from icenav.errors import InputError
 from icenav.experiment.stages import PlanningStages, StageCache
+from icenav.guidance.frame import ModelFrameController
 from icenav.guidance.registry import build_controller
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from icenav.outputs import output_folder, write_provenance
+from icenav.outputs import data_record, output_folder, write_provenance
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
 from icenav.report.figures import write_figures, write_policy_maps
 from icenav.report.table import (
@@ -45,6 +56,7 @@ from icenav.report.trajectories import (
     write_trajectories,
 )
 from icenav.simulation.montecarlo import simulate
+from icenav.simulation.outcomes import Outcome
 from icenav.simulation.sensing import sensor_for
 
 log = logging.getLogger("icenav")
@@ -65,14 +77,21 @@ class ExperimentResult:
     out_dir: Path
 
 
+def _model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
+    """The release point in the planning model's local metres."""
+    x, y, z = resolved.start
+    mx, my = resolved.cavity.grid.local_to(resolved.model.grid, x, y)
+    return float(mx), float(my), z
+
+
 def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
     """Whether an end region is reachable from the lattice state nearest the start (see
     ``GuidanceMDP.reaches_end``, on the MDP rebuilt from the flow statistics), with V* there."""
     m = resolved.mission
     store: PolicyStore = stages.store
     statistics: FlowStatistics = stages.flow_statistics
-    state, distance = store.nearest_state(*resolved.start)
-    mdp = GuidanceMDP.build(store.lattice, resolved.cavity.geometry, statistics, m.planner,
+    state, distance = store.nearest_state(*_model_start(resolved))
+    mdp = GuidanceMDP.build(store.lattice, resolved.model.geometry, statistics, m.planner,
                             m.vehicle)
     return {"start_state": int(state[0]), "nearest_state_distance_m": float(distance[0]),
             "v_star_at_start": float(store.value[int(state[0])]),
@@ -96,17 +115,24 @@ def _planning_summary(stages: PlanningStages) -> str:
 
 
 def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> PlanningStages:
-    """Provenance, the record scan and the planning stages, through the stage cache."""
-    cavity, m = resolved.cavity, resolved.mission
+    """Provenance, the record scans and the planning stages (on the model), through the stage
+    cache."""
+    cavity, model, m = resolved.cavity, resolved.model, resolved.mission
     if resolved.lattice is None:
         raise ValueError("the mission was resolved without a lattice: resolve it for 'solve' "
                          "or 'run'")
-    write_provenance(out, cavity, resolved.mission_text)
+    if cluster is not None and not resolved.in_sample:
+        raise InputError("a planning model other than the truth ([plan]) runs in-process only "
+                         "for now: drop --workers / --scheduler")
+    write_provenance(out, cavity, resolved.mission_text, model)
     cache = StageCache(out / "cache")
     cache.check_record(cavity)
-    for r in resolved.regions:
+    if not resolved.in_sample:
+        cache.check_record(model)
+        log.info("planning on %s; the vehicles fly in %s", model.source, cavity.source)
+    for r in resolved.model_regions:
         log.info("end region: %s", r.description)
-    return cache.plan(cavity, resolved.lattice, resolved.regions, m.planner, m.vehicle,
+    return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
                       progress=progress,
                       sampler=None if cluster is None else cluster.flow_statistics)
 
@@ -121,9 +147,63 @@ def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     """
     out = output_folder(out_dir)
     stages = _plan(resolved, out, progress, cluster)
-    write_policy_maps(out, stages.store, resolved.cavity, regions=resolved.regions)
+    write_policy_maps(out, stages.store, resolved.model, regions=resolved.model_regions)
     return (_planning_summary(stages) +
             f"\nmaps: {out / 'value_map.png'}, {out / 'policy_map.png'}")
+
+
+def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions: list[Region],
+         start: tuple[float, float, float], progress: bool, cluster, timings: dict,
+         label: str = "") -> tuple[dict, dict]:
+    """Every policy of the experiment flown in ``cavity`` (the truth, or the model for the
+    in-sample comparison): (rollouts by policy, controller diagnostics by policy)."""
+    m = resolved.mission
+    experiment = m.experiment
+    model = resolved.model
+    rollouts, diagnostics = {}, {}
+    for name in experiment.policies:
+        clock = time.perf_counter()
+        log.info("rollouts: %s (%d vehicles, %g days)", name, experiment.rollouts,
+                 experiment.horizon_days)
+        arguments = {"start_xyz": start, "n": experiment.rollouts, "regions": regions,
+                     "vehicle": m.vehicle, "planner": m.planner, "experiment": experiment,
+                     "progress": progress}
+        if cluster is None:
+            controller = build_controller(name, store, model.geometry, experiment, m.vehicle,
+                                          m.localisation)
+            if cavity is not model:
+                controller = ModelFrameController(controller, cavity.grid, model.geometry)
+            rollouts[name] = simulate(cavity, controller,
+                                      sensor=sensor_for(name, m.localisation), **arguments)
+        else:
+            rollouts[name] = cluster.simulate(name, store, localisation=m.localisation,
+                                              **arguments)
+        timings[f"{label}rollouts_{name}"] = time.perf_counter() - clock
+        reported = {key.removeprefix("controller_"): value
+                    for key, value in rollouts[name].diagnostics.items()
+                    if key.startswith("controller_")}
+        if reported:
+            diagnostics[name] = reported
+    return rollouts, diagnostics
+
+
+def _disagreements(resolved: ResolvedMission, rollouts: dict) -> dict:
+    """Per policy, where the planning model and the truth disagree: decisions taken where the
+    model has no water (the vehicle is in the truth's), and vehicles grounded in the truth
+    where the model has water."""
+    counts = {}
+    truth, model = resolved.cavity, resolved.model
+    for name, batch in rollouts.items():
+        grounded = batch.status == Outcome.GROUNDED
+        x, y, z = (v[grounded] for v in batch.final_positions())
+        mx, my = truth.grid.local_to(model.grid, x, y)
+        counts[name] = {
+            "decisions_outside_model_water": int(batch.diagnostics.get(
+                "controller_outside_model_water_decisions", 0)),
+            "grounded_in_model_water": int(model.geometry.navigable(mx, my, z).sum()),
+            "grounded": int(grounded.sum()),
+        }
+    return counts
 
 
 def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: bool = True,
@@ -167,36 +247,23 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                    "region; every vehicle will time out or fail")
         log.warning(warning)
 
-    rollouts = {}
-    diagnostics = {}
-    for name in experiment.policies:
-        clock = time.perf_counter()
-        log.info("rollouts: %s (%d vehicles, %g days)", name, experiment.rollouts,
-                 experiment.horizon_days)
-        arguments = {"start_xyz": start, "n": experiment.rollouts, "regions": regions,
-                     "vehicle": m.vehicle, "planner": m.planner, "experiment": experiment,
-                     "progress": progress}
-        if cluster is None:
-            controller = build_controller(name, store, cavity.geometry, experiment, m.vehicle,
-                                          m.localisation)
-            rollouts[name] = simulate(cavity, controller,
-                                      sensor=sensor_for(name, m.localisation), **arguments)
-        else:
-            rollouts[name] = cluster.simulate(name, store, localisation=m.localisation,
-                                              **arguments)
-        timings[f"rollouts_{name}"] = time.perf_counter() - clock
-        reported = {key.removeprefix("controller_"): value
-                    for key, value in rollouts[name].diagnostics.items()
-                    if key.startswith("controller_")}
-        if reported:
-            diagnostics[name] = reported
+    rollouts, diagnostics = _fly(resolved, store, resolved.cavity, regions, start, progress,
+                                 cluster, timings)
+    in_sample = None
+    if experiment.compare_in_sample and not resolved.in_sample:
+        log.info("in-sample comparison: the same policies flown in the planning model")
+        in_sample, _ = _fly(resolved, store, resolved.model, list(resolved.model_regions),
+                            _model_start(resolved), progress, None, timings, "in_sample_")
 
     clock = time.perf_counter()
     native_start = [float(v) for v in cavity.grid.to_native(start[0], start[1])]
     parameters = {
         "icenav_version": __version__,
-        "data": {"source": cavity.source, "fingerprint": cavity.fingerprint,
-                 "geometry": cavity.grid.geometry, "cyclic": cavity.flow.cyclic},
+        "data": data_record(cavity),
+        **({} if resolved.in_sample else {
+            "planning_data": {**data_record(resolved.model),
+                              "window_days": m.plan.window_days},
+            "model_truth_disagreements": _disagreements(resolved, rollouts)}),
         "start": {"local_m": list(start), "native": native_start + [start[2]],
                   "how": resolved.start_text},
         "end_regions": [r.describe() for r in regions],
@@ -213,15 +280,27 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         "controller_diagnostics": diagnostics,
     }
     summaries = summarise_all(rollouts)
-    table_text = format_table(summaries) + (f"\n\n{warning}" if warning else "")
+    table_text = format_table(summaries)
+    if not resolved.in_sample:
+        table_text = (f"Planned on {resolved.model.source}; flown in {cavity.source} "
+                      "(out of sample):\n" + table_text)
+    if in_sample is not None:
+        in_sample_summaries = summarise_all(in_sample)
+        table_text += (f"\nIn sample: the same policies flown in the planning model "
+                       f"{resolved.model.source}:\n" + format_table(in_sample_summaries))
+        write_table(out, in_sample_summaries, stem="table_in_sample")
+    if warning:
+        table_text += f"\n\n{warning}"
     write_trajectories(out / "trajectories.nc", rollouts, parameters=parameters,
                        grid=cavity.grid, regions=regions)
     write_table(out, summaries)
-    write_policy_maps(out, store, cavity, regions=regions, start_xy=start[:2])
+    write_policy_maps(out, store, resolved.model, regions=resolved.model_regions,
+                      start_xy=_model_start(resolved)[:2])
     write_figures(out, rollouts, cavity, regions=regions)
     timings["report"] = time.perf_counter() - clock
     timings["total"] = sum(timings.values())
-    write_results(out / "results.json", rollouts, parameters=parameters, timings_s=timings)
+    write_results(out / "results.json", rollouts, parameters=parameters, timings_s=timings,
+                  in_sample=in_sample)
     return ExperimentResult(results=read_results(out / "results.json"), table_text=table_text,
                             out_dir=out)
 

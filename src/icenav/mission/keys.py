@@ -55,10 +55,15 @@ def field_docs(model: type[BaseModel]) -> dict[str, str]:
 
 
 def sub_model(annotation) -> tuple[type[BaseModel] | None, bool]:
-    """(model, is_array) when ``annotation`` is a model or a ``tuple[model, ...]``."""
+    """(model, is_array) when ``annotation`` is a model, an optional model (``model | None``)
+    or a ``tuple[model, ...]``."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return annotation, False
     args = typing.get_args(annotation)
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        models = [a for a in args if a is not type(None)]
+        if len(models) == 1 and isinstance(models[0], type) and issubclass(models[0], BaseModel):
+            return models[0], False
     if typing.get_origin(annotation) is tuple and len(args) == 2 and args[1] is Ellipsis \
             and isinstance(args[0], type) and issubclass(args[0], BaseModel):
         return args[0], True

@@ -48,8 +48,8 @@ def _non_finite(value, parts: list[str | int]) -> list[str]:
 
 
 def read_document(path: str | Path) -> dict:
-    """The raw content of a mission file, with ``data.path`` made absolute (relative to the
-    file's folder).
+    """The raw content of a mission file, with ``data.path`` and ``plan.path`` made absolute
+    (relative to the file's folder).
 
     Raises:
         MissionError: the file is missing, unreadable or not valid TOML.
@@ -65,11 +65,13 @@ def read_document(path: str | Path) -> dict:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise MissionError([f"not valid TOML: {error}"], str(path)) from None
-    data = document.get("data")
-    if isinstance(data, dict) and isinstance(data.get("path"), str) and data["path"]:
-        data_path = Path(data["path"]).expanduser()
-        if not data_path.is_absolute():
-            data["path"] = str((path.parent / data_path).absolute())
+    for name in ("data", "plan"):
+        section = document.get(name)
+        if isinstance(section, dict) and isinstance(section.get("path"), str) and \
+                section["path"]:
+            source = Path(section["path"]).expanduser()
+            if not source.is_absolute():
+                section["path"] = str((path.parent / source).absolute())
     return document
 
 
@@ -191,6 +193,11 @@ def validate(document: Mapping, source: str = "mission") -> Mission:
             data.get("format", "auto") != "auto" or data.get("delta_t_s") is not None):
         problems.append("data.format / data.delta_t_s: apply only to a data file (data.path); "
                         "the built-in scenario is set up by [data.synthetic]")
+    plan = document.get("plan")
+    if isinstance(plan, dict) and plan.get("path") is None and (
+            plan.get("format", "auto") != "auto" or plan.get("delta_t_s") is not None):
+        problems.append("plan.format / plan.delta_t_s: apply only to a planning data file "
+                        "(plan.path)")
     start = sections.get("start")
     if start is not None and start.position is not None and start.position[2] > 0:
         problems.append(f"start.position = {list(start.position)}: z must be <= 0 (metres, "
@@ -219,9 +226,10 @@ def load_mission(path: str | Path | None = None, *, sets: Sequence[str] = (),
     source = str(path) if path is not None else "mission (defaults and command line)"
     problems = []
     assigned = [a.partition("=")[0].strip() for a in sets] + list(overrides or {})
-    data = document.get("data")
-    if "data.path" in assigned and isinstance(data, dict):
-        data.pop("synthetic", None)  # a new data path replaces the built-in scenario
+    for name in ("data", "plan"):
+        section = document.get(name)
+        if f"{name}.path" in assigned and isinstance(section, dict):
+            section.pop("synthetic", None)  # a new data path replaces the built-in scenario
     for assignment in sets:
         key, sign, text = assignment.partition("=")
         if not sign or not key.strip():

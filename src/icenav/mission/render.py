@@ -63,7 +63,7 @@ def render_mission(mission: Mission, *, comments: bool = True) -> str:
             "_h hours, _w watts); z is metres, negative downward; x, y are the dataset's own "
             "horizontal coordinates (degrees east/north on a spherical grid, metres on a "
             "Cartesian one). Commented-out keys are not set; their value is an example."))
-    for name in ("data", "vehicle", "planner", "localisation", "experiment", "start"):
+    for name in ("data", "plan", "vehicle", "planner", "localisation", "experiment", "start"):
         section = getattr(mission, name)
         skip = {key.partition(".")[2] for key in REPLACED_KEYS if key.startswith(name + ".")}
         block = []
@@ -79,6 +79,8 @@ def render_mission(mission: Mission, *, comments: bool = True) -> str:
             synthetic.extend(_table_lines(mission.data.synthetic, "data.synthetic", comments,
                                           set()))
             blocks.append(synthetic)
+        if name == "plan" and mission.plan.synthetic is not None:
+            blocks.append(_table_lines(mission.plan.synthetic, "plan.synthetic", False, set()))
     for k, region in enumerate(mission.end_regions):
         block = []
         if comments and k == 0:

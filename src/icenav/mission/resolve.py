@@ -33,14 +33,17 @@ class ResolvedMission:
 
     Attributes:
         mission: the mission.
-        cavity: the opened data source.
-        regions: the end regions in local metres (empty for purpose ``"data"``).
-        lattice: the planning lattice (purposes ``"solve"`` and ``"run"``), else None.
-        start: the release point (x, y, z) in local metres, z negative down (purpose
-            ``"run"``), else None.
+        cavity: the truth the vehicles fly in (``[data]``).
+        regions: the end regions in the truth's local metres (empty for purpose ``"data"``).
+        lattice: the planning lattice, on the model (purposes ``"solve"`` and ``"run"``).
+        start: the release point (x, y, z) in the truth's local metres, z negative down
+            (purpose ``"run"``), else None.
         start_text: how the start was chosen, for the record.
         cavity_given: the cavity was handed to ``resolve`` rather than opened from
             ``mission.data`` (which then need not describe it).
+        model: the planning model (``[plan]``: another source, or a time window of the
+            truth); the truth itself when the mission plans on what it flies in.
+        model_regions: the end regions in the model's local metres (the lattice's).
     """
 
     mission: Mission
@@ -50,6 +53,19 @@ class ResolvedMission:
     start: tuple[float, float, float] | None = None
     start_text: str = ""
     cavity_given: bool = False
+    model: Cavity | None = None
+    model_regions: tuple[Region, ...] | None = None
+
+    def __post_init__(self):
+        if self.model is None:
+            object.__setattr__(self, "model", self.cavity)
+        if self.model_regions is None:
+            object.__setattr__(self, "model_regions", self.regions)
+
+    @property
+    def in_sample(self) -> bool:
+        """Whether the vehicles fly in the very flow the plan was made on."""
+        return self.model is self.cavity
 
     @property
     def mission_text(self) -> str:
@@ -91,17 +107,20 @@ def _stride_problems(mission: Mission, cavity: Cavity) -> list[str]:
     return problems
 
 
-def _region_problems(mission: Mission, cavity: Cavity) -> tuple[list[str], list[Region]]:
+def _region_problems(mission: Mission, cavity: Cavity, label: str = ""
+                     ) -> tuple[list[str], list[Region]]:
+    """Problems of the end regions in ``cavity`` (``label`` names it when it is not the only
+    one), and the regions built there."""
     problems: list[str] = []
     geo = cavity.geometry
     vehicle = mission.vehicle
     z_top = float(geo.ceiling[geo.wet].max())
     if max(float(geo.floor[geo.wet].min()), -vehicle.depth_rating_m) > z_top:
         problems.append(f"vehicle.depth_rating_m = {vehicle.depth_rating_m:g}: no navigable "
-                        f"water above it (the highest ceiling is at {z_top:.1f} m)")
+                        f"water above it{label} (the highest ceiling is at {z_top:.1f} m)")
     regions: list[Region] = []
     for k, spec in enumerate(mission.end_regions):
-        where = f"end_regions[{k}] ({spec.name!r})"
+        where = f"end_regions[{k}] ({spec.name!r}){label}"
         try:
             region = build_region(geo, spec, mission.planner)
         except ValueError as error:
@@ -123,16 +142,26 @@ def _region_problems(mission: Mission, cavity: Cavity) -> tuple[list[str], list[
     return problems, regions
 
 
-def _start(mission: Mission, cavity: Cavity, regions: list[Region]
-           ) -> tuple[tuple[float, float, float] | None, str, list[str]]:
-    """(start in local m, how it was chosen, problems)."""
+def _start(mission: Mission, cavity: Cavity, regions: list[Region], model: Cavity,
+           model_regions: list[Region]) -> tuple[tuple[float, float, float] | None, str,
+                                                  list[str]]:
+    """(start in the truth's local m, how it was chosen, problems). The automatic start is
+    found on the model (what a mission planner has) and must be usable in the truth."""
     position = mission.start.position
     if position is None:
         try:
-            start, text = choose_start(cavity, regions, mission.planner.sample_fraction)
+            start, text = choose_start(model, model_regions, mission.planner.sample_fraction)
         except MissionError as error:
             return None, "", error.problems
-        return start, text, []
+        if model is cavity:
+            return start, text, []
+        x, y = (float(v) for v in model.grid.local_to(cavity.grid, start[0], start[1]))
+        problem = start_problem(cavity.geometry, regions, x, y, start[2])
+        if problem is None:
+            return (x, y, start[2]), text + " (on the planning model)", []
+        return None, "", [f"start.position: the automatic start on the planning model ({text}) "
+                          f"is not usable in the truth {cavity.source}: {problem}; give "
+                          "start.position"]
     x, y = (float(v) for v in cavity.grid.to_local(position[0], position[1]))
     problem = start_problem(cavity.geometry, regions, x, y, position[2])
     if problem is None:
@@ -142,9 +171,72 @@ def _start(mission: Mission, cavity: Cavity, regions: list[Region]
     return None, "", [f"start.position = {list(position)}: {problem}"]
 
 
+def _open(data, key: str, source: str) -> Cavity:
+    try:
+        return open_source(data)
+    except MissionError as error:
+        problems = [p.replace("data.", f"{key}.", 1) if p.startswith("data.") else p
+                    for p in error.problems]
+        raise MissionError(problems, source) from None
+    except CavityDataError as error:
+        raise MissionError([f"{key}.path: {error}"], source) from None
+
+
+def _model(mission: Mission, cavity: Cavity, source: str) -> tuple[Cavity, list[str]]:
+    """The planning model of the mission (see ``PlanConfig``) and the problems of its pairing
+    with the truth ``cavity``."""
+    plan = mission.plan
+    model = _open(plan.source(mission.data), "plan", source) if plan.separate else cavity
+    problems: list[str] = []
+    if plan.window_days is not None:
+        try:
+            model = model.time_window(*plan.window_days)
+        except CavityDataError as error:
+            problems.append(f"plan.window_days = {list(plan.window_days)}: {error}")
+    if model is cavity:
+        return model, problems
+    if model.grid.geometry != cavity.grid.geometry:
+        problems.append(f"plan: the planning model {model.source} uses {model.grid.geometry} "
+                        f"coordinates but the truth {cavity.source} uses "
+                        f"{cavity.grid.geometry}: both must use the same kind")
+        return model, problems
+    mx0, mx1, my0, my1 = model.grid.native_extent()
+    tx0, tx1, ty0, ty1 = cavity.grid.native_extent()
+    if min(mx1, tx1) <= max(mx0, tx0) or min(my1, ty1) <= max(my0, ty0):
+        problems.append(f"plan: the planning model {model.source} (x {mx0:g}..{mx1:g}, y "
+                        f"{my0:g}..{my1:g}) and the truth {cavity.source} (x {tx0:g}..{tx1:g}, "
+                        f"y {ty0:g}..{ty1:g}) do not overlap: they must cover the same place")
+    window = mission.experiment.release_window_days
+    if not plan.separate and plan.window_days is not None and window is not None and \
+            not plan.allow_overlap and window[0] < plan.window_days[1] and \
+            plan.window_days[0] < window[1]:
+        problems.append(f"experiment.release_window_days = {list(window)} overlaps "
+                        f"plan.window_days = {list(plan.window_days)}: the vehicles would fly "
+                        "in the flow the plan was made on; move the windows apart, or set "
+                        "plan.allow_overlap = true for an in-sample check")
+    return model, problems
+
+
+def _release_problems(mission: Mission, cavity: Cavity) -> list[str]:
+    """The release window against the truth's record."""
+    window = mission.experiment.release_window_days
+    flow = cavity.flow
+    if window is None or flow.cyclic or flow.times.size == 1:
+        return []
+    span = float(flow.times[-1] - flow.times[0]) / 86400.0
+    latest = span - mission.experiment.horizon_days
+    if window[1] > latest + 1e-9:
+        return [f"experiment.release_window_days = {list(window)}: rollouts of "
+                f"{mission.experiment.horizon_days:g} days released by day {window[1]:g} run "
+                f"past the end of the truth's record ({span:.6g} days, not cyclic): release "
+                f"by day {max(latest, 0):.6g} at the latest, or loop it (data.cyclic = true)"]
+    return []
+
+
 def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission", *,
             cavity: Cavity | None = None) -> ResolvedMission:
-    """Open the mission's data and check the mission against it (module docstring).
+    """Open the mission's data (the truth, and the planning model of ``[plan]`` when it is
+    another) and check the mission against it (module docstring).
 
     ``purpose`` says how much is needed: ``"data"`` the source only, ``"regions"`` also the end
     regions, ``"solve"`` also the lattice, ``"run"`` also the start and the record length.
@@ -156,35 +248,42 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
     """
     cavity_given = cavity is not None
     if cavity is None:
-        try:
-            cavity = open_source(mission.data)
-        except MissionError as error:
-            raise MissionError(error.problems, source) from None
-        except CavityDataError as error:
-            raise MissionError([f"data.path: {error}"], source) from None
+        cavity = _open(mission.data, "data", source)
     if purpose == "data":
         return ResolvedMission(mission, cavity, cavity_given=cavity_given)
+    model, problems = _model(mission, cavity, source)
     planning = purpose in ("solve", "run")
-    problems = _stride_problems(mission, cavity) if planning else []
-    region_problems, regions = _region_problems(mission, cavity)
+    if planning:
+        problems += _stride_problems(mission, model)
+    separate = model is not cavity
+    region_problems, regions = _region_problems(
+        mission, cavity, f" in the truth {cavity.source}" if separate else "")
+    model_regions = regions
+    if separate:
+        model_problems, model_regions = _region_problems(
+            mission, model, f" in the planning model {model.source}")
+        region_problems += model_problems
     problems += region_problems
     lattice = None
     if planning and not problems:
         try:
-            lattice = Lattice.for_planner(cavity.geometry, regions, mission.planner,
+            lattice = Lattice.for_planner(model.geometry, model_regions, mission.planner,
                                           mission.vehicle)
         except ValueError as error:
             problems.append(f"end_regions / planner.stride_xy_m, stride_z_m: {error}")
     start, start_text = None, ""
     if purpose == "run":
-        start, start_text, start_problems = _start(mission, cavity, regions)
-        problems += start_problems
+        if not (separate and region_problems):
+            start, start_text, start_problems = _start(mission, cavity, regions, model,
+                                                       model_regions)
+            problems += start_problems
         horizon = mission.experiment.horizon_days
         problem = cavity.flow.horizon_problem(horizon * 86400.0)
         if problem:
             problems.append(f"experiment.horizon_days = {horizon:g}: {problem}: loop it with "
                             "data.cyclic = true (--cyclic) or shorten the horizon")
+        problems += _release_problems(mission, cavity)
     if problems:
         raise MissionError(problems, source)
     return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text,
-                           cavity_given)
+                           cavity_given, model, tuple(model_regions))

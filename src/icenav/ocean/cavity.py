@@ -8,6 +8,7 @@ from functools import cached_property
 import numpy as np
 import xarray as xr
 
+from icenav.errors import CavityDataError
 from icenav.ocean.dataset import validate_velocities
 from icenav.ocean.flow import FlowField
 from icenav.ocean.geometry import Geometry
@@ -37,6 +38,22 @@ class Cavity:
         if cyclic is None:
             cyclic = bool(int(dataset.attrs.get("icenav_cyclic", 0)))
         self.flow = FlowField(dataset, self.grid, cyclic=cyclic, where=where)
+
+    def time_window(self, start_days: float, end_days: float) -> Cavity:
+        """The cavity restricted to the snapshots between ``start_days`` and ``end_days`` after
+        its first one (both included), not cyclic: a window of the record to plan on.
+
+        Raises:
+            CavityDataError: the window holds no snapshot.
+        """
+        elapsed = (self.flow.times - self.flow.times[0]) / 86400.0
+        inside = np.flatnonzero((elapsed >= start_days - 1e-9) & (elapsed <= end_days + 1e-9))
+        if inside.size == 0:
+            raise CavityDataError(
+                f"{self.source}: no snapshot between {start_days:g} and {end_days:g} days after "
+                f"the first (the record spans {elapsed[-1]:.6g} days, {elapsed.size} snapshots)")
+        where = f"{self.source} [days {start_days:g}..{end_days:g}]"
+        return Cavity(self.dataset.isel(time=inside), cyclic=False, where=where)
 
     @cached_property
     def fingerprint(self) -> str:

@@ -121,6 +121,18 @@ class CGrid:
             self.lat0 + y / scale,
         )
 
+    def native_extent(self) -> tuple[float, float, float, float]:
+        """(xmin, xmax, ymin, ymax) of the grid's outer faces in dataset coordinates."""
+        (x0, x1), (y0, y1) = self.to_native([self.xg[0], self.x_east], [self.yg[0], self.y_north])
+        return float(x0), float(x1), float(y0), float(y1)
+
+    def local_to(self, other: CGrid, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Local metres of this grid to local metres of ``other`` (through the dataset
+        coordinates both share); exact identity for Cartesian grids."""
+        if not self.spherical and not other.spherical:
+            return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        return other.to_local(*self.to_native(x, y))
+
     def metric_factor(self, y) -> np.ndarray:
         """Projected-x rate per physical eastward m/s at local y: cos φ0 / cos φ (1 if
         Cartesian)."""

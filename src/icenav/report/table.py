@@ -132,14 +132,18 @@ def jsonable(value):
 
 
 def write_results(path: str | Path, rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], *,
-                  parameters: Mapping, timings_s: Mapping) -> Path:
-    """Write ``results.json``: ``{"policies": {name: summary}, "parameters", "timings_s"}``.
+                  parameters: Mapping, timings_s: Mapping,
+                  in_sample: Mapping[str, Rollouts] | None = None) -> Path:
+    """Write ``results.json``: ``{"policies": {name: summary}, "parameters", "timings_s"}``,
+    with ``"in_sample_policies"`` too when ``in_sample`` (the same policies flown in their
+    planning model) is given.
 
     ``parameters`` (the run's configuration) and ``timings_s`` (stage durations, s) are the
     caller's; they are made JSON-ready with :func:`jsonable`. The write is atomic.
     """
     document = {
         "policies": summarise_all(rollouts),
+        **({} if in_sample is None else {"in_sample_policies": summarise_all(in_sample)}),
         "parameters": jsonable(parameters),
         "timings_s": jsonable(timings_s),
     }

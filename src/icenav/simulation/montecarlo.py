@@ -111,9 +111,18 @@ def start_time_window(flow, horizon_s: float) -> tuple[float, float]:
 
 
 def _start_times(flow, horizon_s: float, n: int, streams: VehicleStreams,
-                 start_times) -> np.ndarray:
+                 start_times, release_window_days) -> np.ndarray:
     first, last = start_time_window(flow, horizon_s)
     if start_times is None:
+        if release_window_days is not None:
+            lo = flow.t_start + release_window_days[0] * SECONDS_PER_DAY
+            hi = flow.t_start + release_window_days[1] * SECONDS_PER_DAY
+            if not flow.cyclic and flow.times.size > 1 and not (first <= lo and hi <= last):
+                raise ValueError(
+                    f"release_window_days {list(release_window_days)}: rollouts of "
+                    f"{horizon_s / SECONDS_PER_DAY:.6g} days must start within "
+                    f"[{first:.10g}, {last:.10g}] s to stay in the record")
+            first, last = lo, hi
         u = streams.uniform(Stream.START_TIME, 0, 1)[:, 0]
         return first + u * (last - first)
     t0 = np.asarray(start_times, dtype=np.float64)
@@ -161,7 +170,8 @@ def simulate(
         sensor: what the vehicles know (``simulation.sensing``); None: a perfect sensor.
         rng: if given, the experiment key is drawn from it instead of ``experiment.seed``.
         start_times: release model times (n,) or one for all, s; default: uniform per vehicle
-            over ``start_time_window``.
+            over ``experiment.release_window_days`` (days after the record's first snapshot)
+            or, when not set, over ``start_time_window``.
         progress: show a progress bar over decisions.
         vehicle_ids: (n,) global ids of these vehicles in the experiment (default 0..n−1);
             give the ids of a slice of a larger run to reproduce its rows exactly.
@@ -180,7 +190,8 @@ def simulate(
         raise ValueError(f"vehicle_ids must hold {n} ids, got shape {ids.shape}")
     streams = VehicleStreams.from_seed(experiment.seed if rng is None else rng, ids)
     start = _start_positions(start_xyz, n, geometry)
-    t0 = _start_times(flow, horizon, n, streams, start_times)
+    t0 = _start_times(flow, horizon, n, streams, start_times,
+                      experiment.release_window_days)
     domain = Domain(geometry, planner.sea_margin_km)
     step = internal_step(cavity, period, experiment.max_cell_fraction,
                          vehicle.depth_time_constant_s)

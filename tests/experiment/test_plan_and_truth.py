@@ -1,0 +1,215 @@
+"""Planning on one flow and flying in another: a planning model equal to the truth gives the
+results of a run without one; a known answer for a mismatch (a channel whose truth current
+turns back halfway); time splits of one record; different grids of the same place; and the
+errors for sources that cannot be paired, naming both."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from support import TINY_DOCUMENT
+
+from icenav.app import run
+from icenav.config import (
+    DataConfig,
+    EndRegionConfig,
+    ExperimentConfig,
+    Mission,
+    PlanConfig,
+    PlannerConfig,
+    StartConfig,
+)
+from icenav.errors import MissionError
+from icenav.mission import resolve, validate
+from icenav.ocean.analytic import make_dataset
+from icenav.ocean.files import save_dataset
+from icenav.ocean.synthetic import make_synthetic_dataset
+
+DAY = 86400.0
+SPEED = 0.05  # m/s
+
+
+def channel(path, *, turn_at: float | None = None, origin=(0.0, 0.0), attrs=None):
+    """A 40 km x 5 km x 100 m channel under ice (level 0 dry), 1 km cells, 4 days 6-hourly.
+    The current is eastward at ``SPEED`` everywhere, or, with ``turn_at`` (m), eastward west of
+    it and westward east of it (a convergence the vehicles cannot cross)."""
+    hfac = np.ones((5, 5, 40))
+    hfac[0] = 0.0
+
+    def u(x, y, z, t):
+        if turn_at is None:
+            return SPEED + 0 * x + 0 * y + 0 * z + 0 * t
+        return SPEED * np.tanh((turn_at - x) / 1500.0) + 0 * y + 0 * z + 0 * t
+
+    ds = make_dataset(shape=(5, 5, 40), spacing=(25.0, 1000.0, 1000.0), origin=origin,
+                      times=np.arange(17) * 6 * 3600.0, u=u, hfac_c=hfac,
+                      attrs={"icenav_cyclic": 1, **(attrs or {})})
+    return save_dataset(ds, path)
+
+
+def channel_mission(truth, model=None, **experiment) -> Mission:
+    return Mission(
+        data=DataConfig(path=str(truth)),
+        plan=PlanConfig(path=None if model is None else str(model)),
+        planner=PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, decision_period_s=6 * 3600.0),
+        end_regions=(EndRegionConfig(name="east", box=(33000.0, 40000.0, 0.0, 5000.0)),),
+        start=StartConfig(position=(4500.0, 2500.0, -60.0)),
+        experiment=ExperimentConfig(rollouts=6, horizon_days=10.0,
+                                    policies=("uncontrolled", "mdp"), **experiment))
+
+
+def test_a_planning_model_equal_to_the_truth_gives_the_same_results(tmp_path):
+    truth = channel(tmp_path / "truth.nc")
+    alone = run(channel_mission(truth), tmp_path / "alone", progress=False).results
+    twin = run(channel_mission(truth, model=channel(tmp_path / "twin.nc")), tmp_path / "twin",
+               progress=False).results
+    for name, summary in alone["policies"].items():
+        other = twin["policies"][name]
+        assert {k: v for k, v in other.items() if k != "diagnostics"} == \
+            {k: v for k, v in summary.items() if k != "diagnostics"}, name
+        assert other["diagnostics"]["controller_outside_model_water_decisions"] == 0
+    assert twin["parameters"]["policy_store"]["array_hash"] == \
+        alone["parameters"]["policy_store"]["array_hash"]
+    assert twin["parameters"]["planning_data"]["source"].endswith("twin.nc")
+    assert all(d["grounded_in_model_water"] == 0 and d["decisions_outside_model_water"] == 0
+               for d in twin["parameters"]["model_truth_disagreements"].values())
+    assert "planning_data" not in alone["parameters"]
+
+
+def test_a_truth_whose_current_turns_back_is_a_known_answer(tmp_path):
+    model = channel(tmp_path / "model.nc")
+    truth = channel(tmp_path / "truth.nc", turn_at=20000.0)
+    mission = channel_mission(truth, model=model, compare_in_sample=True)
+    result = run(mission, tmp_path / "out", progress=False)
+    results = result.results
+    # in the model the current carries every vehicle 28.5 km east to the region's west edge at
+    # 0.05 m/s, whatever its depth: 28500 / 0.05 s = 158.3 h
+    for name in ("uncontrolled", "mdp"):
+        in_sample = results["in_sample_policies"][name]
+        assert in_sample["reached_fraction"] == 1.0
+        assert in_sample["median_time_h"] == pytest.approx(28500.0 / SPEED / 3600.0, rel=0.02)
+        # in the truth the current converges at x = 20 km: nobody gets past it
+        flown = results["policies"][name]
+        assert flown["reached_fraction"] == 0.0 and flown["timeout_fraction"] == 1.0
+    assert "Planned on" in result.table_text and "In sample" in result.table_text
+    table = (tmp_path / "out" / "table_in_sample.csv").read_text()
+    assert table.splitlines()[1].startswith("uncontrolled,6,6,1.0")
+
+
+def test_the_policy_is_reused_when_only_the_truth_changes(tmp_path):
+    model = channel(tmp_path / "model.nc")
+    first = run(channel_mission(channel(tmp_path / "a.nc", turn_at=20000.0), model=model),
+                tmp_path / "out", progress=False).results
+    second = run(channel_mission(channel(tmp_path / "b.nc", turn_at=30000.0), model=model),
+                 tmp_path / "out", progress=False).results
+    assert second["parameters"]["stages_from_cache"] == {"flow_statistics": True,
+                                                         "policy": True}
+    assert first["parameters"]["data"]["fingerprint"] != \
+        second["parameters"]["data"]["fingerprint"]
+
+
+def test_sources_that_cannot_be_paired_are_refused_naming_both(tmp_path):
+    truth = channel(tmp_path / "truth.nc")
+    far = channel(tmp_path / "far.nc", origin=(500e3, 0.0))
+    with pytest.raises(MissionError) as caught:
+        resolve(channel_mission(truth, model=far))
+    text = str(caught.value)
+    assert "do not overlap" in text and "far.nc" in text and "truth.nc" in text
+    spherical = make_dataset(shape=(4, 5, 6), spacing=(25.0, 0.1, 0.1), origin=(-100.0, -75.0),
+                             attrs={"icenav_geometry": "sphericalpolar"})
+    path = save_dataset(spherical, tmp_path / "spherical.nc")
+    with pytest.raises(MissionError, match="uses sphericalpolar coordinates but the truth .*"
+                                           "truth.nc uses cartesian"):
+        resolve(channel_mission(truth, model=path))
+
+
+def test_an_end_region_without_water_in_the_model_is_named(tmp_path):
+    truth = channel(tmp_path / "truth.nc")
+    hfac = np.ones((5, 5, 40))
+    hfac[0] = 0.0
+    hfac[:, :, 30:] = 0.0  # the model has rock where the truth's end region is
+    model = save_dataset(make_dataset(shape=(5, 5, 40), spacing=(25.0, 1000.0, 1000.0),
+                                      times=np.arange(5) * 6 * 3600.0, hfac_c=hfac,
+                                      u=lambda x, y, z, t: SPEED + 0 * x,
+                                      attrs={"icenav_cyclic": 1}), tmp_path / "model.nc")
+    with pytest.raises(MissionError, match=r"end_regions\[0\] \('east'\) in the planning model "
+                                           r".*model.nc: holds no navigable water"):
+        resolve(channel_mission(truth, model=model))
+
+
+# ----------------------------------------------------------------------------- time splits
+def tiny_split(**changes) -> Mission:
+    document = json.loads(json.dumps(TINY_DOCUMENT))
+    for key, value in changes.items():
+        section, _, field = key.partition(".")
+        document.setdefault(section, {})[field] = value
+    return validate(document)
+
+
+def test_a_time_split_plans_on_one_window_and_releases_in_another():
+    mission = tiny_split(**{"plan.window_days": [0.0, 1.0],
+                            "experiment.release_window_days": [1.0, 2.0]})
+    resolved = resolve(mission)
+    assert not resolved.in_sample
+    assert resolved.model.flow.times.size == 9 and resolved.cavity.flow.times.size == 16
+    assert "[days 0..1]" in resolved.model.source
+    with pytest.raises(MissionError, match=r"release_window_days = \[0.5, 2.0\] overlaps "
+                                           r"plan.window_days = \[0.0, 1.0\]"):
+        resolve(tiny_split(**{"plan.window_days": [0.0, 1.0],
+                              "experiment.release_window_days": [0.5, 2.0]}))
+    allowed = resolve(tiny_split(**{"plan.window_days": [0.0, 1.0], "plan.allow_overlap": True,
+                                    "experiment.release_window_days": [0.5, 2.0]}))
+    assert allowed.model.flow.times.size == 9
+
+
+def test_releases_fall_in_the_release_window(tmp_path):
+    mission = tiny_split(**{"plan.window_days": [0.0, 1.0],
+                            "experiment.release_window_days": [1.25, 1.5]})
+    result = run(mission, tmp_path, progress=False).results
+    assert result["parameters"]["planning_data"]["window_days"] == [0.0, 1.0]
+    from icenav.report.trajectories import read_trajectories
+
+    for batch in read_trajectories(tmp_path / "trajectories.nc").values():
+        release_days = (batch.start_time_s - 0.0) / DAY
+        assert np.all((release_days >= 1.25) & (release_days <= 1.5))
+
+
+def test_a_release_window_past_the_record_is_refused(tmp_path):
+    truth = channel(tmp_path / "truth.nc")
+    dataset = make_dataset(shape=(5, 5, 40), spacing=(25.0, 1000.0, 1000.0),
+                           times=np.arange(17) * 6 * 3600.0, u=lambda x, y, z, t: SPEED + 0 * x)
+    flat = save_dataset(dataset, tmp_path / "flat.nc")  # not cyclic, 4 days
+    mission = channel_mission(flat, model=truth).model_copy(update={
+        "experiment": ExperimentConfig(horizon_days=2.0, release_window_days=(1.0, 3.0))})
+    with pytest.raises(MissionError, match=r"release_window_days = \[1.0, 3.0\]: rollouts of 2 "
+                                           r"days released by day 3 run past the end"):
+        resolve(mission)
+
+
+# ----------------------------------------------------------------------------- other grids
+@pytest.mark.slow
+def test_a_coarser_model_of_the_same_place_plans_for_a_finer_truth(tmp_path):
+    """The tiny built-in cavity (4 km cells) flown in, planned on an 8 km model of it (ice
+    front and grounding line moved onto both grids' faces)."""
+    faces = {"ice_front_x_m": 24000.0, "grounding_line_x_m": 72000.0}
+    fine = validate(TINY_DOCUMENT).data.synthetic.model_copy(update=faces)
+    coarse = fine.model_copy(update={"cell_size_m": 2 * fine.cell_size_m})
+    model = save_dataset(make_synthetic_dataset(coarse), tmp_path / "coarse.nc")
+    mission = tiny_split(**{"plan.path": str(model), "planner.stride_xy_m": 8000.0,
+                            "planner.grounding_zone_km": 12.0, "experiment.rollouts": 12,
+                            "experiment.horizon_days": 2.0})
+    mission = mission.model_copy(update={"data": mission.data.model_copy(
+        update={"synthetic": fine})})
+    resolved = resolve(mission)
+    assert resolved.model.grid.shape[1:] == tuple(n // 2 for n in resolved.cavity.grid.shape[1:])
+    results = run(mission, tmp_path / "out", progress=False).results
+    disagreements = results["parameters"]["model_truth_disagreements"]
+    assert set(disagreements) == set(mission.experiment.policies)
+    for name, counts in disagreements.items():
+        summary = results["policies"][name]
+        assert counts["grounded"] == summary["counts"]["grounded"]
+        assert 0 <= counts["grounded_in_model_water"] <= counts["grounded"]
+        assert counts["decisions_outside_model_water"] >= 0
+        assert sum(summary["counts"].values()) == 12
