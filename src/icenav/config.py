@@ -79,6 +79,11 @@ class PlannerConfig(_Strict):
         sea_margin_km: open (ice-free) water farther than this from the ice front is the open
             sea: a vehicle there is swept out of the cavity and lost, in the MDP (failure
             terminal) and in the rollouts alike.
+        pool_radius_strides: robust planning against model error: each state's empirical
+            flow distribution pools the samples of the states within this many lattice strides
+            on its level (a (2r+1)² stencil), so a plan does not rely on the model placing
+            every current to the stride. 0: each state's own samples (the paper's). Memory
+            and planning time grow (2r+1)²-fold.
     """
 
     decision_period_s: float = Field(4 * 3600.0, gt=0)
@@ -93,6 +98,7 @@ class PlannerConfig(_Strict):
     max_iterations: int = Field(20_000, gt=0)
     grounding_zone_km: float = Field(5.0, gt=0)
     sea_margin_km: float = Field(5.0, ge=0)
+    pool_radius_strides: int = Field(0, ge=0, le=3)
 
 
 class LocalisationConfig(_Strict):

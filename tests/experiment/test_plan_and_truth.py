@@ -164,6 +164,15 @@ def test_a_time_split_plans_on_one_window_and_releases_in_another():
     assert allowed.model.flow.times.size == 9
 
 
+def test_the_in_sample_rows_of_a_time_split_are_released_in_the_planning_window(tmp_path):
+    mission = tiny_split(**{"plan.window_days": [0.0, 1.0],
+                            "experiment.release_window_days": [1.0, 2.0],
+                            "experiment.compare_in_sample": True})
+    result = run(mission, tmp_path, progress=False)
+    assert set(result.results["in_sample_policies"]) == set(mission.experiment.policies)
+    assert "released inside the planning window (days 0..1)" in result.table_text
+
+
 def test_releases_fall_in_the_release_window(tmp_path):
     mission = tiny_split(**{"plan.window_days": [0.0, 1.0],
                             "experiment.release_window_days": [1.25, 1.5]})

@@ -14,6 +14,7 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import sample_indices
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
+from icenav.ocean.regions import Region
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
@@ -188,3 +189,48 @@ def test_flow_statistics_sample_the_record_at_the_states(chunked):
         info = cavity.flow.cache_info()
         assert not info.whole_record and info.loads == 3   # read snapshot by snapshot
     stats.check_matches(lat)
+
+
+# ----------------------------------------------------------------------------- pooled samples
+def test_pooled_samples_take_the_neighbours_on_the_level(problem):
+    lattice, stats = problem.lattice, problem.statistics
+    assert stats.pooled(lattice, 0) is stats
+    pooled = stats.pooled(lattice, 1)
+    m = stats.n_samples
+    assert pooled.u.shape == (lattice.n_states, 9 * m)
+    nx = lattice.x.size
+    checked_inner = checked_edge = 0
+    for s in range(lattice.n_states):
+        j, i = divmod(int(lattice.state_column[s]), nx)
+        k = int(lattice.state_level[s])
+        for block, (dj, di) in enumerate((a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)):
+            jj, ii = j + dj, i + di
+            inside = 0 <= jj < lattice.y.size and 0 <= ii < nx
+            other = int(lattice.state_index[k, jj, ii]) if inside else -1
+            expected = stats.u[other if other >= 0 else s]
+            np.testing.assert_array_equal(pooled.u[s, block * m:(block + 1) * m], expected)
+            checked_inner += other >= 0 and other != s
+            checked_edge += other < 0
+    assert checked_inner > 0 and checked_edge > 0  # both cases exercised
+    np.testing.assert_array_equal(pooled.snapshot_index, np.tile(stats.snapshot_index, 9))
+
+
+def test_pooling_a_uniform_flow_changes_nothing():
+    from support import channel_cavity
+
+    from icenav.planning.solve import plan
+
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, tolerance=1e-10,
+                            discount=0.95)
+    cavity = channel_cavity(1000.0, planner.decision_period_s)
+    end = [Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))]
+    lattice = Lattice.for_planner(cavity.geometry, end, planner, VehicleConfig())
+    plain = plan(cavity, lattice, planner, VehicleConfig(), progress=False)
+    robust = plan(cavity, lattice, planner.model_copy(update={"pool_radius_strides": 1}),
+                  VehicleConfig(), flow_statistics=plain.flow_statistics, progress=False)
+    x, _, _ = lattice.state_positions()
+    uniform = x > 2000.0  # away from the closed west face, where the flow slows
+    np.testing.assert_allclose(robust.store.value[uniform], plain.store.value[uniform],
+                               atol=1e-8)
+    assert robust.report["mdp"]["samples_per_state"] == 9 * plain.report["mdp"][
+        "samples_per_state"]

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from icenav._version import __version__
+from icenav.config import ExperimentConfig
 from icenav.errors import InputError
 from icenav.experiment.stages import PlanningStages, StageCache
 from icenav.guidance.frame import ModelFrameController
@@ -154,11 +155,11 @@ def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
 
 def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions: list[Region],
          start: tuple[float, float, float], progress: bool, cluster, timings: dict,
-         label: str = "") -> tuple[dict, dict]:
+         label: str = "", experiment: ExperimentConfig | None = None) -> tuple[dict, dict]:
     """Every policy of the experiment flown in ``cavity`` (the truth, or the model for the
     in-sample comparison): (rollouts by policy, controller diagnostics by policy)."""
     m = resolved.mission
-    experiment = m.experiment
+    experiment = experiment or m.experiment
     model = resolved.model
     rollouts, diagnostics = {}, {}
     for name in experiment.policies:
@@ -185,6 +186,14 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions:
         if reported:
             diagnostics[name] = reported
     return rollouts, diagnostics
+
+
+def _in_sample_text(resolved: ResolvedMission) -> str:
+    window = resolved.mission.plan.window_days
+    if resolved.mission.plan.separate:
+        return f"the same policies flown in the planning model {resolved.model.source}"
+    return (f"the same policies released inside the planning window (days {window[0]:g}.."
+            f"{window[1]:g}) of {resolved.cavity.source}")
 
 
 def _disagreements(resolved: ResolvedMission, rollouts: dict) -> dict:
@@ -251,9 +260,14 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                                  cluster, timings)
     in_sample = None
     if experiment.compare_in_sample and not resolved.in_sample:
-        log.info("in-sample comparison: the same policies flown in the planning model")
-        in_sample, _ = _fly(resolved, store, resolved.model, list(resolved.model_regions),
-                            _model_start(resolved), progress, None, timings, "in_sample_")
+        log.info("in-sample comparison: %s", _in_sample_text(resolved))
+        if m.plan.separate:
+            in_sample, _ = _fly(resolved, store, resolved.model, list(resolved.model_regions),
+                                _model_start(resolved), progress, None, timings, "in_sample_")
+        else:  # a window of the truth's own record: released inside the planning window
+            inside = experiment.model_copy(update={"release_window_days": m.plan.window_days})
+            in_sample, _ = _fly(resolved, store, cavity, regions, start, progress, None,
+                                timings, "in_sample_", inside)
 
     clock = time.perf_counter()
     native_start = [float(v) for v in cavity.grid.to_native(start[0], start[1])]
@@ -286,8 +300,8 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                       "(out of sample):\n" + table_text)
     if in_sample is not None:
         in_sample_summaries = summarise_all(in_sample)
-        table_text += (f"\nIn sample: the same policies flown in the planning model "
-                       f"{resolved.model.source}:\n" + format_table(in_sample_summaries))
+        table_text += (f"\nIn sample: {_in_sample_text(resolved)}:\n" +
+                       format_table(in_sample_summaries))
         write_table(out, in_sample_summaries, stem="table_in_sample")
     if warning:
         table_text += f"\n\n{warning}"

@@ -218,15 +218,26 @@ def _model(mission: Mission, cavity: Cavity, source: str) -> tuple[Cavity, list[
 
 
 def _release_problems(mission: Mission, cavity: Cavity) -> list[str]:
-    """The release window against the truth's record."""
-    window = mission.experiment.release_window_days
+    """The release window against the truth's record (and, for an in-sample comparison on a
+    window of that record, the planning window, where those vehicles are released)."""
+    problems = _window_problem(mission, cavity, mission.experiment.release_window_days,
+                               "experiment.release_window_days")
+    plan = mission.plan
+    if mission.experiment.compare_in_sample and not plan.separate and plan.window_days:
+        problems += _window_problem(mission, cavity, plan.window_days,
+                                    "plan.window_days (the in-sample releases)")
+    return problems
+
+
+def _window_problem(mission: Mission, cavity: Cavity, window: tuple[float, float] | None,
+                    key: str) -> list[str]:
     flow = cavity.flow
     if window is None or flow.cyclic or flow.times.size == 1:
         return []
     span = float(flow.times[-1] - flow.times[0]) / 86400.0
     latest = span - mission.experiment.horizon_days
     if window[1] > latest + 1e-9:
-        return [f"experiment.release_window_days = {list(window)}: rollouts of "
+        return [f"{key} = {list(window)}: rollouts of "
                 f"{mission.experiment.horizon_days:g} days released by day {window[1]:g} run "
                 f"past the end of the truth's record ({span:.6g} days, not cyclic): release "
                 f"by day {max(latest, 0):.6g} at the latest, or loop it (data.cyclic = true)"]
@@ -283,6 +294,11 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
             problems.append(f"experiment.horizon_days = {horizon:g}: {problem}: loop it with "
                             "data.cyclic = true (--cyclic) or shorten the horizon")
         problems += _release_problems(mission, cavity)
+        if mission.experiment.compare_in_sample and mission.plan.separate:
+            problem = model.flow.horizon_problem(horizon * 86400.0)
+            if problem:
+                problems.append(f"experiment.compare_in_sample: the planning model "
+                                f"{model.source}: {problem}: loop it with plan.cyclic = true")
     if problems:
         raise MissionError(problems, source)
     return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text,

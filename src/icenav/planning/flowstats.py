@@ -162,6 +162,36 @@ class FlowStatistics:
                    state_x=x, state_y=y, state_z=z, sample_fraction=float(sample_fraction),
                    input_hash=input_hash)
 
+    def pooled(self, lattice: Lattice, radius: int) -> FlowStatistics:
+        """Each state's samples together with those of the states within ``radius`` lattice
+        strides on its level: a square stencil of (2r+1)² nodes in a fixed order, where a node
+        that is not a state lends the state's own samples, so every state keeps (2r+1)² × the
+        samples. The empirical distribution then covers the flow around a state, not only at
+        it (``PlannerConfig.pool_radius_strides``). ``radius`` 0 returns these statistics."""
+        self.check_matches(lattice)
+        if radius == 0:
+            return self
+        ny, nx = lattice.y.size, lattice.x.size
+        level = lattice.state_level
+        j, i = np.divmod(lattice.state_column, nx)
+        own = np.arange(lattice.n_states)
+        sources = []
+        for dj in range(-radius, radius + 1):
+            for di in range(-radius, radius + 1):
+                jj, ii = j + dj, i + di
+                inside = (jj >= 0) & (jj < ny) & (ii >= 0) & (ii < nx)
+                neighbour = np.full(own.size, -1, dtype=np.int64)
+                neighbour[inside] = lattice.state_index[level[inside], jj[inside], ii[inside]]
+                sources.append(np.where(neighbour >= 0, neighbour, own))
+        count = len(sources)
+        return FlowStatistics(
+            u=np.concatenate([self.u[s] for s in sources], axis=1),
+            v=np.concatenate([self.v[s] for s in sources], axis=1),
+            snapshot_index=np.tile(self.snapshot_index, count),
+            snapshot_time=np.tile(self.snapshot_time, count),
+            state_x=self.state_x, state_y=self.state_y, state_z=self.state_z,
+            sample_fraction=self.sample_fraction, input_hash=self.input_hash)
+
     def check_matches(self, lattice: Lattice) -> None:
         """Raise ``ValueError`` unless these samples were taken at ``lattice``'s states."""
         x, y, z = lattice.state_positions()

@@ -228,8 +228,9 @@ class GuidanceMDP:
     @classmethod
     def build(cls, lattice: Lattice, geometry: Geometry, statistics: FlowStatistics,
               planner: PlannerConfig, vehicle: VehicleConfig) -> GuidanceMDP:
-        """Action sets, rewards and the horizontal kernel from the flow samples."""
-        statistics.check_matches(lattice)
+        """Action sets, rewards and the horizontal kernel from the flow samples (pooled over
+        ``planner.pool_radius_strides``, ``FlowStatistics.pooled``)."""
+        statistics = statistics.pooled(lattice, planner.pool_radius_strides)
         delta = planner.decision_period_s
         feasible = action_sets(lattice, delta, vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s)
         levels = np.arange(lattice.n_levels)
