@@ -256,6 +256,15 @@ class SyntheticConfig(_Strict):
         tide_period_h: nominal tidal period, h (M2: 12.4206); adjusted to a whole number of
             cycles per record so the record stays exactly periodic.
         tide_length_m: correlation length of the tidal current patterns, m.
+        mean_flow_scale: factor on the mean circulation (the gyre and the overturning; eddies
+            and tide unchanged): a model error of the mean flow, e.g. 0.7 for −30 % (a
+            perturbed truth for planning-versus-truth experiments).
+        geometry_perturbation_m: rms amplitude of smooth random perturbations added to the
+            ice draft and, independently, to the sea-bed depth, m (0: none); navigable water
+            then differs from the unperturbed cavity's.
+        geometry_perturbation_length_m: correlation length (Gaussian filter scale) of those
+            perturbations, m.
+        geometry_perturbation_seed: seed of those perturbations.
     """
 
     seed: int = 0
@@ -306,6 +315,10 @@ class SyntheticConfig(_Strict):
     tide_speed_m_s: float = Field(0.012, ge=0)
     tide_period_h: float = Field(12.4206012, gt=0)
     tide_length_m: float = Field(25_000.0, gt=0)
+    mean_flow_scale: float = Field(1.0, ge=0)
+    geometry_perturbation_m: float = Field(0.0, ge=0)
+    geometry_perturbation_length_m: float = Field(8000.0, gt=0)
+    geometry_perturbation_seed: int = 1
 
     @model_validator(mode="after")
     def _consistent_layout(self) -> SyntheticConfig:

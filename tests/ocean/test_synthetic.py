@@ -561,3 +561,34 @@ def test_synthetic_cavity_is_cyclic_with_the_record_period(tmp_path):
 def test_bad_configuration_is_rejected(change, message):
     with pytest.raises(pydantic.ValidationError, match=message):
         SyntheticConfig(**change)
+
+
+# ----------------------------------------------------------------------------- perturbed truths
+def test_perturbations_off_leave_the_scenario_as_it_is():
+    plain = make_synthetic_dataset(SHORT)
+    same = make_synthetic_dataset(SHORT.model_copy(update={"mean_flow_scale": 1.0,
+                                                           "geometry_perturbation_m": 0.0}))
+    for name in ("U", "V", "W", "hFacC", "rSurfC"):
+        np.testing.assert_array_equal(plain[name].values, same[name].values)
+
+
+def test_the_mean_flow_scale_scales_the_mean_circulation():
+    calm = SHORT.model_copy(update={"eddy_speed_m_s": 0.0, "baroclinic_eddy_speed_m_s": 0.0,
+                                    "tide_speed_m_s": 0.0})
+    full = make_synthetic_dataset(calm)
+    weak = make_synthetic_dataset(calm.model_copy(update={"mean_flow_scale": 0.7}))
+    for name in ("U", "V", "W"):
+        np.testing.assert_allclose(weak[name].values, 0.7 * full[name].values, rtol=1e-5,
+                                   atol=1e-9)
+    assert np.abs(full["U"].values).max() > 0.01
+
+
+def test_a_geometry_perturbation_moves_ice_base_and_sea_bed_by_its_amplitude():
+    plain = synthetic_cavity(SHORT).geometry
+    moved = synthetic_cavity(SHORT.model_copy(update={"geometry_perturbation_m": 40.0})).geometry
+    both = plain.wet & moved.wet & plain.ice & moved.ice
+    change = np.abs(moved.ceiling - plain.ceiling)[both]
+    assert 15.0 < np.sqrt(np.mean(change**2)) < 60.0  # rms ~ 40 m, quantised by the levels
+    assert (plain.wet != moved.wet).any()  # navigable water differs
+    again = synthetic_cavity(SHORT.model_copy(update={"geometry_perturbation_m": 40.0})).geometry
+    np.testing.assert_array_equal(again.ceiling, moved.ceiling)  # seeded

@@ -110,3 +110,87 @@ def validate_record(ds: xr.Dataset, where: str | None = None) -> None:
                 f"first at {position} (index {tuple(int(c) for c in cell)}); "
                 f"{int((per_snapshot > 0).sum())} of {per_snapshot.size} snapshots affected"
             )
+
+
+def coarsen_dataset(ds: xr.Dataset, factor: int) -> xr.Dataset:
+    """The cavity dataset on a grid ``factor`` times coarser in x and y (the levels and the
+    record unchanged): a coarser model of the same place, e.g. to plan on.
+
+    Each coarse cell is a ``factor`` × ``factor`` block of fine cells (trailing cells that do
+    not fill a block are dropped); its centre is the block's mean centre and its west and south
+    faces are the block's. A coarse cell is water where more than half of its block is, with
+    the mean open fraction of the block's wet cells (a vertical fraction, as MITgcm's); face
+    fractions follow from the cells as MITgcm sets them (the smaller of the two). U and V carry
+    the fine volume transport through each coarse face (the sum over the fine faces it spans,
+    divided by the coarse face's open area), so transport is conserved through faces that stay
+    open; W is the block mean on each level's top face. The ice base (``rSurfC``) is the mean
+    over the block's wet columns. Tracers and MITgcm's other fields are dropped.
+
+    Raises:
+        ValueError: ``factor`` is not a whole number of at least 2, or the grid is too small.
+    """
+    if isinstance(factor, bool) or not isinstance(factor, int) or factor < 2:
+        raise ValueError(f"coarsen_dataset: factor must be a whole number >= 2, got {factor!r}")
+    f = factor
+    nx, ny = ds.sizes["XC"] // f, ds.sizes["YC"] // f
+    if nx < 2 or ny < 2:
+        raise ValueError(f"coarsen_dataset: {ds.sizes['XC']} x {ds.sizes['YC']} columns make "
+                         f"fewer than 2 x 2 blocks of {f}")
+
+    def blocks(values: np.ndarray) -> np.ndarray:
+        """(..., ny·f, nx·f) -> (..., ny, f, nx, f)."""
+        values = values[..., :ny * f, :nx * f]
+        return values.reshape(values.shape[:-2] + (ny, f, nx, f))
+
+    from icenav.ocean.analytic import face_open_fractions
+
+    fine_c = blocks(ds["hFacC"].values)
+    wet = fine_c > 0
+    wet_count = wet.sum(axis=(-3, -1))
+    coarse_c = np.where(wet_count > f * f / 2,
+                        fine_c.sum(axis=(-3, -1)) / np.maximum(wet_count, 1), 0.0)
+    coarse_w, coarse_s = face_open_fractions(coarse_c)
+    xc = ds["XC"].values[:nx * f].reshape(nx, f).mean(axis=1)
+    yc = ds["YC"].values[:ny * f].reshape(ny, f).mean(axis=1)
+    xg, yg = ds["XG"].values[:nx * f:f], ds["YG"].values[:ny * f:f]
+    # face widths of the fine grid along each face (local units cancel in the ratio)
+    dy = np.diff(np.append(ds["YG"].values, 2 * ds["YC"].values[-1] - ds["YG"].values[-1]))
+    dx = np.diff(np.append(ds["XG"].values, 2 * ds["XC"].values[-1] - ds["XG"].values[-1]))
+    dy_w = dy[:ny * f].reshape(ny, f)
+    dx_s = dx[:nx * f].reshape(nx, f)
+
+    hfac_w = ds["hFacW"].values[:, :ny * f, :nx * f:f].reshape(-1, ny, f, nx)
+    u = ds["U"].data[:, :, :ny * f, :nx * f:f].reshape(ds.sizes["time"], -1, ny, f, nx)
+    flux_u = (u * (hfac_w * dy_w[None, :, :, None])[None]).sum(axis=3)
+    area_w = coarse_w * dy_w.sum(axis=1)[None, :, None]
+    u = (flux_u / np.where(area_w > 0, area_w, 1.0) * (area_w > 0)).astype(ds["U"].dtype)
+    hfac_s = ds["hFacS"].values[:, :ny * f:f, :nx * f].reshape(-1, ny, nx, f)
+    v = ds["V"].data[:, :, :ny * f:f, :nx * f].reshape(ds.sizes["time"], -1, ny, nx, f)
+    flux_v = (v * (hfac_s * dx_s[None, None, :, :])[None]).sum(axis=4)
+    area_s = coarse_s * dx_s.sum(axis=1)[None, None, :]
+    v = (flux_v / np.where(area_s > 0, area_s, 1.0) * (area_s > 0)).astype(ds["V"].dtype)
+    w = blocks(ds["W"].data).mean(axis=(-3, -1)) * (coarse_c > 0)[None]
+    variables = {
+        "U": (("time", "Z", "YC", "XG"), u, ds["U"].attrs),
+        "V": (("time", "Z", "YG", "XC"), v, ds["V"].attrs),
+        "W": (("time", "Zl", "YC", "XC"), w.astype(ds["W"].dtype), ds["W"].attrs),
+        "hFacC": (("Z", "YC", "XC"), coarse_c), "hFacW": (("Z", "YC", "XG"), coarse_w),
+        "hFacS": (("Z", "YG", "XC"), coarse_s),
+    }
+    if "drF" in ds.variables:
+        variables["drF"] = (("Z",), ds["drF"].values, ds["drF"].attrs)
+    if "rSurfC" in ds.variables:
+        column_wet = blocks((ds["hFacC"].values > 0).any(axis=0))
+        top = blocks(ds["rSurfC"].values)
+        count = column_wet.sum(axis=(1, 3))
+        variables["rSurfC"] = (("YC", "XC"), np.where(
+            count > 0, (top * column_wet).sum(axis=(1, 3)) / np.maximum(count, 1), 0.0),
+            ds["rSurfC"].attrs)
+    coords = {"XC": ("XC", xc, ds["XC"].attrs), "YC": ("YC", yc, ds["YC"].attrs),
+              "XG": ("XG", xg, ds["XG"].attrs), "YG": ("YG", yg, ds["YG"].attrs)}
+    for name in ("Z", "Zl", "Zp1", "time"):
+        if name in ds.variables:
+            coords[name] = (name, ds[name].values, ds[name].attrs)
+    attrs = {k: v for k, v in ds.attrs.items() if k.startswith("icenav_")}
+    attrs["icenav_source"] = f"{ds.attrs.get('icenav_source', 'cavity dataset')} coarsened x{f}"
+    return xr.Dataset(variables, coords=coords, attrs=attrs)

@@ -114,7 +114,15 @@ def _draft_and_bed(cfg: SyntheticConfig, x: np.ndarray, y: np.ndarray):
     ramp = np.clip((x - (cfg.grounding_line_x_m - cfg.grounding_ramp_m)) / cfg.grounding_ramp_m,
                    0, 1)
     bed = bed + (cfg.draft_grounding_m - bed) * ramp
-    return np.broadcast_arrays(draft, bed)
+    draft, bed = np.broadcast_arrays(draft, bed)
+    if cfg.geometry_perturbation_m > 0:
+        rng = np.random.default_rng([cfg.geometry_perturbation_seed, 0x9E0])
+        fields = _smooth_patterns(rng, 2, draft.shape, cfg.geometry_perturbation_length_m / cell)
+        under_ice = draft > 0
+        draft = np.where(under_ice, np.maximum(draft + cfg.geometry_perturbation_m * fields[0],
+                                               0.0), 0.0)
+        bed = np.maximum(bed + cfg.geometry_perturbation_m * fields[1], 0.0)
+    return draft, bed
 
 
 def _open_fractions(top: np.ndarray, bottom: np.ndarray, zf: np.ndarray, h_fac_min: float):
@@ -435,7 +443,7 @@ def make_synthetic_dataset(config: SyntheticConfig | None = None) -> xr.Dataset:
     steering = np.minimum(_corner_thickness(west, south), cap)
     wall_distance = ndimage.distance_transform_edt(steering > 0) * cell
     taper = 1 - (1 - np.minimum(wall_distance / cfg.boundary_current_width_m, 1)) ** 2
-    psi_mean = _gyre_streamfunction(cfg, grid, steering, taper, cap)
+    psi_mean = cfg.mean_flow_scale * _gyre_streamfunction(cfg, grid, steering, taper, cap)
 
     modes = cfg.eddy_modes
     decorrelation_steps = cfg.eddy_decorrelation_days * SECONDS_PER_DAY / cfg.snapshot_interval_s
@@ -456,7 +464,7 @@ def make_synthetic_dataset(config: SyntheticConfig | None = None) -> xr.Dataset:
     psi_tide = cfg.tide_speed_m_s * (np.cos(tide_phase)[:, None, None] * tide_patterns[0]
                                      + np.sin(tide_phase)[:, None, None] * tide_patterns[1])
 
-    u_overturning = _overturning(cfg, grid, west)
+    u_overturning = cfg.mean_flow_scale * _overturning(cfg, grid, west)
     wet = grid.hfac_c > 0
     interior_top = np.zeros_like(wet)
     interior_top[1:] = wet[1:] & wet[:-1]
