@@ -102,7 +102,7 @@ def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Seque
                          "finished `icenav run`?")
     mission_file = Path(config) if config is not None else out / "mission.toml"
     notes = []
-    cavity, regions = None, ()
+    cavity, regions, model, model_regions = None, (), None, None
     with output_lock(out):
         if not mission_file.is_file() and config is None:
             notes.append(f"no {mission_file.name} in {out}, so the data source is unknown: "
@@ -122,5 +122,7 @@ def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Seque
                                  "background")
                 else:
                     cavity, regions = resolved.cavity, resolved.regions
-        text = redraw_report(out, cavity=cavity, regions=regions)
+                    model, model_regions = resolved.model, resolved.model_regions
+        text = redraw_report(out, cavity=cavity, regions=regions, model=model,
+                             model_regions=model_regions)
     return "\n".join([text, *notes])

@@ -54,8 +54,7 @@ from icenav.simulation.sensing import sensor_for
 #: Controller diagnostics that count events over a batch (``controller_`` prefix in
 #: ``Rollouts.diagnostics``): merged batches add them; every other entry must agree.
 ADDITIVE_DIAGNOSTICS = ("controller_decisions", "controller_fallback_decisions",
-                        "controller_no_probability_decisions",
-                        "controller_outside_model_water_decisions")
+                        "controller_no_probability_decisions")
 
 #: Default bound on the bytes one flow-statistics task returns (its u and v blocks).
 DEFAULT_TASK_BYTES = 64 * 1024**2

@@ -69,7 +69,6 @@ def test_a_planning_model_equal_to_the_truth_gives_the_same_results(tmp_path):
         other = twin["policies"][name]
         assert {k: v for k, v in other.items() if k != "diagnostics"} == \
             {k: v for k, v in summary.items() if k != "diagnostics"}, name
-        assert other["diagnostics"]["controller_outside_model_water_decisions"] == 0
     assert twin["parameters"]["policy_store"]["array_hash"] == \
         alone["parameters"]["policy_store"]["array_hash"]
     assert twin["parameters"]["planning_data"]["source"].endswith("twin.nc")
@@ -96,6 +95,26 @@ def test_a_truth_whose_current_turns_back_is_a_known_answer(tmp_path):
     assert "Planned on" in result.table_text and "In sample" in result.table_text
     table = (tmp_path / "out" / "table_in_sample.csv").read_text()
     assert table.splitlines()[1].startswith("uncontrolled,6,6,1.0")
+
+
+def test_decisions_where_the_model_has_rock_are_counted(tmp_path):
+    """The model holds columns 10–14 km for rock; the truth is open water. Drifting east at
+    1080 m per 6-h decision from x = 4.5 km, every vehicle decides at x = 4.5 + 1.08 k km: six
+    of its 27 decisions before arrival (k = 5..10) fall where the model's navigable water has a
+    gap (9.5–15.5 km, half a cell either side of the rock columns)."""
+    truth = channel(tmp_path / "truth.nc")
+    hfac = np.ones((5, 5, 40))
+    hfac[0] = 0.0
+    hfac[:, :, 10:15] = 0.0
+    model = save_dataset(make_dataset(shape=(5, 5, 40), spacing=(25.0, 1000.0, 1000.0),
+                                      times=np.arange(17) * 6 * 3600.0, hfac_c=hfac,
+                                      u=lambda x, y, z, t: SPEED + 0 * x,
+                                      attrs={"icenav_cyclic": 1}), tmp_path / "model.nc")
+    results = run(channel_mission(truth, model=model), tmp_path / "out", progress=False).results
+    for name, counts in results["parameters"]["model_truth_disagreements"].items():
+        assert results["policies"][name]["reached_fraction"] == 1.0, name
+        assert counts == {"decisions": 6 * 27, "decisions_outside_model_water": 6 * 6,
+                          "grounded": 0, "grounded_in_model_water": 0}, name
 
 
 def test_the_policy_is_reused_when_only_the_truth_changes(tmp_path):

@@ -32,6 +32,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from icenav._version import __version__
 from icenav.config import ExperimentConfig
 from icenav.errors import InputError
@@ -173,7 +175,7 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions:
             controller = build_controller(name, store, model.geometry, experiment, m.vehicle,
                                           m.localisation)
             if cavity is not model:
-                controller = ModelFrameController(controller, cavity.grid, model.geometry)
+                controller = ModelFrameController(controller, cavity.grid, model.grid)
             rollouts[name] = simulate(cavity, controller,
                                       sensor=sensor_for(name, m.localisation), **arguments)
         else:
@@ -188,6 +190,15 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions:
     return rollouts, diagnostics
 
 
+def _table_title(parameters: dict) -> str | None:
+    """The results table's title when the plan was made on another flow than the truth."""
+    planning = parameters.get("planning_data")
+    if planning is None:
+        return None
+    return (f"Planned on {planning['source']}; flown in {parameters['data']['source']} "
+            "(out of sample):")
+
+
 def _in_sample_text(resolved: ResolvedMission) -> str:
     window = resolved.mission.plan.window_days
     if resolved.mission.plan.separate:
@@ -197,20 +208,26 @@ def _in_sample_text(resolved: ResolvedMission) -> str:
 
 
 def _disagreements(resolved: ResolvedMission, rollouts: dict) -> dict:
-    """Per policy, where the planning model and the truth disagree: decisions taken where the
-    model has no water (the vehicle is in the truth's), and vehicles grounded in the truth
-    where the model has water."""
+    """Per policy, where the planning model and the truth disagree, from the true tracks:
+    decisions taken in the truth's water at a place the model holds for rock (or beyond its
+    navigable domain), out of all decisions; and vehicles grounded in the truth where the model
+    has water."""
     counts = {}
     truth, model = resolved.cavity, resolved.model
     for name, batch in rollouts.items():
+        recorded = np.isfinite(batch.track_x)
+        last = recorded.shape[1] - 1 - np.argmax(recorded[:, ::-1], axis=1)
+        decided = recorded & (np.arange(recorded.shape[1])[None, :] < last[:, None])
+        x, y = truth.grid.local_to(model.grid, batch.track_x[decided], batch.track_y[decided])
+        outside = ~model.geometry.navigable(x, y, batch.track_z[decided])
         grounded = batch.status == Outcome.GROUNDED
-        x, y, z = (v[grounded] for v in batch.final_positions())
-        mx, my = truth.grid.local_to(model.grid, x, y)
+        gx, gy, gz = (v[grounded] for v in batch.final_positions())
+        gx, gy = truth.grid.local_to(model.grid, gx, gy)
         counts[name] = {
-            "decisions_outside_model_water": int(batch.diagnostics.get(
-                "controller_outside_model_water_decisions", 0)),
-            "grounded_in_model_water": int(model.geometry.navigable(mx, my, z).sum()),
+            "decisions": int(decided.sum()),
+            "decisions_outside_model_water": int(outside.sum()),
             "grounded": int(grounded.sum()),
+            "grounded_in_model_water": int(model.geometry.navigable(gx, gy, gz).sum()),
         }
     return counts
 
@@ -294,20 +311,18 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         "controller_diagnostics": diagnostics,
     }
     summaries = summarise_all(rollouts)
-    table_text = format_table(summaries)
-    if not resolved.in_sample:
-        table_text = (f"Planned on {resolved.model.source}; flown in {cavity.source} "
-                      "(out of sample):\n" + table_text)
+    title = _table_title(parameters)
+    table_text = format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"
     if in_sample is not None:
         in_sample_summaries = summarise_all(in_sample)
-        table_text += (f"\nIn sample: {_in_sample_text(resolved)}:\n" +
-                       format_table(in_sample_summaries))
-        write_table(out, in_sample_summaries, stem="table_in_sample")
+        in_sample_title = f"In sample: {_in_sample_text(resolved)}:"
+        table_text += f"\n{in_sample_title}\n" + format_table(in_sample_summaries)
+        write_table(out, in_sample_summaries, stem="table_in_sample", title=in_sample_title)
     if warning:
         table_text += f"\n\n{warning}"
     write_trajectories(out / "trajectories.nc", rollouts, parameters=parameters,
                        grid=cavity.grid, regions=regions)
-    write_table(out, summaries)
+    write_table(out, summaries, title=title)
     write_policy_maps(out, store, resolved.model, regions=resolved.model_regions,
                       start_xy=_model_start(resolved)[:2])
     write_figures(out, rollouts, cavity, regions=regions)
@@ -320,21 +335,25 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
 
 
 def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
-                  regions: Sequence[Region] = ()) -> str:
+                  regions: Sequence[Region] = (), model: Cavity | None = None,
+                  model_regions: Sequence[Region] | None = None) -> str:
     """``icenav report``: re-draw the table, the trajectory figures and, from the cached policy
     store, the value and policy maps of a finished run, without recomputing anything.
 
     ``cavity`` draws the cavity background (None: tracks and maps alone) and ``regions`` the
-    end-region outlines. Returns the table, with a note when the maps could not be re-drawn.
+    end-region outlines; ``model`` and ``model_regions`` those of the value and policy maps
+    when the plan was made on another flow (default: ``cavity`` and ``regions``). Returns the
+    table, with a note when the maps could not be re-drawn.
     """
     out = Path(out_dir)
     path = out / "trajectories.nc"
     rollouts = read_trajectories(path)
     summaries = summarise_all(rollouts)
-    write_table(out, summaries)
-    write_figures(out, rollouts, cavity, regions=regions)
-    lines = [format_table(summaries)]
     parameters = read_trajectory_parameters(path)
+    title = _table_title(parameters)
+    write_table(out, summaries, title=title)
+    write_figures(out, rollouts, cavity, regions=regions)
+    lines = [format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"]
     store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
     try:
         store = PolicyStore.load(store_path)
@@ -342,6 +361,7 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
         lines.append(f"value and policy maps not re-drawn: the policy store {store_path} "
                      f"cannot be read ({error})")
     else:
-        write_policy_maps(out, store, cavity, regions=regions,
+        write_policy_maps(out, store, cavity if model is None else model,
+                          regions=regions if model_regions is None else model_regions,
                           start_xy=tuple(parameters["start"]["local_m"][:2]))
     return "\n".join(lines)

@@ -213,9 +213,11 @@ def table_csv(summaries: Mapping[str, dict]) -> str:
     return buffer.getvalue()
 
 
-def write_table(folder: str | Path, summaries: Mapping[str, dict],
-                stem: str = "table") -> tuple[Path, Path]:
-    """Write ``<stem>.txt`` (text table) and ``<stem>.csv`` into ``folder`` atomically."""
+def write_table(folder: str | Path, summaries: Mapping[str, dict], stem: str = "table",
+                title: str | None = None) -> tuple[Path, Path]:
+    """Write ``<stem>.txt`` (text table, under ``title`` when given) and ``<stem>.csv`` into
+    ``folder`` atomically."""
     folder = Path(folder)
-    return (write_text(folder / f"{stem}.txt", format_table(summaries)),
+    text = format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"
+    return (write_text(folder / f"{stem}.txt", text),
             write_text(folder / f"{stem}.csv", table_csv(summaries)))
