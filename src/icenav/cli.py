@@ -35,7 +35,7 @@ log = logging.getLogger("icenav")
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 #: Dedicated options and the mission key each one sets.
-OPTION_KEYS = {"data": "data.path", "plan_data": "plan.path", "delta_t": "data.delta_t_s",
+OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
                "rollouts": "experiment.rollouts", "seed": "experiment.seed",
                "horizon_days": "experiment.horizon_days"}
 
@@ -60,6 +60,9 @@ def _overrides(args: argparse.Namespace) -> dict:
             overrides[key] = str(value.absolute()) if isinstance(value, Path) else value
     if getattr(args, "cyclic", False):
         overrides["data.cyclic"] = True
+    if getattr(args, "plan_data", None):
+        paths = [str(p.absolute()) for p in args.plan_data]
+        overrides["plan.path"] = paths[0] if len(paths) == 1 else paths
     if getattr(args, "compare_in_sample", False):
         overrides["experiment.compare_in_sample"] = True
     if getattr(args, "start", None):
@@ -138,9 +141,10 @@ def _add_data_options(p: argparse.ArgumentParser, *, plan: bool = False) -> None
                         "cavity file: the flow the vehicles fly in (data.path; default: the "
                         "built-in synthetic Pine-Island-like cavity)")
     if plan:
-        p.add_argument("--plan-data", metavar="PATH", type=Path,
-                       help="plan on this model output instead (plan.path; --delta-t and "
-                            "--cyclic apply to it too unless [plan] sets its own)")
+        p.add_argument("--plan-data", metavar="PATH", type=Path, action="append",
+                       help="plan on this model output instead (plan.path; repeat it to pool "
+                            "several records on one grid; --delta-t and --cyclic apply to it "
+                            "too unless [plan] sets its own)")
     _add_time_options(p)
 
 

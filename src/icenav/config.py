@@ -426,8 +426,11 @@ class PlanConfig(_Strict):
 
     Attributes:
         path: the planning model's output: an MITgcm folder, or a .nc / .zarr cavity file,
-            relative to the mission file's folder. Not set (and no [plan.synthetic]): plan on
-            [data].
+            relative to the mission file's folder; or a list of them on one grid (ensemble
+            members, years, windows written apart), whose samples are pooled. Not set (and no
+            [plan.synthetic]): plan on [data].
+        weights: with several paths, the weight of each in the pooled flow distribution (its
+            samples share it). Not set: equal.
         format: "auto", "mitgcm", "netcdf" or "zarr", as data.format.
         delta_t_s: MITgcm model time step of the planning output, s. Not set: data.delta_t_s,
             else the folder's namelist.
@@ -443,7 +446,9 @@ class PlanConfig(_Strict):
             check); refused otherwise.
     """
 
-    path: str | None = Field(None, min_length=1, examples=["/data/pig-run-2019"])
+    path: str | tuple[str, ...] | None = Field(None, min_length=1,
+                                               examples=["/data/pig-run-2019"])
+    weights: tuple[float, ...] | None = Field(None, examples=[(2.0, 1.0)])
     format: Literal["auto", "mitgcm", "netcdf", "zarr"] = "auto"
     delta_t_s: float | None = Field(None, gt=0, examples=[300.0])
     cyclic: bool | None = Field(None, examples=[True])
@@ -455,6 +460,12 @@ class PlanConfig(_Strict):
     def _one_source(self) -> PlanConfig:
         if self.path is not None and self.synthetic is not None:
             raise ValueError("give plan.path or [plan.synthetic], not both")
+        if isinstance(self.path, tuple) and not all(self.path):
+            raise ValueError("plan.path: every path must be a non-empty text")
+        if self.weights is not None and (len(self.weights) != len(self.paths) or
+                                         not all(w > 0 for w in self.weights)):
+            raise ValueError(f"weights must be one positive number per plan.path "
+                             f"({len(self.paths)}), got {list(self.weights)}")
         window = self.window_days
         if window is not None and not 0 <= window[0] < window[1]:
             raise ValueError(f"window_days must be [start, end] with 0 <= start < end, got "
@@ -462,24 +473,34 @@ class PlanConfig(_Strict):
         return self
 
     @property
+    def paths(self) -> tuple[str, ...]:
+        """The planning data paths (empty when none)."""
+        if self.path is None:
+            return ()
+        return (self.path,) if isinstance(self.path, str) else self.path
+
+    @property
     def separate(self) -> bool:
         """Whether the planning model is a source of its own (not [data])."""
         return self.path is not None or self.synthetic is not None
 
-    def source(self, truth: DataConfig) -> DataConfig:
-        """The planning data source: [data] itself, or this section's with delta_t_s and
-        cyclic inherited from [data] where not set here."""
+    def sources(self, truth: DataConfig) -> tuple[DataConfig, ...]:
+        """The planning data sources: [data] itself, or this section's (one per path, or the
+        synthetic scenario) with delta_t_s and cyclic inherited from [data] where not set."""
         if not self.separate:
-            return truth
-        inherited = {"delta_t_s": self.delta_t_s, "cyclic": self.cyclic}
-        if self.path is not None and self.delta_t_s is None:
-            inherited["delta_t_s"] = truth.delta_t_s
-        if self.cyclic is None:
-            inherited["cyclic"] = truth.cyclic
-        if self.path is None:
-            inherited["delta_t_s"] = None
-        return DataConfig(path=self.path, format=self.format,
-                          synthetic=self.synthetic or SyntheticConfig(), **inherited)
+            return (truth,)
+        cyclic = truth.cyclic if self.cyclic is None else self.cyclic
+        if self.synthetic is not None:
+            return (DataConfig(synthetic=self.synthetic, cyclic=cyclic),)
+        delta_t = truth.delta_t_s if self.delta_t_s is None else self.delta_t_s
+        return tuple(DataConfig(path=path, format=self.format, delta_t_s=delta_t,
+                                cyclic=cyclic) for path in self.paths)
+
+    @property
+    def source_weights(self) -> tuple[float, ...]:
+        """The weight of each planning source in the pooled distribution."""
+        count = max(1, len(self.paths))
+        return self.weights if self.weights is not None else (1.0,) * count
 
 
 class StartConfig(_Strict):

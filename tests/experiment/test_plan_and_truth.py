@@ -241,3 +241,68 @@ def test_a_coarser_model_of_the_same_place_plans_for_a_finer_truth(tmp_path):
         assert 0 <= counts["grounded_in_model_water"] <= counts["grounded"]
         assert counts["decisions_outside_model_water"] >= 0
         assert sum(summary["counts"].values()) == 12
+
+
+# ----------------------------------------------------------------------------- pooled records
+def slow_channel(path, speed: float):
+    hfac = np.ones((5, 5, 40))
+    hfac[0] = 0.0
+    ds = make_dataset(shape=(5, 5, 40), spacing=(25.0, 1000.0, 1000.0),
+                      times=np.arange(17) * 6 * 3600.0, u=lambda x, y, z, t: speed + 0 * x,
+                      hfac_c=hfac, attrs={"icenav_cyclic": 1})
+    return save_dataset(ds, path)
+
+
+def test_pooled_records_mix_their_distributions_by_weight(tmp_path):
+    from icenav.planning import FlowStatistics, GuidanceMDP, Lattice
+
+    fast, slow = slow_channel(tmp_path / "fast.nc", 0.05), slow_channel(tmp_path / "slow.nc",
+                                                                         0.02)
+    mission = channel_mission(channel(tmp_path / "truth.nc"))
+    mission = mission.model_copy(update={"plan": PlanConfig(path=(str(fast), str(slow)),
+                                                            weights=(1.0, 3.0))})
+    resolved = resolve(mission)
+    assert [c.source for c in resolved.model_pool] == [str(fast), str(slow)]
+    lattice = resolved.lattice
+    parts = [FlowStatistics.compute(lattice, c.flow, 0.2, progress=False)
+             for c in resolved.model_pool]
+    pooled = FlowStatistics.combine([(parts[0], 1.0), (parts[1], 3.0)])
+    assert pooled.n_samples == parts[0].n_samples + parts[1].n_samples
+    assert pooled.sample_weight.sum() == pytest.approx(1.0)
+    assert pooled.sample_weight[0] == pytest.approx(0.25 / parts[0].n_samples)
+
+    def kernel(statistics):
+        return GuidanceMDP.build(lattice, resolved.model.geometry, statistics, mission.planner,
+                                 mission.vehicle).kernel.toarray()
+
+    np.testing.assert_allclose(kernel(pooled), 0.25 * kernel(parts[0]) + 0.75 * kernel(parts[1]),
+                               atol=1e-12)
+    results = run(mission, tmp_path / "out", progress=False).results
+    pooled_record = results["parameters"]["planning_data"]["pooled"]
+    assert [p["weight"] for p in pooled_record] == [1.0, 3.0]
+    assert [p["source"] for p in pooled_record] == [str(fast), str(slow)]
+
+
+def test_pooled_records_must_share_a_grid(tmp_path):
+    truth = channel(tmp_path / "truth.nc")
+    other = save_dataset(make_dataset(shape=(5, 5, 20), spacing=(25.0, 1000.0, 2000.0),
+                                      u=lambda x, y, z, t: SPEED + 0 * x), tmp_path / "other.nc")
+    mission = channel_mission(truth).model_copy(update={"plan": PlanConfig(
+        path=(str(channel(tmp_path / "a.nc")), str(other)))})
+    with pytest.raises(MissionError, match="pooled planning records .*a.nc and .*other.nc are "
+                                           "on different grids"):
+        resolve(mission)
+    with pytest.raises(ValueError, match="weights must be one positive number per plan.path"):
+        PlanConfig(path=("a", "b"), weights=(1.0,))
+
+
+def test_the_command_line_names_planning_records(tmp_path):
+    from icenav.cli import _overrides, build_parser
+
+    args = build_parser().parse_args(["run", "--plan-data", "a.nc", "--plan-data", "b.nc",
+                                      "--compare-in-sample"])
+    overrides = _overrides(args)
+    assert [p.rsplit("/", 1)[-1] for p in overrides["plan.path"]] == ["a.nc", "b.nc"]
+    assert overrides["experiment.compare_in_sample"] is True
+    single = _overrides(build_parser().parse_args(["solve", "--plan-data", "a.nc"]))
+    assert single["plan.path"].endswith("/a.nc")

@@ -135,9 +135,12 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> Plan
         log.info("planning on %s; the vehicles fly in %s", model.source, cavity.source)
     for r in resolved.model_regions:
         log.info("end region: %s", r.description)
+    for record in resolved.model_pool[1:]:
+        cache.check_record(record)
     return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
                       progress=progress,
-                      sampler=None if cluster is None else cluster.flow_statistics)
+                      sampler=None if cluster is None else cluster.flow_statistics,
+                      pool=resolved.model_pool[1:], weights=m.plan.source_weights)
 
 
 def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: bool = True,
@@ -293,7 +296,12 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         "data": data_record(cavity),
         **({} if resolved.in_sample else {
             "planning_data": {**data_record(resolved.model),
-                              "window_days": m.plan.window_days},
+                              "window_days": m.plan.window_days,
+                              **({} if len(resolved.model_pool) == 1 else {"pooled": [
+                                  {**data_record(record), "weight": weight}
+                                  for record, weight in zip(resolved.model_pool,
+                                                            m.plan.source_weights,
+                                                            strict=True)]})},
             "model_truth_disagreements": _disagreements(resolved, rollouts)}),
         "start": {"local_m": list(start), "native": native_start + [start[2]],
                   "how": resolved.start_text},

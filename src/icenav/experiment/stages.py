@@ -136,35 +136,50 @@ class StageCache:
             return None
         return store
 
+    def _statistics(self, record: Cavity, lattice: Lattice, regions, planner: PlannerConfig,
+                    vehicle: VehicleConfig, progress: bool, sampler
+                    ) -> tuple[FlowStatistics, str, Path, bool, float]:
+        """One record's flow statistics: (statistics, key, path, from the cache, seconds)."""
+        key = self.statistics_key(record, regions, planner, vehicle)
+        path = self.folder / f"flowstats-{key}.nc"
+        statistics = self._cached_statistics(path, key, lattice, planner)
+        if statistics is not None:
+            log.info("flow statistics loaded from the stage cache (%s)", path.name)
+            return statistics, key, path, True, 0.0
+        clock = time.perf_counter()
+        compute = FlowStatistics.compute if sampler is None else sampler
+        statistics = compute(lattice, record.flow, planner.sample_fraction, progress=progress,
+                             input_hash=key)
+        statistics.save(path)
+        return statistics, key, path, False, time.perf_counter() - clock
+
     def plan(self, cavity: Cavity, lattice: Lattice, regions: list[Region] | tuple[Region, ...],
              planner: PlannerConfig, vehicle: VehicleConfig, *, progress: bool = True,
-             sampler=None) -> PlanningStages:
+             sampler=None, pool: tuple[Cavity, ...] = (), weights: tuple[float, ...] = ()
+             ) -> PlanningStages:
         """The flow statistics and the solved policy for these inputs, each from the cache
         when it holds it for exactly its own inputs, else computed (``planning.plan``) and
         stored.
 
         ``sampler``: computes the flow statistics (``icenav.parallel.Cluster.flow_statistics``;
         None: in-process; the same bits either way, so the keys do not depend on it).
+        ``pool``: records on ``cavity``'s grid whose samples are pooled with its own (each
+        cached apart), ``weights`` one per record of ``(cavity, *pool)`` (default equal).
         """
         self.folder.mkdir(parents=True, exist_ok=True)
-        statistics_key = self.statistics_key(cavity, regions, planner, vehicle)
+        records = (cavity, *pool)
+        weights = tuple(weights) or (1.0,) * len(records)
+        parts = [self._statistics(record, lattice, regions, planner, vehicle, progress,
+                                  sampler) for record in records]
+        statistics = FlowStatistics.combine([(part[0], w) for part, w in
+                                             zip(parts, weights, strict=True)])
+        statistics_key = parts[0][1] if len(parts) == 1 else _hash(
+            "pooled", [part[1] for part in parts], weights)
+        statistics_from_cache = all(part[3] for part in parts)
+        sampling_s = sum(part[4] for part in parts)
         policy_key = self.policy_key(statistics_key, regions, planner, vehicle)
-        statistics_path = self.folder / f"flowstats-{statistics_key}.nc"
         policy_path = self.folder / f"policy-{policy_key}.nc"
-        paths = {"path": str(policy_path), "flow_statistics_path": str(statistics_path)}
-
-        statistics = self._cached_statistics(statistics_path, statistics_key, lattice, planner)
-        statistics_from_cache = statistics is not None
-        sampling_s = 0.0
-        if statistics is None:
-            clock = time.perf_counter()
-            compute = FlowStatistics.compute if sampler is None else sampler
-            statistics = compute(lattice, cavity.flow, planner.sample_fraction,
-                                 progress=progress, input_hash=statistics_key)
-            statistics.save(statistics_path)
-            sampling_s = time.perf_counter() - clock
-        else:
-            log.info("flow statistics loaded from the stage cache (%s)", statistics_path.name)
+        paths = {"path": str(policy_path), "flow_statistics_path": str(parts[0][2])}
 
         store = self._cached_policy(policy_path, policy_key)
         if store is not None:

@@ -65,13 +65,17 @@ def read_document(path: str | Path) -> dict:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise MissionError([f"not valid TOML: {error}"], str(path)) from None
+    def absolute(text: str) -> str:
+        source = Path(text).expanduser()
+        return text if source.is_absolute() else str((path.parent / source).absolute())
+
     for name in ("data", "plan"):
         section = document.get(name)
-        if isinstance(section, dict) and isinstance(section.get("path"), str) and \
-                section["path"]:
-            source = Path(section["path"]).expanduser()
-            if not source.is_absolute():
-                section["path"] = str((path.parent / source).absolute())
+        value = section.get("path") if isinstance(section, dict) else None
+        if isinstance(value, str) and value:
+            section["path"] = absolute(value)
+        elif isinstance(value, list) and all(isinstance(v, str) and v for v in value):
+            section["path"] = [absolute(v) for v in value]
     return document
 
 

@@ -44,6 +44,8 @@ class ResolvedMission:
         model: the planning model (``[plan]``: another source, or a time window of the
             truth); the truth itself when the mission plans on what it flies in.
         model_regions: the end regions in the model's local metres (the lattice's).
+        model_pool: every planning record whose samples are pooled (``plan.path`` lists
+            several), the model first; weighted by ``mission.plan.source_weights``.
     """
 
     mission: Mission
@@ -55,12 +57,15 @@ class ResolvedMission:
     cavity_given: bool = False
     model: Cavity | None = None
     model_regions: tuple[Region, ...] | None = None
+    model_pool: tuple[Cavity, ...] | None = None
 
     def __post_init__(self):
         if self.model is None:
             object.__setattr__(self, "model", self.cavity)
         if self.model_regions is None:
             object.__setattr__(self, "model_regions", self.regions)
+        if self.model_pool is None:
+            object.__setattr__(self, "model_pool", (self.model,))
 
     @property
     def in_sample(self) -> bool:
@@ -182,24 +187,46 @@ def _open(data, key: str, source: str) -> Cavity:
         raise MissionError([f"{key}.path: {error}"], source) from None
 
 
-def _model(mission: Mission, cavity: Cavity, source: str) -> tuple[Cavity, list[str]]:
-    """The planning model of the mission (see ``PlanConfig``) and the problems of its pairing
-    with the truth ``cavity``."""
+def _same_grid(a: Cavity, b: Cavity) -> bool:
+    ga, gb = a.grid, b.grid
+    return ga.geometry == gb.geometry and all(
+        np.array_equal(getattr(ga, name), getattr(gb, name))
+        for name in ("xc", "yc", "xg", "yg", "zf", "hfac_c"))
+
+
+def _model(mission: Mission, cavity: Cavity, source: str
+           ) -> tuple[Cavity, tuple[Cavity, ...], list[str]]:
+    """The planning model of the mission (see ``PlanConfig``), every record pooled into it (the
+    model first), and the problems of their pairing with the truth ``cavity``."""
     plan = mission.plan
-    model = _open(plan.source(mission.data), "plan", source) if plan.separate else cavity
+    pool = tuple(_open(data, "plan", source) for data in plan.sources(mission.data)) \
+        if plan.separate else (cavity,)
     problems: list[str] = []
     if plan.window_days is not None:
         try:
-            model = model.time_window(*plan.window_days)
+            pool = tuple(record.time_window(*plan.window_days) for record in pool)
         except CavityDataError as error:
             problems.append(f"plan.window_days = {list(plan.window_days)}: {error}")
+    model = pool[0]
+    for other in pool[1:]:
+        if not _same_grid(model, other):
+            problems.append(f"plan.path: the pooled planning records {model.source} and "
+                            f"{other.source} are on different grids or geometries: pooled "
+                            "records must share one grid")
+    return model, pool, problems + _pairing_problems(mission, cavity, model)
+
+
+def _pairing_problems(mission: Mission, cavity: Cavity, model: Cavity) -> list[str]:
+    """Problems of planning on ``model`` for the truth ``cavity``."""
+    plan = mission.plan
+    problems: list[str] = []
     if model is cavity:
-        return model, problems
+        return problems
     if model.grid.geometry != cavity.grid.geometry:
         problems.append(f"plan: the planning model {model.source} uses {model.grid.geometry} "
                         f"coordinates but the truth {cavity.source} uses "
                         f"{cavity.grid.geometry}: both must use the same kind")
-        return model, problems
+        return problems
     mx0, mx1, my0, my1 = model.grid.native_extent()
     tx0, tx1, ty0, ty1 = cavity.grid.native_extent()
     if min(mx1, tx1) <= max(mx0, tx0) or min(my1, ty1) <= max(my0, ty0):
@@ -214,7 +241,7 @@ def _model(mission: Mission, cavity: Cavity, source: str) -> tuple[Cavity, list[
                         f"plan.window_days = {list(plan.window_days)}: the vehicles would fly "
                         "in the flow the plan was made on; move the windows apart, or set "
                         "plan.allow_overlap = true for an in-sample check")
-    return model, problems
+    return problems
 
 
 def _release_problems(mission: Mission, cavity: Cavity) -> list[str]:
@@ -262,7 +289,7 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         cavity = _open(mission.data, "data", source)
     if purpose == "data":
         return ResolvedMission(mission, cavity, cavity_given=cavity_given)
-    model, problems = _model(mission, cavity, source)
+    model, pool, problems = _model(mission, cavity, source)
     planning = purpose in ("solve", "run")
     if planning:
         problems += _stride_problems(mission, model)
@@ -302,4 +329,4 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
     if problems:
         raise MissionError(problems, source)
     return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text,
-                           cavity_given, model, tuple(model_regions))
+                           cavity_given, model, tuple(model_regions), pool)

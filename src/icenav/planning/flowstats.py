@@ -94,6 +94,8 @@ class FlowStatistics:
         state_x, state_y, state_z: (n_states,) where the samples were taken, m.
         sample_fraction: the fraction of the record's snapshots used.
         input_hash: the caller's provenance string for the flow record ("" when not given).
+        sample_weight: (n_samples,) probability of each sample in every state's empirical
+            distribution, summing to 1; None: equal, 1 / n_samples each (one record).
     """
 
     u: np.ndarray
@@ -105,6 +107,7 @@ class FlowStatistics:
     state_z: np.ndarray
     sample_fraction: float
     input_hash: str = ""
+    sample_weight: np.ndarray | None = None
 
     def __post_init__(self):
         u = np.asarray(self.u, dtype=np.float32)
@@ -124,6 +127,14 @@ class FlowStatistics:
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=np.float64))
         object.__setattr__(self, "snapshot_index",
                            np.asarray(self.snapshot_index, dtype=np.int64))
+        m = u.shape[1]
+        weight = np.full(m, 1.0 / m) if self.sample_weight is None else np.asarray(
+            self.sample_weight, dtype=np.float64)
+        if weight.shape != (m,) or not (np.isfinite(weight).all() and (weight > 0).all()):
+            raise ValueError(f"FlowStatistics: sample_weight must be {m} positive weights")
+        if abs(weight.sum() - 1.0) > 1e-12:
+            weight = weight / weight.sum()
+        object.__setattr__(self, "sample_weight", weight)
 
     @property
     def n_states(self) -> int:
@@ -132,6 +143,11 @@ class FlowStatistics:
     @property
     def n_samples(self) -> int:
         return int(self.u.shape[1])
+
+    @property
+    def equally_weighted(self) -> bool:
+        """Whether every sample weighs the same (one record)."""
+        return bool(np.all(self.sample_weight == self.sample_weight[0]))
 
     @property
     def nbytes(self) -> int:
@@ -190,7 +206,35 @@ class FlowStatistics:
             snapshot_index=np.tile(self.snapshot_index, count),
             snapshot_time=np.tile(self.snapshot_time, count),
             state_x=self.state_x, state_y=self.state_y, state_z=self.state_z,
-            sample_fraction=self.sample_fraction, input_hash=self.input_hash)
+            sample_fraction=self.sample_fraction, input_hash=self.input_hash,
+            sample_weight=np.tile(self.sample_weight, count) / count)
+
+    @classmethod
+    def combine(cls, parts: list[tuple[FlowStatistics, float]]) -> FlowStatistics:
+        """Pool the samples of several records (ensemble members, years, windows) taken at the
+        same states: each part's samples share its weight (parts' weights are normalised to
+        sum to 1), so a record of many snapshots does not outweigh one of few. A single part
+        is returned as it is."""
+        if len(parts) == 1:
+            return parts[0][0]
+        first = parts[0][0]
+        for stats, weight in parts:
+            if stats.positions_digest != first.positions_digest:
+                raise ValueError("FlowStatistics.combine: the parts were sampled at different "
+                                 "states")
+            if not weight > 0:
+                raise ValueError(f"FlowStatistics.combine: weights must be positive, got "
+                                 f"{weight!r}")
+        total = sum(weight for _, weight in parts)
+        return cls(
+            u=np.concatenate([s.u for s, _ in parts], axis=1),
+            v=np.concatenate([s.v for s, _ in parts], axis=1),
+            snapshot_index=np.concatenate([s.snapshot_index for s, _ in parts]),
+            snapshot_time=np.concatenate([s.snapshot_time for s, _ in parts]),
+            state_x=first.state_x, state_y=first.state_y, state_z=first.state_z,
+            sample_fraction=first.sample_fraction,
+            input_hash="+".join(s.input_hash for s, _ in parts),
+            sample_weight=np.concatenate([s.sample_weight * (w / total) for s, w in parts]))
 
     def check_matches(self, lattice: Lattice) -> None:
         """Raise ``ValueError`` unless these samples were taken at ``lattice``'s states."""
@@ -212,6 +256,8 @@ class FlowStatistics:
                 "v": (("state", "sample"), self.v, {"units": "m s-1", "description": "dy/dt"}),
                 "snapshot_index": (("sample",), self.snapshot_index),
                 "snapshot_time": (("sample",), self.snapshot_time, {"units": "s"}),
+                **({} if self.equally_weighted else {
+                    "sample_weight": (("sample",), self.sample_weight)}),
                 "state_x": (("state",), self.state_x, {"units": "m"}),
                 "state_y": (("state",), self.state_y, {"units": "m"}),
                 "state_z": (("state",), self.state_z, {"units": "m", "positive": "up"}),
@@ -230,4 +276,5 @@ class FlowStatistics:
                    snapshot_time=ds["snapshot_time"].values, state_x=ds["state_x"].values,
                    state_y=ds["state_y"].values, state_z=ds["state_z"].values,
                    sample_fraction=float(ds.attrs["sample_fraction"]),
-                   input_hash=str(ds.attrs.get("input_hash", "")))
+                   input_hash=str(ds.attrs.get("input_hash", "")),
+                   sample_weight=ds["sample_weight"].values if "sample_weight" in ds else None)

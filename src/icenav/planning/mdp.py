@@ -7,8 +7,9 @@ into the lattice's z levels) with
 
 and (x, y, z_a) a state or an end-region node (so a vehicle may aim at the depth of an end
 region in its own column). For each flow sample (u, v) of the state (``FlowStatistics``) the
-next position is s' = (x + u·δ, y + v·δ, z_a), every sample weighing 1 / n_samples
-(paper eqs. 2–3). Its value is interpolated over the lattice (paper eq. 6): because z' = z_a
+next position is s' = (x + u·δ, y + v·δ, z_a), each sample weighing its
+``FlowStatistics.sample_weight`` (1 / n_samples for one record, paper eqs. 2–3; per source for
+pooled records). Its value is interpolated over the lattice (paper eq. 6): because z' = z_a
 lies exactly on a lattice level, the 3-D cell around s' degenerates to the horizontal cell on
 that level, and s' takes the inverse-distance weights λ ∝ 1/‖s' − v‖ of that cell's 4 vertices
 (a point on a vertex takes it whole). A vertex that is an end-region node is worth its region's
@@ -193,7 +194,7 @@ class GuidanceMDP:
         lattice: the states, end nodes and failure nodes.
         kernel: (n_rows, n_columns) CSR float64; row r holds, for the samples of state
             ``row_state[r]`` whose band is ``row_lo[r]..row_hi[r]``, the sum of their vertex
-            weights λ / n_samples on each lattice column.
+            weights λ × the sample's weight on each lattice column.
         row_state, row_lo, row_hi: (n_rows,) int64 state and band (level indices, inclusive)
             of each row; rows are sorted by state.
         state_rows: (n_states + 1,) int64 row pointer: rows of state s are
@@ -448,13 +449,15 @@ def action_sets(lattice: Lattice, decision_period_s: float, ascent_rate_m_s: flo
 
 
 @njit(cache=True)
-def _kernel_block(xs, ys, valid, lo, hi, n_samples, x0, y0, stride, nx, ny, snap):
-    """CSR pieces of the kernel for a block of states (samples state-major, ``n_samples`` each).
+def _kernel_block(xs, ys, valid, lo, hi, sample_weight, x0, y0, stride, nx, ny, snap):
+    """CSR pieces of the kernel for a block of states (samples state-major, one weight in
+    ``sample_weight`` per sample of a state).
 
     Per state, the valid samples are grouped by band; each group's 4 vertex weights per sample
     (inverse distance, paper eq. 6; a sample on a vertex gives it all) are summed per column.
     Returns (indptr, columns, weights, row_state, row_lo, row_hi) with local state numbers.
     """
+    n_samples = sample_weight.size
     n_block = xs.size // n_samples
     n_valid_total = 0
     for n in range(valid.size):
@@ -471,7 +474,6 @@ def _kernel_block(xs, ys, valid, lo, hi, n_samples, x0, y0, stride, nx, ny, snap
     band_hi = np.empty(n_samples, dtype=np.int64)
     band_of = np.empty(n_samples, dtype=np.int64)
     dist = np.empty(4)
-    inv_k = 1.0 / n_samples
     n_rows = 0
     count = 0
     for b in range(n_block):
@@ -519,7 +521,7 @@ def _kernel_block(xs, ys, valid, lo, hi, n_samples, x0, y0, stride, nx, ny, snap
                         dist[v] = 1.0 / dist[v]
                         total += dist[v]
                 for v in range(4):
-                    w = dist[v] / total * inv_k
+                    w = dist[v] / total * sample_weight[k]
                     if w > 0.0:
                         c = (j + v // 2) * nx + i + v % 2
                         if scratch[c] == 0.0:
@@ -571,7 +573,8 @@ def horizontal_kernel(lattice: Lattice, geometry: Geometry, statistics: FlowStat
                   & (ys <= lattice.y[-1]))
         valid = column_ok & inside & (lo <= hi)
         indptr, columns, weights, states, los, his = _kernel_block(
-            xs, ys, valid, lo, hi, n_samples, float(lattice.x[0]), float(lattice.y[0]),
+            xs, ys, valid, lo, hi, statistics.sample_weight, float(lattice.x[0]),
+            float(lattice.y[0]),
             lattice.stride_xy, lattice.x.size, lattice.y.size, snap)
         blocks.append(sp.csr_matrix((weights, columns, indptr),
                                     shape=(states.size, lattice.n_columns)))
