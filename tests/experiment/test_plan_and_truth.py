@@ -254,7 +254,7 @@ def slow_channel(path, speed: float):
 
 
 def test_pooled_records_mix_their_distributions_by_weight(tmp_path):
-    from icenav.planning import FlowStatistics, GuidanceMDP, Lattice
+    from icenav.planning import FlowStatistics, GuidanceMDP
 
     fast, slow = slow_channel(tmp_path / "fast.nc", 0.05), slow_channel(tmp_path / "slow.nc",
                                                                          0.02)
