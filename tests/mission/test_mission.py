@@ -20,6 +20,7 @@ from icenav.config import (
     ExperimentConfig,
     LocalisationConfig,
     Mission,
+    PlanConfig,
     PlannerConfig,
     StartConfig,
     SyntheticConfig,
@@ -38,8 +39,8 @@ from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region, build_region
 
-MODELS = (Mission, DataConfig, StartConfig, EndRegionConfig, VehicleConfig, PlannerConfig,
-          LocalisationConfig, ExperimentConfig, SyntheticConfig)
+MODELS = (Mission, DataConfig, PlanConfig, StartConfig, EndRegionConfig, VehicleConfig,
+          PlannerConfig, LocalisationConfig, ExperimentConfig, SyntheticConfig)
 
 
 def problems_of(document: dict) -> list[str]:
@@ -294,7 +295,8 @@ def test_data_path_problems(tmp_path):
 
 # ----------------------------------------------------------------------------- properties
 SECTION_KEYS = {name: list(model.model_fields) for name, model in (
-    ("data", DataConfig), ("vehicle", VehicleConfig), ("planner", PlannerConfig),
+    ("data", DataConfig), ("plan", PlanConfig), ("vehicle", VehicleConfig),
+    ("planner", PlannerConfig),
     ("localisation", LocalisationConfig), ("experiment", ExperimentConfig),
     ("start", StartConfig))}
 REGION_KEYS = list(EndRegionConfig.model_fields)
