@@ -492,8 +492,13 @@ class PlanConfig(_Strict):
         cyclic = truth.cyclic if self.cyclic is None else self.cyclic
         if self.synthetic is not None:
             return (DataConfig(synthetic=self.synthetic, cyclic=cyclic),)
-        delta_t = truth.delta_t_s if self.delta_t_s is None else self.delta_t_s
-        return tuple(DataConfig(path=path, format=self.format, delta_t_s=delta_t,
+        def delta_t(path: str) -> float | None:
+            if self.delta_t_s is not None:
+                return self.delta_t_s
+            files = self.format in ("netcdf", "zarr") or path.lower().endswith((".nc", ".zarr"))
+            return None if files else truth.delta_t_s  # a file's times are seconds already
+
+        return tuple(DataConfig(path=path, format=self.format, delta_t_s=delta_t(path),
                                 cyclic=cyclic) for path in self.paths)
 
     @property

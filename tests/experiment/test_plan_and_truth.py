@@ -306,3 +306,12 @@ def test_the_command_line_names_planning_records(tmp_path):
     assert overrides["experiment.compare_in_sample"] is True
     single = _overrides(build_parser().parse_args(["solve", "--plan-data", "a.nc"]))
     assert single["plan.path"].endswith("/a.nc")
+
+
+def test_the_truths_time_step_is_inherited_by_mitgcm_planning_output_only():
+    """Regression: ``--delta-t`` for an MITgcm truth made a NetCDF planning file fail."""
+    truth = DataConfig(path="/runs/truth", delta_t_s=300.0, cyclic=True)
+    folder, netcdf = PlanConfig(path=("/runs/model", "/runs/model.nc")).sources(truth)
+    assert folder.delta_t_s == 300.0 and netcdf.delta_t_s is None
+    assert folder.cyclic and netcdf.cyclic
+    assert PlanConfig(path="/runs/model", delta_t_s=60.0).sources(truth)[0].delta_t_s == 60.0
