@@ -8,7 +8,7 @@ such as EM-APEX or IceNode and say where they come from. All models reject unkno
 
 The mission schema (``DataConfig``, ``StartConfig``, ``EndRegionConfig`` and ``Mission``, the
 sections of a mission file) lives here too, on the same base class. The module is longer than
-most (~500 lines) because these docstrings are the documentation of every key: ``icenav init``
+most (~600 lines) because these docstrings are the documentation of every key: ``icenav init``
 writes the mission file from them, so each parameter's meaning, unit and source stays in one
 place.
 """
