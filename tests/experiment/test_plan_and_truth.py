@@ -129,6 +129,12 @@ def test_the_policy_is_reused_when_only_the_truth_changes(tmp_path):
         second["parameters"]["data"]["fingerprint"]
 
 
+def test_an_in_sample_comparison_needs_a_planning_model(tmp_path):
+    mission = channel_mission(channel(tmp_path / "truth.nc"), compare_in_sample=True)
+    with pytest.raises(MissionError, match="every row is in sample already"):
+        resolve(mission)
+
+
 def test_sources_that_cannot_be_paired_are_refused_naming_both(tmp_path):
     truth = channel(tmp_path / "truth.nc")
     far = channel(tmp_path / "far.nc", origin=(500e3, 0.0))

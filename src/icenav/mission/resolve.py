@@ -321,6 +321,10 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
             problems.append(f"experiment.horizon_days = {horizon:g}: {problem}: loop it with "
                             "data.cyclic = true (--cyclic) or shorten the horizon")
         problems += _release_problems(mission, cavity)
+        if mission.experiment.compare_in_sample and not separate:
+            problems.append("experiment.compare_in_sample: the mission plans on the flow it "
+                            "flies in (no [plan] source or plan.window_days), so every row is "
+                            "in sample already")
         if mission.experiment.compare_in_sample and mission.plan.separate:
             problem = model.flow.horizon_problem(horizon * 86400.0)
             if problem:
