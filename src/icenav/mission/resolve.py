@@ -1,11 +1,15 @@
-"""A mission checked against its data, once: the source opens, the lattice strides fit the domain,
-every end region holds navigable water within the depth rating and lattice nodes, the start lies
-in navigable water outside the end regions (or is found automatically), and a non-periodic
-record covers the horizon. Every problem is reported at once, each naming its key path.
+"""A mission checked against its data, once: the sources open, the lattice strides fit the
+domain, every end region holds navigable water within the depth rating and lattice nodes, the
+start lies in navigable water outside the end regions (or is found automatically), and a
+non-periodic record covers the horizon and the release window. With a planning model other
+than the truth (``[plan]``: another source, pooled records or a time window) the pairing is
+checked too: the same kind of coordinates, an overlap, the end regions' water in both, pooled
+records on one grid, planning and release windows apart. Every problem is reported at once,
+each naming its key path.
 
-The :class:`ResolvedMission` it returns carries what these checks established (the opened
-cavity, the end regions in local metres, the lattice, the start in local metres), and the
-experiment trusts it rather than establishing any of it again.
+The :class:`ResolvedMission` it returns carries what these checks established (the truth and
+the planning model, the end regions in each one's local metres, the lattice, the start), and
+the experiment trusts it rather than establishing any of it again.
 """
 
 from __future__ import annotations
