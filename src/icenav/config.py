@@ -21,7 +21,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
+                              allow_inf_nan=False)
 
 
 class VehicleConfig(_Strict):
@@ -169,6 +170,10 @@ class ExperimentConfig(_Strict):
             raise ValueError(f"release_window_days must be [start, end] with 0 <= start <= end, "
                              f"got {list(window)}")
         return self
+
+
+#: Most velocity values (U, V and W over every cell and snapshot) a built-in record may hold.
+SYNTHETIC_MAX_VALUES = 2e9
 
 
 class SyntheticConfig(_Strict):
@@ -323,8 +328,19 @@ class SyntheticConfig(_Strict):
     @model_validator(mode="after")
     def _consistent_layout(self) -> SyntheticConfig:
         cell = self.cell_size_m
+        counts = {"length_m": self.length_m / cell, "width_m": self.width_m / cell,
+                  "duration_days": self.duration_days * 86400.0 / self.snapshot_interval_s}
+        values = 3 * counts["length_m"] * counts["width_m"] * self.levels * counts[
+            "duration_days"]
+        if not values <= SYNTHETIC_MAX_VALUES:
+            raise ValueError(
+                f"the record would hold {values:.3g} velocity values ({counts['length_m']:.3g} "
+                f"x {counts['width_m']:.3g} cells, {self.levels} levels, "
+                f"{counts['duration_days']:.3g} snapshots); at most {SYNTHETIC_MAX_VALUES:.0e} "
+                "(8 GB as float32): coarsen cell_size_m or snapshot_interval_s, or shorten "
+                "duration_days")
         for name in ("length_m", "width_m"):
-            cells = getattr(self, name) / cell
+            cells = counts[name]
             if abs(cells - round(cells)) > 1e-6 or round(cells) < 8:
                 raise ValueError(
                     f"{name}={getattr(self, name)} must be a whole number (>= 8) of "

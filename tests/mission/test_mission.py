@@ -356,3 +356,20 @@ def test_damaged_default_files_give_a_mission_or_a_mission_error(tmp_path_factor
         load_mission(path)
     except MissionError as error:
         assert error.problems
+
+
+@pytest.mark.parametrize(("assignments", "fragment"), [
+    # regression: an infinite size reached the synthetic layout check and raised OverflowError
+    (["data.synthetic.width_m=inf"], "data.synthetic.width_m = inf: must be a finite number"),
+    (["data.synthetic.width_m=1e999"], "data.synthetic.width_m = inf: must be a finite number"),
+    (["data.synthetic.width_m=1e300", "data.synthetic.cell_size_m=1e-300"],
+     "data.synthetic: the record would hold inf velocity values"),
+    (["data.synthetic.duration_days=1e300", "data.synthetic.snapshot_interval_s=1e-300"],
+     "data.synthetic: the record would hold inf velocity values"),
+    (["data.synthetic.levels=100000000000"], "at most 2e+09 (8 GB as float32)"),
+    (["planner.discount=nan"], "planner.discount = nan: must be a finite number"),
+])
+def test_non_finite_and_absurd_sizes_are_mission_errors(assignments, fragment):
+    with pytest.raises(MissionError) as caught:
+        load_mission(sets=assignments)
+    assert any(fragment in problem for problem in caught.value.problems), caught.value.problems
