@@ -202,14 +202,27 @@ def test_reaching_a_box_records_arrival_and_region_index():
     assert r.track_time_s[0, k + 1] == pytest.approx(arrival)
 
 
-def test_swept_out_of_the_domain():
-    cavity = ice_cavity(lambda x, y, z, t: 0.2 + 0 * x)
+def test_swept_out_of_the_domain_through_open_water():
+    shape = (10, 30, 30)
+    hfac = np.ones(shape)
+    hfac[0, :, :25] = 0.0  # ice over columns 0..24; open water in the last five (within 5 km)
+    cavity = ice_cavity(lambda x, y, z, t: 0.2 + 0 * x, shape=shape, hfac=hfac)
+    assert not cavity.geometry.sea(5000.0).any()
     r = run(cavity, start=(20000.0, 15000.0, -90.0), horizon_days=2.0, start_times=0.0)
     xmax = cavity.grid.xc[-1]  # wet bounding box: the last column centre
     dt = r.diagnostics["internal_step_s"]
     assert r.status[0] == Outcome.SWEPT
     fx = r.final_positions()[0][0]
     assert xmax < fx <= xmax + 0.2 * dt * 1.001
+
+
+def test_leaving_the_domain_under_the_ice_is_grounding_not_swept():
+    """Regression: in a closed cavity entirely under ice (isomip-like) a vehicle carried past the
+    outermost column by a wall was counted as swept to sea."""
+    cavity = ice_cavity(lambda x, y, z, t: 0.2 + 0 * x)
+    r = run(cavity, start=(20000.0, 15000.0, -90.0), horizon_days=2.0, start_times=0.0)
+    assert r.status[0] == Outcome.GROUNDED
+    assert r.final_positions()[0][0] > cavity.grid.xc[-1] - 0.5 * 1000.0
 
 
 def test_swept_to_sea_beyond_the_margin():
@@ -447,3 +460,33 @@ def test_a_split_batch_gives_identical_per_vehicle_results():
                  "track_z", "track_target_z", "track_time_s"):
         np.testing.assert_array_equal(getattr(whole, name),
                                       np.concatenate([getattr(p, name) for p in parts]))
+
+
+def test_nothing_is_swept_to_sea_in_isomip(isomip_dir):
+    """../shared/data/isomip is closed and entirely under ice (no open water, walls and a
+    periodic wrap onto them): a vehicle that leaves its wet columns' bounding box, on any side,
+    hits a wall; it is grounded, never swept to sea."""
+    from icenav.config import DataConfig
+    from icenav.ocean.sources import open_source
+    from icenav.simulation.montecarlo import Domain
+
+    cavity = open_source(DataConfig(path=str(isomip_dir), delta_t_s=1800.0, cyclic=True))
+    geometry = cavity.geometry
+    assert not (geometry.wet & ~geometry.ice).any()  # no open water anywhere
+    domain = Domain(geometry, sea_margin_km=5.0)
+    xmin, xmax, ymin, ymax = domain.box
+    along_x = np.linspace(xmin, xmax, 41)
+    along_y = np.linspace(ymin, ymax, 41)
+    beyond = 1000.0
+    x = np.concatenate([np.full(41, xmin - beyond), np.full(41, xmax + beyond), along_x, along_x])
+    y = np.concatenate([along_y, along_y, np.full(41, ymin - beyond), np.full(41, ymax + beyond)])
+    assert not domain.swept(x, y).any()
+    # and drifting vehicles released along its outermost wet columns never end swept
+    g = cavity.grid
+    ex = np.full(20, g.xc[-1] - 0.6 * (g.xc[-1] - g.xc[-2]))
+    ey = np.linspace(g.yc[2], g.yc[-3], 20)
+    ok, top, bottom = geometry.bounds_at(ex, ey)
+    start = np.stack([ex, ey, 0.5 * (top + bottom)], axis=1)[ok]
+    r = run(cavity, start=start, n=len(start), horizon_days=30.0, decision_s=5 * DAY,
+            vehicle=VehicleConfig(depth_time_constant_s=3600.0))
+    assert len(start) > 10 and not (r.status == Outcome.SWEPT).any()

@@ -12,9 +12,10 @@ integrator, then classified:
    base or the sea bed stops it there).
 2. REACHED — navigable and inside an end region (the first region listed wins); the arrival
    time is the end of that step.
-3. SWEPT — horizontally outside the bounding box of the wet columns' centres, or in an
-   ice-free column farther than ``sea_margin_km`` from the ice front (the 'sea'; a geometry
-   without an ice front has no sea).
+3. SWEPT — in an ice-free column farther than ``sea_margin_km`` from the ice front (the
+   'sea'; a geometry without an ice front has no sea), or horizontally outside the bounding
+   box of the wet columns' centres where the outermost water is ice-free (an open boundary);
+   leaving it by ice-covered water is grounding, not a way out to sea.
 4. GROUNDED — carried into a column that is not navigable (a wall, the grounding line).
 5. TIMEOUT — still under way ``horizon_days`` after release.
 
@@ -53,11 +54,14 @@ SECONDS_PER_DAY = 86400.0
 
 
 class Domain:
-    """Where a vehicle counts as swept out: outside the wet bounding box or out at sea.
+    """Where a vehicle counts as swept out: out at sea, or out of the model's domain through open
+    water. Leaving the wet columns' bounding box where the outermost water is ice-covered (a
+    closed cavity's wall) is no way out to sea: such a vehicle is grounded.
 
     Attributes:
         box: (xmin, xmax, ymin, ymax) of the wet columns' centres, local m.
         sea: (ny, nx) ice-free wet columns farther than the margin from the ice front.
+        open_water: (ny, nx) ice-free wet columns (through which a vehicle can leave the box).
     """
 
     def __init__(self, geometry: Geometry, sea_margin_km: float):
@@ -67,13 +71,16 @@ class Domain:
         self.box = (float(grid.xc[ii.min()]), float(grid.xc[ii.max()]),
                     float(grid.yc[jj.min()]), float(grid.yc[jj.max()]))
         self.sea = geometry.sea(sea_margin_km * 1000.0)
+        self.open_water = geometry.wet & ~geometry.ice
 
     def swept(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Whether points (x, y) are outside the wet bounding box or in a sea column."""
+        """Whether points (x, y) are in a sea column, or outside the wet bounding box next to
+        open water (the outermost column they left by is ice-free water)."""
         xmin, xmax, ymin, ymax = self.box
         outside = (x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)
         j, i = self.geometry.column_of(x, y)
-        return outside | self.sea[j, i]
+        edge_j, edge_i = self.geometry.column_of(np.clip(x, xmin, xmax), np.clip(y, ymin, ymax))
+        return (outside & self.open_water[edge_j, edge_i]) | self.sea[j, i]
 
 
 def _start_positions(start_xyz, n: int, geometry: Geometry) -> np.ndarray:
