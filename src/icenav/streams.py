@@ -28,7 +28,7 @@ class Stream(IntEnum):
     """Independent random streams of a vehicle (the third counter word's high half)."""
 
     START_TIME = 0  #: the release time within the record
-    FIX_ERROR = 1  #: localisation fix errors (QMDP)
+    FIX_ERROR = 1  #: position-fix errors of the sensing models
 
 
 @njit(cache=True)

@@ -143,21 +143,6 @@ class Geometry:
             + field[j + 1, i + 1] * fx * fy
         )
 
-    def column_navigable(self, x, y) -> np.ndarray:
-        """Whether (x, y) is inside the domain with water in all four surrounding columns."""
-        loc = self.locate(x, y)
-        w = self.wet
-        i, j = loc.i, loc.j
-        return loc.inside & w[j, i] & w[j, i + 1] & w[j + 1, i] & w[j + 1, i + 1]
-
-    def ceiling_at(self, x, y) -> np.ndarray:
-        """Ceiling z (m) at (x, y), bilinear between cell centres (meaningful where navigable)."""
-        return self._bilinear(self.ceiling, self.locate(x, y))
-
-    def floor_at(self, x, y) -> np.ndarray:
-        """Floor z (m) at (x, y), bilinear between cell centres (meaningful where navigable)."""
-        return self._bilinear(self.floor, self.locate(x, y))
-
     def bounds_at(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(column navigable, ceiling z, floor z) at points (x, y) in one pass."""
         loc = self.locate(x, y)
