@@ -264,6 +264,31 @@ def test_an_internal_error_exits_1_with_its_traceback(tmp_path, bug):
 
 
 # ----------------------------------------------------------------------------- interruption
+def test_ctrl_c_inside_a_finalizer_stops_the_run_without_a_traceback(tmp_path):
+    """Regression: a Ctrl-C landing while a finalizer ran (numba freeing compiled objects)
+    printed "Exception ignored ... Traceback" and, before that, was lost altogether. The
+    interrupt here is raised inside ``__del__``; the run must still stop at once, exit 130."""
+    code = ("import os, signal, sys, time, icenav.cli as cli\n"
+            "class Dies:\n"
+            "    def __del__(self):\n"
+            "        os.kill(os.getpid(), signal.SIGINT)\n"
+            "        time.sleep(0.2)\n"
+            "def slow(args):\n"
+            "    Dies()\n"
+            "    for _ in range(500):\n"
+            "        time.sleep(0.01)\n"
+            "    print('finished')\n"
+            "    return 0\n"
+            "cli.cmd_inspect = slow\n"
+            "sys.exit(cli.main(['inspect']))\n")
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=60, env=environment())
+    assert result.returncode == 130, result.stderr
+    assert "finished" not in result.stdout
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr
+    assert "icenav: interrupted; finished stages are cached" in result.stderr
+
+
 def start_and_wait_for_flow_statistics(workspace: Path, out: Path) -> subprocess.Popen:
     process = subprocess.Popen(icenav_command(*run_args(workspace, out)), cwd=workspace,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

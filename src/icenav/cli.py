@@ -14,12 +14,14 @@ finished stages stay cached: rerun the same command to resume).
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import functools
 import json
 import logging
 import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -33,6 +35,8 @@ from icenav.mission import load_mission, render_mission, target_region
 log = logging.getLogger("icenav")
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: After a Ctrl-C swallowed by a finalizer, how long before it is delivered again, s.
+REDELIVERY_DELAY_S = 0.05
 
 #: Dedicated options and the mission key each one sets.
 OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
@@ -276,8 +280,11 @@ def _log_warning(message, category, filename, lineno, file=None, line=None) -> N
 class _InterruptRecorder:
     """SIGINT handler that remembers the interrupt before raising ``KeyboardInterrupt``.
 
-    Python drops an exception raised while a finalizer (``__del__``) runs, so a Ctrl-C that
-    lands there would be lost and the run would end with exit code 0; the flag keeps it.
+    Python cannot raise an exception out of a finalizer (``__del__``, e.g. numba's compiled
+    objects being freed): a Ctrl-C landing there would be printed as "Exception ignored ..."
+    with a traceback, then lost. The flag keeps it for the exit code, and ``unraisable``
+    (installed as ``sys.unraisablehook``) silences that report and delivers the interrupt
+    again, outside the finalizer, so the run still stops at once.
     """
 
     def __init__(self):
@@ -286,6 +293,16 @@ class _InterruptRecorder:
     def __call__(self, signum, frame):
         self.interrupted = True
         raise KeyboardInterrupt
+
+    def unraisable(self, report) -> None:
+        if issubclass(report.exc_type, KeyboardInterrupt):
+            # SIGINT again from another thread, once this hook and the finalizer have returned
+            # (raised here, it would be dropped again)
+            again = threading.Timer(REDELIVERY_DELAY_S, _thread.interrupt_main)
+            again.daemon = True
+            again.start()
+            return
+        sys.__unraisablehook__(report)
 
 
 def _report_interrupt() -> int:
@@ -305,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _log_warning
     interrupt = _InterruptRecorder()
     previous = signal.signal(signal.SIGINT, interrupt)
+    previous_hook, sys.unraisablehook = sys.unraisablehook, interrupt.unraisable
     try:
         code = args.func(args)
         return _report_interrupt() if interrupt.interrupted else code
@@ -318,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERNAL
     finally:
         signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = previous_hook
 
 
 if __name__ == "__main__":
