@@ -29,42 +29,43 @@ Simulation: :func:`simulate`, :class:`Rollouts`, :class:`Outcome`. The experimen
 :func:`run_experiment`. Errors: :class:`InputError` and its kinds.
 """
 
-from icenav._version import __version__
-from icenav.config import (
-    DataConfig,
-    EndRegionConfig,
-    ExperimentConfig,
-    LocalisationConfig,
-    Mission,
-    PlannerConfig,
-    StartConfig,
-    SyntheticConfig,
-    VehicleConfig,
-)
-from icenav.errors import CavityDataError, InputError, MissionError, OutputFolderBusy
-from icenav.experiment import ExperimentResult, run_experiment
-from icenav.guidance import DepthFraction, Drift, MDPController, Observation, QMDPController
-from icenav.guidance.registry import build_controller
-from icenav.mission import ResolvedMission, load_mission, resolve
-from icenav.ocean import Cavity
-from icenav.ocean.regions import Region
-from icenav.ocean.sources import open_source
-from icenav.planning import Lattice, PolicyStore, plan
-from icenav.simulation import (
-    GaussianFixSensor,
-    Outcome,
-    PerfectSensor,
-    Rollouts,
-    sensor_for,
-    simulate,
-)
+import importlib
 
-__all__ = [
-    "Cavity", "CavityDataError", "DataConfig", "DepthFraction", "Drift", "EndRegionConfig",
-    "ExperimentConfig", "ExperimentResult", "GaussianFixSensor", "InputError", "Lattice",
-    "LocalisationConfig", "MDPController", "Mission", "MissionError", "Observation", "Outcome",
-    "OutputFolderBusy", "PerfectSensor", "PlannerConfig", "PolicyStore", "QMDPController",
-    "Region", "ResolvedMission", "Rollouts", "StartConfig", "SyntheticConfig", "VehicleConfig",
-    "__version__", "build_controller", "load_mission", "open_source", "plan", "resolve",
-    "run_experiment", "sensor_for", "simulate",
-]
+from icenav._version import __version__ as __version__
+
+#: Public name -> the module that defines it. The names load on first use (PEP 562), so that
+#: ``import icenav.config`` or ``icenav --help`` does not load numba, dask and the whole
+#: package.
+_PUBLIC = {
+    **dict.fromkeys(("DataConfig", "EndRegionConfig", "ExperimentConfig", "LocalisationConfig",
+                     "Mission", "PlannerConfig", "StartConfig", "SyntheticConfig",
+                     "VehicleConfig"), "icenav.config"),
+    **dict.fromkeys(("CavityDataError", "InputError", "MissionError", "OutputFolderBusy"),
+                    "icenav.errors"),
+    **dict.fromkeys(("ExperimentResult", "run_experiment"), "icenav.experiment"),
+    **dict.fromkeys(("DepthFraction", "Drift", "MDPController", "Observation",
+                     "QMDPController"), "icenav.guidance"),
+    "build_controller": "icenav.guidance.registry",
+    **dict.fromkeys(("ResolvedMission", "load_mission", "resolve"), "icenav.mission"),
+    "Cavity": "icenav.ocean",
+    "Region": "icenav.ocean.regions",
+    "open_source": "icenav.ocean.sources",
+    **dict.fromkeys(("Lattice", "PolicyStore", "plan"), "icenav.planning"),
+    **dict.fromkeys(("GaussianFixSensor", "Outcome", "PerfectSensor", "Rollouts", "sensor_for",
+                     "simulate"), "icenav.simulation"),
+}
+
+__all__ = sorted([*_PUBLIC, "__version__"])
+
+
+def __getattr__(name: str):
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module 'icenav' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

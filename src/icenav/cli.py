@@ -2,7 +2,8 @@
 science here).
 
 Every command reads a mission (:mod:`icenav.mission`) and calls its library function in
-:mod:`icenav.app`. The mission is: the file of ``--config FILE`` (default:
+:mod:`icenav.app`; both are imported inside the commands, so ``--help`` and usage errors answer
+without loading the library. The mission is: the file of ``--config FILE`` (default:
 all defaults), then the ``--set key.path=value`` overrides in order (the value a TOML value),
 then the command's dedicated options (``--data``, ``--rollouts``, ``--start``, ...), which are
 overrides of key paths too. The whole mission is checked before anything runs.
@@ -27,10 +28,8 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from icenav import app
 from icenav._version import __version__
 from icenav.errors import InputError, UsageError
-from icenav.mission import load_mission, render_mission, target_region
 
 log = logging.getLogger("icenav")
 
@@ -72,11 +71,15 @@ def _overrides(args: argparse.Namespace) -> dict:
     if getattr(args, "start", None):
         overrides["start.position"] = _floats(args.start, (3,), "--start")
     if getattr(args, "target", None):
+        from icenav.mission import target_region
+
         overrides["end_regions"] = [target_region(_floats(args.target, (4, 6), "--target"))]
     return overrides
 
 
 def _mission(args: argparse.Namespace):
+    from icenav.mission import load_mission
+
     return load_mission(args.config, sets=args.set or (), overrides=_overrides(args))
 
 
@@ -86,6 +89,9 @@ def _source(args: argparse.Namespace) -> str:
 
 # ------------------------------------------------------------------------ commands
 def cmd_init(args: argparse.Namespace) -> int:
+    from icenav import app
+    from icenav.mission import render_mission
+
     mission = _mission(args)
     if str(args.file) == "-":
         sys.stdout.write(render_mission(mission))
@@ -97,6 +103,7 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    from icenav import app
     from icenav.ocean.summary import format_summary
 
     info = app.inspect_data(_mission(args), _source(args))
@@ -105,12 +112,16 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
+    from icenav import app
+
     print(app.solve(_mission(args), args.out, progress=not args.quiet, source=_source(args),
                 scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory))
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from icenav import app
+
     result = app.run(_mission(args), args.out, progress=not args.quiet, source=_source(args),
                  scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory)
     print(result.table_text)
@@ -119,6 +130,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from icenav import app
+
     print(app.report(args.out_dir, config=args.config, sets=args.set or (),
                  overrides=_overrides(args)))
     return EXIT_OK

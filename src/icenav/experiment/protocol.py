@@ -45,17 +45,16 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
 from icenav.outputs import data_record, output_folder, write_provenance
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
-from icenav.report.figures import write_figures, write_policy_maps
-from icenav.report.table import (
+from icenav.report import (
     format_table,
     read_results,
-    summarise_all,
-    write_results,
-    write_table,
-)
-from icenav.report.trajectories import (
     read_trajectories,
     read_trajectory_parameters,
+    summarise_all,
+    write_figures,
+    write_policy_maps,
+    write_results,
+    write_table,
     write_trajectories,
 )
 from icenav.simulation.montecarlo import simulate
@@ -130,13 +129,13 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> Plan
     write_provenance(out, cavity, resolved.mission_text, model)
     cache = StageCache(out / "cache")
     cache.check_record(cavity)
+    if m.plan.separate:  # a time window of the truth's own record was scanned with it
+        for record in resolved.model_pool:
+            cache.check_record(record)
     if not resolved.in_sample:
-        cache.check_record(model)
         log.info("planning on %s; the vehicles fly in %s", model.source, cavity.source)
     for r in resolved.model_regions:
         log.info("end region: %s", r.description)
-    for record in resolved.model_pool[1:]:
-        cache.check_record(record)
     return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
                       progress=progress,
                       sampler=None if cluster is None else cluster.flow_statistics,

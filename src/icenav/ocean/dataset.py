@@ -8,6 +8,7 @@ import numpy as np
 import xarray as xr
 
 from icenav.errors import CavityDataError
+from icenav.ocean.analytic import face_open_fractions
 
 VELOCITY_DIMS = {
     "U": ("time", "Z", "YC", "XG"),
@@ -141,8 +142,6 @@ def coarsen_dataset(ds: xr.Dataset, factor: int) -> xr.Dataset:
         """(..., ny·f, nx·f) -> (..., ny, f, nx, f)."""
         values = values[..., :ny * f, :nx * f]
         return values.reshape(values.shape[:-2] + (ny, f, nx, f))
-
-    from icenav.ocean.analytic import face_open_fractions
 
     fine_c = blocks(ds["hFacC"].values)
     wet = fine_c > 0
