@@ -9,6 +9,8 @@ draws fresh random examples for local bug hunting.
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -20,6 +22,15 @@ settings.register_profile("explore", deadline=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_configure(config) -> None:
+    """A per-session cache of file digests (``ocean.fingerprint``), so the suite neither reads
+    nor fills the user's own; subprocesses inherit it."""
+    if "ICENAV_CACHE_DIR" not in os.environ:
+        folder = tempfile.mkdtemp(prefix="icenav-test-cache-")
+        os.environ["ICENAV_CACHE_DIR"] = folder
+        config.add_cleanup(lambda: shutil.rmtree(folder, ignore_errors=True))
 
 
 def shared_data_dir(name: str) -> Path:

@@ -323,6 +323,87 @@ def test_a_killed_run_leaves_no_truncated_output_and_resumes_to_the_same_results
         assert_complete(path)
 
 
+def sha256_of(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def assert_whole_or_marked(out: Path, workspace: Path) -> str:
+    """The folder is complete and consistent (every output listed in provenance.json with its
+    SHA-256, one run id throughout) or marked INCOMPLETE (``report`` refuses it, and no output
+    of an earlier run remains beside the new ones); returns which."""
+    from icenav.report import read_trajectory_parameters
+
+    for path in final_files(out):
+        assert_complete(path)
+    mark = out / "INCOMPLETE"
+    if mark.exists():
+        run_id = json.loads(mark.read_text())["run_id"]
+        assert_user_error(icenav("report", str(out), cwd=workspace), "INCOMPLETE",
+                          "did not finish")
+        if (out / "trajectories.nc").exists():
+            assert read_trajectory_parameters(out / "trajectories.nc")["run_id"] == run_id
+        for name in ("results.json", "table.txt", "table.csv", "trajectory_map.png"):
+            assert not (out / name).exists() or \
+                (out / name).stat().st_mtime >= (out / "provenance.json").stat().st_mtime, \
+                f"{name} of an earlier run sits beside the new outputs"
+        return "marked"
+    provenance = json.loads((out / "provenance.json").read_text())
+    outputs = provenance["outputs"]
+    assert {"results.json", "trajectories.nc", "table.txt", "mission.toml"} <= outputs.keys()
+    for name, digest in outputs.items():
+        assert sha256_of(out / name) == digest, name
+    run_id = provenance["run_id"]
+    assert json.loads((out / "results.json").read_text())["parameters"]["run_id"] == run_id
+    assert read_trajectory_parameters(out / "trajectories.nc")["run_id"] == run_id
+    return "complete"
+
+
+KILL_POINTS = {  # the file whose appearance (or renewal) is the moment to kill
+    "record scanned": "cache/record-ok-*.json",
+    "flow statistics": "cache/flowstats-*.nc",
+    "policy solved": "cache/policy-*.nc",
+    "trajectories written": "trajectories.nc",
+    "table written": "table.txt",
+    "figures written": "*.png",
+    "results written": "results.json",
+}
+
+
+@pytest.mark.parametrize(("stage", "over_an_earlier_run"), [
+    *((stage, False) for stage in KILL_POINTS),
+    *((stage, True) for stage in KILL_POINTS if not KILL_POINTS[stage].startswith("cache/")),
+])
+def test_a_kill_at_any_stage_leaves_a_folder_whole_or_marked_incomplete(
+        workspace, finished, tmp_path, stage, over_an_earlier_run):
+    out = tmp_path / "out"
+    extra: tuple[str, ...] = ()
+    if over_an_earlier_run:  # the policy is cached: the kill lands among the outputs
+        shutil.copytree(finished, out)
+        extra = ("--set", "experiment.seed=7")
+    started = time.time()
+    process = subprocess.Popen(icenav_command(*run_args(workspace, out, *extra)),
+                               cwd=workspace, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, env=environment())
+    deadline = time.monotonic() + 120
+    while process.poll() is None and time.monotonic() < deadline:
+        if any(p.stat().st_mtime >= started for p in out.glob(KILL_POINTS[stage])):
+            process.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.005)
+    process.communicate(timeout=60)
+    state = assert_whole_or_marked(out, workspace)
+    # killed as results.json (the last output) appears, the run may have finished already
+    assert process.returncode == -signal.SIGKILL or stage == "results written"
+    assert state == "marked" or stage == "results written"
+    result = icenav(*run_args(workspace, out, *extra), cwd=workspace)
+    assert result.returncode == 0, result.stderr
+    if state == "marked":
+        assert "did not finish" in result.stderr and "its outputs are replaced" in result.stderr
+    assert assert_whole_or_marked(out, workspace) == "complete"
+
+
 def test_ctrl_c_exits_130_with_a_message_and_releases_the_lock(workspace):
     out = workspace / "interrupted"
     process = start_and_wait_for_flow_statistics(workspace, out)

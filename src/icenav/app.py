@@ -20,7 +20,7 @@ from icenav.experiment import ExperimentResult, redraw_report, run_experiment, s
 from icenav.mission import load_mission, resolve, write_mission
 from icenav.ocean.dataset import validate_record
 from icenav.ocean.summary import describe
-from icenav.outputs import output_lock, recorded_fingerprint
+from icenav.outputs import output_lock, recorded_fingerprints, refuse_unfinished
 
 
 @contextlib.contextmanager
@@ -97,6 +97,7 @@ def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Seque
     without it and the returned text says why.
     """
     out = Path(out_dir)
+    refuse_unfinished(out, "report")
     if not (out / "trajectories.nc").is_file():
         raise InputError(f"{out}: no trajectories.nc here; is it the output folder of a "
                          "finished `icenav run`?")
@@ -115,7 +116,7 @@ def report(out_dir: str | Path, *, config: str | Path | None = None, sets: Seque
                 notes.append(f"the data source is unavailable ({error}): figures drawn without "
                              "the cavity background")
             else:
-                recorded = recorded_fingerprint(out)
+                recorded = recorded_fingerprints(out).get("data")
                 if recorded is not None and recorded != resolved.cavity.fingerprint:
                     notes.append(f"the data at {resolved.cavity.source} changed since the run "
                                  "(its fingerprint differs): figures drawn without the cavity "

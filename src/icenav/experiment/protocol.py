@@ -43,7 +43,16 @@ from icenav.guidance.registry import build_controller
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
-from icenav.outputs import data_record, output_folder, write_provenance
+from icenav.outputs import (
+    data_record,
+    output_folder,
+    outputs_in_progress,
+    read_provenance,
+    recorded_fingerprints,
+    refuse_unfinished,
+    sha256_of,
+    write_provenance,
+)
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
 from icenav.report import (
     format_table,
@@ -116,9 +125,10 @@ def _planning_summary(stages: PlanningStages) -> str:
     )
 
 
-def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> PlanningStages:
-    """Provenance, the record scans and the planning stages (on the model), through the stage
-    cache."""
+def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
+          run_id: str) -> PlanningStages:
+    """Provenance (of run ``run_id``), the record scans and the planning stages (on the model),
+    through the stage cache."""
     cavity, model, m = resolved.cavity, resolved.model, resolved.mission
     if resolved.lattice is None:
         raise ValueError("the mission was resolved without a lattice: resolve it for 'solve' "
@@ -126,8 +136,18 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster) -> Plan
     if cluster is not None and not resolved.in_sample:
         raise InputError("a planning model other than the truth ([plan]) runs in-process only "
                          "for now: drop --workers / --scheduler")
-    write_provenance(out, cavity, resolved.mission_text, model)
     cache = StageCache(out / "cache")
+    previous = recorded_fingerprints(out)
+    write_provenance(out, cavity, resolved.mission_text, model, run_id)
+    records = {"data": cavity, "planning_data": model}
+    for key, record in records.items():
+        changed = cache.changed_files(record, previous.get(key))
+        if changed:
+            shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if
+                                              len(changed) > 5 else "")
+            log.warning("the data at %s changed since the last run in this folder (%d file%s "
+                        "differ: %s): what depends on them is computed again", record.source,
+                        len(changed), "s" if len(changed) > 1 else "", shown)
     cache.check_record(cavity)
     if m.plan.separate:  # a time window of the truth's own record was scanned with it
         for record in resolved.model_pool:
@@ -151,10 +171,12 @@ def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     in-process; the same bits).
     """
     out = output_folder(out_dir)
-    stages = _plan(resolved, out, progress, cluster)
-    write_policy_maps(out, stages.store, resolved.model, regions=resolved.model_regions)
-    return (_planning_summary(stages) +
-            f"\nmaps: {out / 'value_map.png'}, {out / 'policy_map.png'}")
+    with outputs_in_progress(out, "solve") as outputs:
+        stages = _plan(resolved, out, progress, cluster, outputs.run_id)
+        maps = write_policy_maps(out, stages.store, resolved.model,
+                                 regions=resolved.model_regions)
+        outputs.add(*maps.values())
+    return _planning_summary(stages) + f"\nmaps: {', '.join(str(p) for p in maps.values())}"
 
 
 def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions: list[Region],
@@ -199,6 +221,10 @@ def _table_title(parameters: dict) -> str | None:
         return None
     return (f"Planned on {planning['source']}; flown in {parameters['data']['source']} "
             "(out of sample):")
+
+
+def _titled(table: str, title: str | None) -> str:
+    return table if title is None else f"{title}\n{table}"
 
 
 def _in_sample_text(resolved: ResolvedMission) -> str:
@@ -258,87 +284,97 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     start = resolved.start
     experiment = m.experiment
     out = output_folder(out_dir)
-    timings: dict[str, float] = {}
+    with outputs_in_progress(out, "run") as outputs:
+        timings: dict[str, float] = {}
 
-    clock = time.perf_counter()
-    log.info(resolved.start_text)
-    stages = _plan(resolved, out, progress, cluster)
-    store = stages.store
-    timings["planning"] = time.perf_counter() - clock
-    log.info(_planning_summary(stages))
-    outlook = start_outlook(resolved, stages)
-    warning = None
-    if not outlook["reaches_end_region"]:
-        warning = (f"warning: no end region is reachable from the start: on this lattice no "
-                   f"sequence of depth commands leads from the state nearest the start (V* = "
-                   f"{outlook['v_star_at_start']:.4g}, the value of never arriving) to an end "
-                   "region; every vehicle will time out or fail")
-        log.warning(warning)
+        clock = time.perf_counter()
+        log.info(resolved.start_text)
+        stages = _plan(resolved, out, progress, cluster, outputs.run_id)
+        store = stages.store
+        timings["planning"] = time.perf_counter() - clock
+        log.info(_planning_summary(stages))
+        outlook = start_outlook(resolved, stages)
+        warning = None
+        if not outlook["reaches_end_region"]:
+            warning = (f"warning: no end region is reachable from the start: on this lattice no "
+                       f"sequence of depth commands leads from the state nearest the start (V* = "
+                       f"{outlook['v_star_at_start']:.4g}, the value of never arriving) to an end "
+                       "region; every vehicle will time out or fail")
+            log.warning(warning)
 
-    rollouts, diagnostics = _fly(resolved, store, resolved.cavity, regions, start, progress,
-                                 cluster, timings)
-    in_sample = None
-    if experiment.compare_in_sample and not resolved.in_sample:
-        log.info("in-sample comparison: %s", _in_sample_text(resolved))
-        if m.plan.separate:
-            in_sample, _ = _fly(resolved, store, resolved.model, list(resolved.model_regions),
-                                _model_start(resolved), progress, None, timings, "in_sample_")
-        else:  # a window of the truth's own record: released inside the planning window
-            inside = experiment.model_copy(update={"release_window_days": m.plan.window_days})
-            in_sample, _ = _fly(resolved, store, cavity, regions, start, progress, None,
-                                timings, "in_sample_", inside)
+        rollouts, diagnostics = _fly(resolved, store, resolved.cavity, regions, start, progress,
+                                     cluster, timings)
+        in_sample = None
+        if experiment.compare_in_sample and not resolved.in_sample:
+            log.info("in-sample comparison: %s", _in_sample_text(resolved))
+            if m.plan.separate:
+                in_sample, _ = _fly(resolved, store, resolved.model, list(resolved.model_regions),
+                                    _model_start(resolved), progress, None, timings, "in_sample_")
+            else:  # a window of the truth's own record: released inside the planning window
+                inside = experiment.model_copy(update={"release_window_days": m.plan.window_days})
+                in_sample, _ = _fly(resolved, store, cavity, regions, start, progress, None,
+                                    timings, "in_sample_", inside)
 
-    clock = time.perf_counter()
-    native_start = [float(v) for v in cavity.grid.to_native(start[0], start[1])]
-    parameters = {
-        "icenav_version": __version__,
-        "data": data_record(cavity),
-        **({} if resolved.in_sample else {
-            "planning_data": {**data_record(resolved.model),
-                              "window_days": m.plan.window_days,
-                              **({} if len(resolved.model_pool) == 1 else {"pooled": [
-                                  {**data_record(record), "weight": weight}
-                                  for record, weight in zip(resolved.model_pool,
-                                                            m.plan.source_weights,
-                                                            strict=True)]})},
-            "model_truth_disagreements": _disagreements(resolved, rollouts)}),
-        "start": {"local_m": list(start), "native": native_start + [start[2]],
-                  "how": resolved.start_text},
-        "end_regions": [r.describe() for r in regions],
-        "experiment": experiment.model_dump(),
-        "planner": m.planner.model_dump(),
-        "vehicle": m.vehicle.model_dump(),
-        "localisation": m.localisation.model_dump(),
-        "policy_store": {"path": stages.report["path"], "from_cache": stages.policy_from_cache,
-                         "input_hash": store.input_hash, "array_hash": store.array_hash,
-                         "solver": store.solver},
-        "stages_from_cache": {"flow_statistics": stages.statistics_from_cache,
-                              "policy": stages.policy_from_cache},
-        "start_outlook": outlook,
-        "controller_diagnostics": diagnostics,
-    }
-    summaries = summarise_all(rollouts)
-    title = _table_title(parameters)
-    table_text = format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"
-    if in_sample is not None:
-        in_sample_summaries = summarise_all(in_sample)
-        in_sample_title = f"In sample: {_in_sample_text(resolved)}:"
-        table_text += f"\n{in_sample_title}\n" + format_table(in_sample_summaries)
-        write_table(out, in_sample_summaries, stem="table_in_sample", title=in_sample_title)
-    if warning:
-        table_text += f"\n\n{warning}"
-    write_trajectories(out / "trajectories.nc", rollouts, parameters=parameters,
-                       grid=cavity.grid, regions=regions)
-    write_table(out, summaries, title=title)
-    write_policy_maps(out, store, resolved.model, regions=resolved.model_regions,
-                      start_xy=_model_start(resolved)[:2])
-    write_figures(out, rollouts, cavity, regions=regions)
-    timings["report"] = time.perf_counter() - clock
-    timings["total"] = sum(timings.values())
-    write_results(out / "results.json", rollouts, parameters=parameters, timings_s=timings,
-                  in_sample=in_sample)
-    return ExperimentResult(results=read_results(out / "results.json"), table_text=table_text,
-                            out_dir=out)
+        clock = time.perf_counter()
+        native_start = [float(v) for v in cavity.grid.to_native(start[0], start[1])]
+        parameters = {
+            "icenav_version": __version__,
+            "run_id": outputs.run_id,
+            "data": data_record(cavity),
+            **({} if resolved.in_sample else {
+                "planning_data": {**data_record(resolved.model),
+                                  "window_days": m.plan.window_days,
+                                  **({} if len(resolved.model_pool) == 1 else {"pooled": [
+                                      {**data_record(record), "weight": weight}
+                                      for record, weight in zip(resolved.model_pool,
+                                                                m.plan.source_weights,
+                                                                strict=True)]})},
+                "model_truth_disagreements": _disagreements(resolved, rollouts)}),
+            "start": {"local_m": list(start), "native": native_start + [start[2]],
+                      "how": resolved.start_text},
+            "end_regions": [r.describe() for r in regions],
+            "experiment": experiment.model_dump(),
+            "planner": m.planner.model_dump(),
+            "vehicle": m.vehicle.model_dump(),
+            "localisation": m.localisation.model_dump(),
+            "policy_store": {"path": stages.report["path"], "from_cache": stages.policy_from_cache,
+                             "input_hash": store.input_hash, "array_hash": store.array_hash,
+                             "solver": store.solver},
+            "stages_from_cache": {"flow_statistics": stages.statistics_from_cache,
+                                  "policy": stages.policy_from_cache},
+            "start_outlook": outlook,
+            "controller_diagnostics": diagnostics,
+        }
+        summaries = summarise_all(rollouts)
+        title = _table_title(parameters)
+        table_text = _titled(format_table(summaries), title)
+        if in_sample is not None:
+            in_sample_summaries = summarise_all(in_sample)
+            in_sample_title = f"In sample: {_in_sample_text(resolved)}:"
+            table_text += f"\n{in_sample_title}\n" + format_table(in_sample_summaries)
+            outputs.add(*write_table(out, in_sample_summaries, stem="table_in_sample",
+                                     title=in_sample_title))
+        if warning:
+            table_text += f"\n\n{warning}"
+        outputs.add(write_trajectories(out / "trajectories.nc", rollouts,
+                                       parameters=parameters, grid=cavity.grid,
+                                       regions=regions))
+        outputs.add(*write_table(out, summaries, title=title))
+        outputs.add(*write_policy_maps(out, store, resolved.model,
+                                       regions=resolved.model_regions,
+                                       start_xy=_model_start(resolved)[:2]).values())
+        outputs.add(*write_figures(out, rollouts, cavity, regions=regions).values())
+        timings["report"] = time.perf_counter() - clock
+        timings["total"] = sum(timings.values())
+        outputs.add(write_results(out / "results.json", rollouts, parameters=parameters,
+                                  timings_s=timings, in_sample=in_sample))
+        return ExperimentResult(results=read_results(out / "results.json"), table_text=table_text,
+                                out_dir=out)
+
+
+#: The run parameters ``report`` uses (see ``read_trajectory_parameters``).
+REPORT_PARAMETERS = {"data.source": "a string", "planning_data?.source": "a string",
+                     "policy_store.path": "a string", "start.local_m": "3 numbers"}
 
 
 def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
@@ -353,22 +389,45 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
     table, with a note when the maps could not be re-drawn.
     """
     out = Path(out_dir)
+    refuse_unfinished(out, "report")
     path = out / "trajectories.nc"
     rollouts = read_trajectories(path)
     summaries = summarise_all(rollouts)
-    parameters = read_trajectory_parameters(path)
+    parameters = read_trajectory_parameters(path, required=REPORT_PARAMETERS)
+    if (out / "results.json").exists():  # checked against the trajectories before any drawing
+        read_results(out / "results.json", expected=summaries)
+    notes = _changed_since_the_run(out, parameters)
     title = _table_title(parameters)
-    write_table(out, summaries, title=title)
-    write_figures(out, rollouts, cavity, regions=regions)
-    lines = [format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"]
-    store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
-    try:
-        store = PolicyStore.load(store_path)
-    except (OSError, ValueError, KeyError) as error:
-        lines.append(f"value and policy maps not re-drawn: the policy store {store_path} "
-                     f"cannot be read ({error})")
-    else:
-        write_policy_maps(out, store, cavity if model is None else model,
-                          regions=regions if model_regions is None else model_regions,
-                          start_xy=tuple(parameters["start"]["local_m"][:2]))
-    return "\n".join(lines)
+    with outputs_in_progress(out, "report") as outputs:
+        outputs.add(*write_table(out, summaries, title=title))
+        outputs.add(*write_figures(out, rollouts, cavity, regions=regions).values())
+        store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
+        try:
+            store = PolicyStore.load(store_path)
+        except (OSError, ValueError, KeyError) as error:
+            notes.append(f"value and policy maps not re-drawn: the policy store {store_path} "
+                         f"cannot be read ({error})")
+        else:
+            outputs.add(*write_policy_maps(
+                out, store, cavity if model is None else model,
+                regions=regions if model_regions is None else model_regions,
+                start_xy=tuple(parameters["start"]["local_m"][:2])).values())
+    return "\n".join([_titled(format_table(summaries), title), *notes])
+
+
+def _changed_since_the_run(out: Path, parameters: dict) -> list[str]:
+    """Notes on the run's data outputs that differ from what the run recorded: another run's
+    trajectories, or a file edited since (``provenance.json``'s run id and SHA-256s)."""
+    provenance = read_provenance(out)
+    notes = []
+    run_id = provenance.get("run_id")
+    if run_id is not None and parameters.get("run_id") not in (None, run_id):
+        notes.append(f"warning: trajectories.nc comes from run {parameters.get('run_id')}, "
+                     f"not from run {run_id} that provenance.json describes")
+    recorded = provenance.get("outputs") if isinstance(provenance.get("outputs"), dict) else {}
+    for name in ("trajectories.nc", "results.json"):
+        if name in recorded and (out / name).is_file() and \
+                sha256_of(out / name) != recorded[name]:
+            notes.append(f"warning: {name} was changed after the run wrote it (its SHA-256 "
+                         "differs from the one in provenance.json)")
+    return notes

@@ -30,6 +30,7 @@ from icenav.atomic import write_text
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import validate_record
+from icenav.ocean.fingerprint import changed_files
 from icenav.ocean.regions import Region
 from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan
 
@@ -90,12 +91,14 @@ class StageCache:
     # ------------------------------------------------------------------ stages
     def check_record(self, cavity: Cavity) -> None:
         """Scan the whole record for NaN or Inf in wet cells (``validate_record``, chunk by
-        chunk, so memory stays bounded), once per data fingerprint.
+        chunk, so memory stays bounded), once per data fingerprint; the marker it leaves
+        (``record-ok-*.json``) keeps the record's manifest, so a later run can say which files
+        changed (:meth:`changed_files`).
 
         Raises:
             CavityDataError: naming the variable, snapshot and cell.
         """
-        marker = self.folder / f"record-ok-{cavity.fingerprint[:16]}.json"
+        marker = self._record_marker(cavity.fingerprint)
         if marker.exists():
             return
         clock = time.perf_counter()
@@ -104,7 +107,23 @@ class StageCache:
                  cavity.flow.times.size, time.perf_counter() - clock)
         self.folder.mkdir(parents=True, exist_ok=True)
         write_text(marker, json.dumps({"source": cavity.source, "fingerprint": cavity.fingerprint,
-                                       "snapshots": int(cavity.flow.times.size)}) + "\n")
+                                       "snapshots": int(cavity.flow.times.size),
+                                       "files": cavity.manifest}) + "\n")
+
+    def _record_marker(self, fingerprint: str) -> Path:
+        return self.folder / f"record-ok-{fingerprint[:16]}.json"
+
+    def changed_files(self, cavity: Cavity, previous_fingerprint: str | None) -> list[str] | None:
+        """The files of ``cavity``'s record that differ from those of the record scanned under
+        ``previous_fingerprint`` in this cache (None: the same record, or no manifest of the
+        earlier one is kept)."""
+        if previous_fingerprint is None or previous_fingerprint == cavity.fingerprint:
+            return None
+        try:
+            before = json.loads(self._record_marker(previous_fingerprint).read_text())["files"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        return changed_files(before, cavity.manifest)
 
     def _cached_statistics(self, path: Path, key: str, lattice: Lattice,
                            planner: PlannerConfig) -> FlowStatistics | None:

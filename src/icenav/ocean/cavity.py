@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from functools import cached_property
 
 import numpy as np
@@ -10,6 +9,7 @@ import xarray as xr
 
 from icenav.errors import CavityDataError
 from icenav.ocean.dataset import validate_velocities
+from icenav.ocean.fingerprint import RecordFiles, record_fingerprint
 from icenav.ocean.flow import FlowField
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
@@ -24,14 +24,17 @@ class Cavity:
         geometry: ceiling, floor and masks of the water columns.
         flow: the velocity field, interpolated in (x, y, z, t).
         source: where the data came from.
+        files: the files the record is read from (None: data held in memory), for its
+            fingerprint.
     """
 
     def __init__(self, dataset: xr.Dataset, *, cyclic: bool | None = None,
-                 where: str | None = None):
+                 where: str | None = None, files: RecordFiles | None = None):
         where = where or str(dataset.attrs.get("icenav_source", "cavity dataset"))
         validate_velocities(dataset, where)
         self.dataset = dataset
         self.source = where
+        self.files = files
         self.grid = CGrid.from_dataset(dataset, where=where)
         ice_draft = dataset["rSurfC"].values if "rSurfC" in dataset.variables else None
         self.geometry = Geometry(self.grid, ice_draft=ice_draft)
@@ -53,25 +56,29 @@ class Cavity:
                 f"{self.source}: no snapshot between {start_days:g} and {end_days:g} days after "
                 f"the first (the record spans {elapsed[-1]:.6g} days, {elapsed.size} snapshots)")
         where = f"{self.source} [days {start_days:g}..{end_days:g}]"
-        return Cavity(self.dataset.isel(time=inside), cyclic=False, where=where)
+        files = None if self.files is None else self.files.window(inside)
+        return Cavity(self.dataset.isel(time=inside), cyclic=False, where=where, files=files)
 
     @cached_property
-    def fingerprint(self) -> str:
-        """SHA-256 of the grid, the snapshot times, the icenav attributes and the velocities of the
-        first, middle and last snapshots: a cheap content hash for caches and provenance
-        (reading every snapshot of a large record just to hash it would cost as much as using it).
-        """
-        digest = hashlib.sha256()
+    def _fingerprint(self) -> tuple[str, dict[str, str]]:
         g = self.grid
-        for array in (g.xc, g.yc, g.xg, g.yg, g.zf, g.hfac_c, g.hfac_w, g.hfac_s,
-                      self.flow.times):
-            digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
-        for key in sorted(k for k in self.dataset.attrs if k.startswith("icenav_")
-                          and k != "icenav_source"):
-            digest.update(f"{key}={self.dataset.attrs[key]}".encode())
-        n = self.flow.times.size
-        for index in sorted({0, n // 2, n - 1}):
-            for name in ("U", "V", "W"):
-                values = self.dataset[name].isel(time=index).values
-                digest.update(np.ascontiguousarray(values, dtype=np.float64).tobytes())
-        return digest.hexdigest()
+        attributes = [f"{key}={self.dataset.attrs[key]}" for key in sorted(self.dataset.attrs)
+                      if key.startswith("icenav_") and key != "icenav_source"]
+        description = [g.xc, g.yc, g.xg, g.yg, g.zf, g.hfac_c, g.hfac_w, g.hfac_s,
+                       self.geometry.ceiling, self.geometry.floor, self.flow.times, *attributes]
+        snapshots = (self.dataset[name].isel(time=k).values
+                     for k in range(self.flow.times.size) for name in ("U", "V", "W"))
+        return record_fingerprint(description, self.files, snapshots)
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 of the record's grid, geometry, snapshot times and icenav attributes and of
+        the full content of every file it is read from (or, for data in memory, of every
+        velocity snapshot): any changed snapshot changes it (``ocean.fingerprint``)."""
+        return self._fingerprint[0]
+
+    @property
+    def manifest(self) -> dict[str, str]:
+        """SHA-256 of each file the record is read from, by path relative to the record's
+        folder (empty for data in memory): what tells which file changed."""
+        return self._fingerprint[1]

@@ -18,6 +18,7 @@ import xarray as xr
 from icenav.errors import CavityDataError
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import zero_closed_faces
+from icenav.ocean.fingerprint import RecordFiles
 
 FORMATS = {".nc": "NetCDF", ".zarr": "Zarr"}
 REQUIRED_VARIABLES = ("U", "V", "W", "hFacC", "hFacW", "hFacS")
@@ -141,4 +142,5 @@ def read_dataset(path: str | Path) -> xr.Dataset:
 def open_cavity(path: str | Path, *, cyclic: bool | None = None) -> Cavity:
     """A :class:`Cavity` from a ``.nc``/``.zarr`` cavity file; ``cyclic`` None: from the file's
     ``icenav_cyclic`` attribute."""
-    return Cavity(read_dataset(path), cyclic=cyclic, where=str(path))
+    return Cavity(read_dataset(path), cyclic=cyclic, where=str(path),
+                  files=RecordFiles.tree(path))

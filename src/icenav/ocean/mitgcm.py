@@ -40,6 +40,7 @@ from xmitgcm.utils import parse_meta_file, read_mds
 from icenav.errors import CavityDataError
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import zero_closed_faces
+from icenav.ocean.fingerprint import RecordFiles
 from icenav.ocean.grid import EARTH_RADIUS_M, GEOMETRIES, CGrid
 
 #: Canonical name -> MDS file prefixes / field names that hold it (state output, diagnostics).
@@ -669,6 +670,8 @@ def read_mitgcm_dataset(
         "icenav_cyclic": 0,
         "icenav_source": str(folder),
         "mitgcm_delta_t": delta_t,
+        "mitgcm_velocity_prefixes": ",".join(velocity_group.prefixes),
+        "mitgcm_tracer_prefixes": ",".join(() if tracer_group is None else tracer_group.prefixes),
     })
     ds = zero_closed_faces(ds)  # MITgcm writes 0 there already; NaN there is harmless
     _set_attributes(ds, geometry)
@@ -738,4 +741,27 @@ def open_mitgcm(
     ds = read_mitgcm_dataset(path, delta_t=delta_t, prefix=prefix, geometry=geometry,
                              iters=iters, ice_draft_file=ice_draft_file)
     ds.attrs["icenav_cyclic"] = int(bool(cyclic))
-    return Cavity(ds, cyclic=cyclic, where=str(path))
+    return Cavity(ds, cyclic=cyclic, where=str(path), files=mitgcm_record_files(path, ds))
+
+
+def mitgcm_record_files(path: str | Path, ds: xr.Dataset) -> RecordFiles:
+    """The files of run folder ``path`` that :func:`read_mitgcm_dataset` read into ``ds``: the
+    grid files and namelists (shared), each velocity snapshot's ``.data``/``.meta`` files, and
+    the tracer snapshots and ice-draft file (shared)."""
+    folder = Path(path)
+
+    def pair(base: str) -> tuple[Path, Path]:
+        return folder / f"{base}.data", folder / f"{base}.meta"
+
+    grid = [name for name in (*REQUIRED_GRID_FILES, *OPTIONAL_GRID_FILES)
+            if (folder / f"{name}.data").is_file()]
+    shared = [p for name in grid for p in pair(name)]
+    shared += [folder / name for name in ("data", "data.shelfice") if (folder / name).is_file()]
+    tracers = [p for prefix in filter(None, ds.attrs["mitgcm_tracer_prefixes"].split(","))
+               for it in ds["iter_tracer"].values for p in pair(f"{prefix}.{int(it):010d}")]
+    draft = ds["rSurfC"].attrs.get("source") if "rSurfC" in ds else None
+    velocity = ds.attrs["mitgcm_velocity_prefixes"].split(",")
+    snapshots = tuple(tuple(p for prefix in velocity for p in pair(f"{prefix}.{int(it):010d}"))
+                      for it in ds["iter"].values)
+    return RecordFiles(folder, (*shared, *tracers, *([Path(draft)] if draft else [])),
+                       snapshots)

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from icenav.atomic import write_text
+from icenav.errors import InputError
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 
 #: How the paper's table names the policies.
@@ -151,13 +152,52 @@ def write_results(path: str | Path, rollouts: Mapping[str, Rollouts] | Iterable[
     return write_text(path, text)
 
 
-def read_results(path: str | Path) -> dict:
-    """Read a ``results.json`` written by :func:`write_results`."""
+def read_results(path: str | Path, expected: Mapping[str, dict] | None = None) -> dict:
+    """Read a ``results.json`` written by :func:`write_results`.
+
+    Args:
+        path: the file.
+        expected: summaries (:func:`summarise_all`) the file must agree with, e.g. those of the
+            run's ``trajectories.nc``: the same policies, each with the same ``n`` and
+            ``counts``.
+
+    Raises:
+        InputError: the file cannot be read, is not JSON, lacks a key of the schema or
+            disagrees with ``expected``; the message names the key.
+    """
     path = Path(path)
-    document = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as error:
+        raise InputError(f"{path}: cannot be read ({error.strerror or error})") from None
+    except ValueError as error:  # UnicodeDecodeError and JSONDecodeError
+        raise InputError(f"{path}: does not parse as JSON ({error}), expected the results "
+                         "object an icenav run writes") from None
+    if not isinstance(document, dict):
+        raise InputError(f"{path}: is a JSON {type(document).__name__}, expected an object "
+                         "with keys policies, parameters, timings_s")
     missing = [key for key in ("policies", "parameters", "timings_s") if key not in document]
     if missing:
-        raise ValueError(f"{path}: not an icenav results file (missing keys {missing})")
+        raise InputError(f"{path}: not an icenav results file (missing keys {missing})")
+    policies = document["policies"]
+    names = list(OUTCOME_MEANINGS.values())
+    for name, summary in policies.items() if isinstance(policies, dict) else [(None, None)]:
+        counts = summary.get("counts") if isinstance(summary, dict) else None
+        if not (isinstance(counts, dict) and isinstance(summary.get("n"), int) and all(
+                isinstance(counts.get(k), int) for k in names)):
+            raise InputError(f"{path}: key policies{'' if name is None else '.' + name} is "
+                             f"{json.dumps(summary if name else policies)[:120]}, expected "
+                             f"an object per policy with n and counts of {names}")
+    if expected is not None:
+        found = {k: (s["n"], {o: s["counts"][o] for o in names}) for k, s in policies.items()}
+        wanted = {k: (s["n"], {o: s["counts"][o] for o in names}) for k, s in expected.items()}
+        if found != wanted:
+            differ = sorted(k for k in found.keys() | wanted.keys()
+                            if found.get(k) != wanted.get(k))
+            raise InputError(f"{path}: key policies.{differ[0]} (n, counts) is "
+                             f"{found.get(differ[0], 'missing')}, expected "
+                             f"{wanted.get(differ[0], 'no such policy')} as the run's "
+                             "trajectories give")
     return document
 
 
