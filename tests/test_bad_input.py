@@ -25,6 +25,7 @@ from icenav.config import (
     ExperimentConfig,
     Mission,
     PlannerConfig,
+    PlausibilityConfig,
     StartConfig,
     VehicleConfig,
 )
@@ -91,6 +92,7 @@ def damaged_names(pristine: Path) -> list[str]:
     return sorted({p.stem for p in pristine.glob("*.data")})
 
 
+@pytest.mark.fault("damaged MDS files")
 @pytest.mark.slow
 @settings(max_examples=40,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
@@ -123,6 +125,7 @@ def test_damaged_mitgcm_output_gives_a_clear_error_or_a_finite_cavity(pristine, 
 
 
 # ----------------------------------------------------------------------------- NaN in a record
+@pytest.mark.fault("non-finite data")
 def test_nan_in_the_record_stops_the_run_naming_variable_and_snapshot(tmp_path):
     times = np.arange(6) * 3600.0
     ds = make_dataset(shape=(4, 8, 8), spacing=(50.0, 1000.0, 1000.0), times=times,
@@ -134,10 +137,10 @@ def test_nan_in_the_record_stops_the_run_naming_variable_and_snapshot(tmp_path):
     cavity = resolve(mission, "data").cavity  # opening reads no velocity
     with pytest.raises(CavityDataError, match=r"V holds NaN/Inf in 1 wet cell\(s\) at snapshot "
                                               r"4 \(time = 14400 s\)"):
-        StageCache(tmp_path / "cache").check_record(cavity)
+        StageCache(tmp_path / "cache").check_record(cavity, PlausibilityConfig())
     assert not list((tmp_path / "cache").glob("record-ok-*"))
     clean = Cavity(make_dataset(shape=(4, 8, 8), spacing=(50.0, 1000.0, 1000.0), times=times))
-    StageCache(tmp_path / "cache").check_record(clean)
+    StageCache(tmp_path / "cache").check_record(clean, PlausibilityConfig())
     marker = next((tmp_path / "cache").glob("record-ok-*"))
     assert json.loads(marker.read_text())["fingerprint"] == clean.fingerprint
 

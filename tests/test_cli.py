@@ -154,6 +154,7 @@ def test_report_redraws_from_the_folder_with_and_without_its_data(finished, work
 
 
 # ----------------------------------------------------------------------------- exit code 2
+@pytest.mark.fault("bad settings")
 def test_mission_problems_are_all_reported_without_a_traceback(tmp_path):
     (tmp_path / "bad.toml").write_text(
         "[planer]\ndiscount = 0.9\n"
@@ -192,6 +193,7 @@ def rule_groups() -> list[tuple[dict, list[str]]]:
     return groups
 
 
+@pytest.mark.fault("bad settings")
 @pytest.mark.parametrize(("document", "fragments"), rule_groups(),
                          ids=lambda v: ",".join(v) if isinstance(v, dict) else "")
 def test_every_schema_rule_through_the_command_line(tmp_path, document, fragments):
@@ -199,6 +201,7 @@ def test_every_schema_rule_through_the_command_line(tmp_path, document, fragment
     assert_user_error(icenav("run", *arguments, cwd=tmp_path), *fragments)
 
 
+@pytest.mark.fault("bad command lines")
 @pytest.mark.parametrize(("arguments", "fragments"), [
     (["run", "--set", "planner.discont=0.9"],
      ["--set planner.discont=0.9: planner.discont: unknown key; did you mean 'discount'"]),
@@ -235,6 +238,7 @@ def test_problems_against_the_data_are_all_reported(workspace):
                       "shorter than the horizon: loop it with data.cyclic = true (--cyclic)")
 
 
+@pytest.mark.fault("odd output locations")
 def test_a_busy_output_folder_is_refused(workspace, tmp_path):
     out = tmp_path / "busy"
     out.mkdir()
@@ -264,6 +268,7 @@ def test_an_internal_error_exits_1_with_its_traceback(tmp_path, bug):
 
 
 # ----------------------------------------------------------------------------- interruption
+@pytest.mark.fault("kills at each stage")
 def test_ctrl_c_inside_a_finalizer_stops_the_run_without_a_traceback(tmp_path):
     """Regression: a Ctrl-C landing while a finalizer ran (numba freeing compiled objects)
     printed "Exception ignored ... Traceback" and, before that, was lost altogether. The
@@ -301,6 +306,7 @@ def start_and_wait_for_flow_statistics(workspace: Path, out: Path) -> subprocess
     return process
 
 
+@pytest.mark.fault("kills at each stage")
 def test_a_killed_run_leaves_no_truncated_output_and_resumes_to_the_same_results(
         workspace, finished):
     out = workspace / "killed"
@@ -371,6 +377,7 @@ KILL_POINTS = {  # the file whose appearance (or renewal) is the moment to kill
 }
 
 
+@pytest.mark.fault("kills at each stage")
 @pytest.mark.parametrize(("stage", "over_an_earlier_run"), [
     *((stage, False) for stage in KILL_POINTS),
     *((stage, True) for stage in KILL_POINTS if not KILL_POINTS[stage].startswith("cache/")),
@@ -404,6 +411,7 @@ def test_a_kill_at_any_stage_leaves_a_folder_whole_or_marked_incomplete(
     assert assert_whole_or_marked(out, workspace) == "complete"
 
 
+@pytest.mark.fault("kills at each stage")
 def test_ctrl_c_exits_130_with_a_message_and_releases_the_lock(workspace):
     out = workspace / "interrupted"
     process = start_and_wait_for_flow_statistics(workspace, out)

@@ -43,8 +43,8 @@ def init(path: str | Path, mission: Mission | None = None, *, overwrite: bool = 
 
 
 def inspect_data(mission: Mission, source: str = "mission") -> dict:
-    """``icenav inspect``: the summary of the mission's data source, after the same NaN/Inf
-    scan of the whole record as ``run``.
+    """``icenav inspect``: the summary of the mission's data source, after the same scan of
+    the whole record (NaN/Inf, implausible speeds) as ``run``.
 
     Raises:
         MissionError: the source cannot be opened, or holds NaN/Inf in a wet cell (naming the
@@ -52,7 +52,7 @@ def inspect_data(mission: Mission, source: str = "mission") -> dict:
     """
     cavity = resolve(mission, "data", source).cavity
     try:
-        validate_record(cavity.dataset, cavity.source)
+        validate_record(cavity.dataset, cavity.source, mission.data.plausible)
     except InputError as error:
         raise MissionError([f"data.path: {error}"], source) from None
     return describe(cavity)

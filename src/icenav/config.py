@@ -19,6 +19,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+#: Largest magnitude of a reward, penalty, energy weight or hotel power: no mission needs more,
+#: and much larger values overflow the value iteration's float64 sums (1e308 did).
+REWARD_BOUND = 1e9
+
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
@@ -50,9 +54,9 @@ class VehicleConfig(_Strict):
     depth_rating_m: float = Field(2000.0, gt=0)
     ascent_rate_m_s: float = Field(0.1, gt=0)
     descent_rate_m_s: float = Field(0.1, gt=0)
-    hotel_power_w: float = Field(0.3, ge=0)
+    hotel_power_w: float = Field(0.3, ge=0, le=REWARD_BOUND)
     ascent_energy_j_per_m: float = Field(20.0, ge=0)
-    depth_time_constant_s: float = Field(1200.0, gt=0)
+    depth_time_constant_s: float = Field(1200.0, ge=1.0)
 
 
 class PlannerConfig(_Strict):
@@ -92,9 +96,9 @@ class PlannerConfig(_Strict):
     stride_xy_m: float = Field(1000.0, gt=0)
     stride_z_m: float = Field(25.0, gt=0)
     sample_fraction: float = Field(0.2, gt=0, le=1)
-    end_reward: float = 100.0
-    failure_penalty: float = Field(-100.0, le=0)
-    energy_weight_per_kj: float = Field(0.01, ge=0)
+    end_reward: float = Field(100.0, ge=-REWARD_BOUND, le=REWARD_BOUND)
+    failure_penalty: float = Field(-100.0, ge=-REWARD_BOUND, le=0)
+    energy_weight_per_kj: float = Field(0.01, ge=0, le=REWARD_BOUND)
     tolerance: float = Field(1e-4, gt=0)
     max_iterations: int = Field(20_000, gt=0)
     grounding_zone_km: float = Field(5.0, gt=0)
@@ -153,11 +157,11 @@ class ExperimentConfig(_Strict):
 
     rollouts: int = Field(500, gt=0)
     horizon_days: float = Field(90.0, gt=0)
-    seed: int = 0
+    seed: int = Field(0, ge=0, lt=2**64)
     policies: tuple[Literal["uncontrolled", "depth_fraction", "mdp", "qmdp"], ...] = POLICY_NAMES
     depth_fraction: float = Field(0.75, ge=0, le=1)
     integrator: Literal["rk4", "euler"] = "rk4"
-    max_cell_fraction: float = Field(0.25, gt=0, le=1)
+    max_cell_fraction: float = Field(0.25, ge=0.01, le=1)
     release_window_days: tuple[float, float] | None = Field(None, examples=[(7.5, 15.0)])
     compare_in_sample: bool = False
 
@@ -172,6 +176,11 @@ class ExperimentConfig(_Strict):
         return self
 
 
+#: Fastest speed parameter of the built-in scenario, m/s (no ocean current is faster).
+SPEED_BOUND_M_S = 10.0
+#: Longest length scale of the built-in scenario's patterns, m (a quarter of the Earth's
+#: circumference; longer ones only cost time).
+LENGTH_BOUND_M = 1e7
 #: Most velocity values (U, V and W over every cell and snapshot) a built-in record may hold.
 SYNTHETIC_MAX_VALUES = 2e9
 
@@ -272,7 +281,7 @@ class SyntheticConfig(_Strict):
         geometry_perturbation_seed: seed of those perturbations.
     """
 
-    seed: int = 0
+    seed: int = Field(0, ge=0, lt=2**64)
     cell_size_m: float = Field(2000.0, gt=0)
     length_m: float = Field(80_000.0, gt=0)
     width_m: float = Field(48_000.0, gt=0)
@@ -290,40 +299,40 @@ class SyntheticConfig(_Strict):
     draft_exponent: float = Field(2.0, gt=0)
     bed_depth_m: float = Field(1050.0, gt=0)
     trough_depth_m: float = Field(50.0, ge=0)
-    trough_halfwidth_m: float = Field(10_000.0, gt=0)
+    trough_halfwidth_m: float = Field(10_000.0, ge=1.0, le=LENGTH_BOUND_M)
     ridge_x_m: float = Field(40_000.0, gt=0)
     ridge_height_m: float = Field(340.0, ge=0)
-    ridge_halfwidth_m: float = Field(5000.0, gt=0)
+    ridge_halfwidth_m: float = Field(5000.0, ge=1.0, le=LENGTH_BOUND_M)
     saddle_y_m: float = Field(26_000.0, gt=0)
     saddle_depth_m: float = Field(120.0, ge=0)
-    saddle_halfwidth_m: float = Field(4000.0, gt=0)
-    grounding_ramp_m: float = Field(8000.0, gt=0)
+    saddle_halfwidth_m: float = Field(4000.0, ge=1.0, le=LENGTH_BOUND_M)
+    grounding_ramp_m: float = Field(8000.0, ge=1.0, le=LENGTH_BOUND_M)
     embayment_west_x_m: float = Field(44_000.0, gt=0)
     embayment_east_x_m: float = Field(62_000.0, gt=0)
     embayment_draft_rise_m: float = Field(100.0, ge=0)
     embayment_bed_rise_m: float = Field(150.0, ge=0)
     coriolis_parameter_s: float = -1.4e-4
-    gyre_transport_sv: float = Field(0.15, ge=0)
-    boundary_current_width_m: float = Field(6000.0, gt=0)
-    thin_column_damping_m: float = Field(200.0, gt=0)
-    embayment_gyre_transport_sv: float = Field(0.03, ge=0)
-    overturning_speed_m_s: float = Field(0.05, ge=0)
-    overturning_boundary_speed_m_s: float = Field(0.1, ge=0)
-    overturning_thin_column_m: float = Field(30.0, gt=0)
-    outflow_thickness_fraction: float = Field(0.2, gt=0)
-    inflow_thickness_fraction: float = Field(0.4, gt=0)
-    eddy_speed_m_s: float = Field(0.012, ge=0)
-    baroclinic_eddy_speed_m_s: float = Field(0.012, ge=0)
-    eddy_length_m: float = Field(6000.0, gt=0)
-    eddy_decorrelation_days: float = Field(3.0, gt=0)
-    eddy_modes: int = Field(32, ge=1)
-    tide_speed_m_s: float = Field(0.012, ge=0)
+    gyre_transport_sv: float = Field(0.15, ge=0, le=100)
+    boundary_current_width_m: float = Field(6000.0, ge=1.0, le=LENGTH_BOUND_M)
+    thin_column_damping_m: float = Field(200.0, ge=1.0, le=LENGTH_BOUND_M)
+    embayment_gyre_transport_sv: float = Field(0.03, ge=0, le=100)
+    overturning_speed_m_s: float = Field(0.05, ge=0, le=SPEED_BOUND_M_S)
+    overturning_boundary_speed_m_s: float = Field(0.1, ge=0, le=SPEED_BOUND_M_S)
+    overturning_thin_column_m: float = Field(30.0, ge=1.0, le=LENGTH_BOUND_M)
+    outflow_thickness_fraction: float = Field(0.2, ge=0.01, le=10)
+    inflow_thickness_fraction: float = Field(0.4, ge=0.01, le=10)
+    eddy_speed_m_s: float = Field(0.012, ge=0, le=SPEED_BOUND_M_S)
+    baroclinic_eddy_speed_m_s: float = Field(0.012, ge=0, le=SPEED_BOUND_M_S)
+    eddy_length_m: float = Field(6000.0, gt=0, le=LENGTH_BOUND_M)
+    eddy_decorrelation_days: float = Field(3.0, gt=0, le=36500)
+    eddy_modes: int = Field(32, ge=1, le=1024)
+    tide_speed_m_s: float = Field(0.012, ge=0, le=SPEED_BOUND_M_S)
     tide_period_h: float = Field(12.4206012, gt=0)
-    tide_length_m: float = Field(25_000.0, gt=0)
-    mean_flow_scale: float = Field(1.0, ge=0)
-    geometry_perturbation_m: float = Field(0.0, ge=0)
-    geometry_perturbation_length_m: float = Field(8000.0, gt=0)
-    geometry_perturbation_seed: int = 1
+    tide_length_m: float = Field(25_000.0, gt=0, le=LENGTH_BOUND_M)
+    mean_flow_scale: float = Field(1.0, ge=0, le=100)
+    geometry_perturbation_m: float = Field(0.0, ge=0, le=LENGTH_BOUND_M)
+    geometry_perturbation_length_m: float = Field(8000.0, gt=0, le=LENGTH_BOUND_M)
+    geometry_perturbation_seed: int = Field(1, ge=0, lt=2**64)
 
     @model_validator(mode="after")
     def _consistent_layout(self) -> SyntheticConfig:
@@ -405,6 +414,43 @@ class SyntheticConfig(_Strict):
 
 
 # ----------------------------------------------------------------------------- the mission
+class PlausibilityConfig(_Strict):
+    """Bounds outside which data are taken for wrong (byte-swapped or mislabelled files, wrong
+    units, a wrong model time step) rather than ocean; checked when a source is opened (grid,
+    times) and by the scan of the whole record (speeds), for [data] and [plan] alike. Raise a
+    bound where you know better, or set enforce = false to be warned and go on.
+
+    Attributes:
+        max_speed_m_s: fastest velocity component (U, V or W) on an open face, m/s; ocean
+            currents under ice shelves are centimetres to decimetres per second.
+        min_cell_m, max_cell_m: narrowest and widest horizontal cell, m (local metres).
+        min_level_m, max_level_m: thinnest and thickest vertical level, m.
+        max_depth_m: deepest level face below the sea surface, m.
+        min_snapshot_interval_s, max_snapshot_interval_s: shortest and longest time between
+            two velocity snapshots, s.
+        enforce: stop with an error on data outside a bound (false: a warning).
+    """
+
+    max_speed_m_s: float = Field(5.0, gt=0)
+    min_cell_m: float = Field(1.0, gt=0)
+    max_cell_m: float = Field(1.0e6, gt=0)
+    min_level_m: float = Field(0.01, gt=0)
+    max_level_m: float = Field(5000.0, gt=0)
+    max_depth_m: float = Field(12_000.0, gt=0)
+    min_snapshot_interval_s: float = Field(1.0, gt=0)
+    max_snapshot_interval_s: float = Field(3.2e8, gt=0)
+    enforce: bool = True
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PlausibilityConfig:
+        for low, high in (("min_cell_m", "max_cell_m"), ("min_level_m", "max_level_m"),
+                          ("min_snapshot_interval_s", "max_snapshot_interval_s")):
+            if getattr(self, low) > getattr(self, high):
+                raise ValueError(f"{low} = {getattr(self, low):g} exceeds {high} = "
+                                 f"{getattr(self, high):g}")
+        return self
+
+
 class DataConfig(_Strict):
     """Where the flow comes from.
 
@@ -421,6 +467,7 @@ class DataConfig(_Strict):
             loops. Not set: the source decides (the built-in scenario is periodic, MITgcm
             output is not, .nc/.zarr files say so in their icenav_cyclic attribute).
         synthetic: the built-in scenario's parameters (used only when path is not set).
+        plausible: the bounds of plausible data, for [data] and [plan].
     """
 
     path: str | None = Field(None, min_length=1, examples=["/data/pig-run"])
@@ -428,6 +475,7 @@ class DataConfig(_Strict):
     delta_t_s: float | None = Field(None, gt=0, examples=[300.0])
     cyclic: bool | None = Field(None, examples=[True])
     synthetic: SyntheticConfig = Field(default_factory=SyntheticConfig)
+    plausible: PlausibilityConfig = Field(default_factory=PlausibilityConfig)
 
 
 class PlanConfig(_Strict):
@@ -507,7 +555,8 @@ class PlanConfig(_Strict):
             return (truth,)
         cyclic = truth.cyclic if self.cyclic is None else self.cyclic
         if self.synthetic is not None:
-            return (DataConfig(synthetic=self.synthetic, cyclic=cyclic),)
+            return (DataConfig(synthetic=self.synthetic, cyclic=cyclic,
+                               plausible=truth.plausible),)
         def delta_t(path: str) -> float | None:
             if self.delta_t_s is not None:
                 return self.delta_t_s
@@ -515,7 +564,8 @@ class PlanConfig(_Strict):
             return None if files else truth.delta_t_s  # a file's times are seconds already
 
         return tuple(DataConfig(path=path, format=self.format, delta_t_s=delta_t(path),
-                                cyclic=cyclic) for path in self.paths)
+                                cyclic=cyclic, plausible=truth.plausible)
+                     for path in self.paths)
 
     @property
     def source_weights(self) -> tuple[float, ...]:
@@ -563,7 +613,7 @@ class EndRegionConfig(_Strict):
     """
 
     name: str = Field(pattern=REGION_NAME_PATTERN, examples=["grounding_zone"])
-    reward: float | None = Field(None, examples=[100.0])
+    reward: float | None = Field(None, ge=-REWARD_BOUND, le=REWARD_BOUND, examples=[100.0])
     box: tuple[float, float, float, float] | None = Field(
         None, examples=[(60000.0, 76000.0, 0.0, 38000.0)])
     polygon: tuple[tuple[float, float], ...] | None = Field(

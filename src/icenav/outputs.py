@@ -42,13 +42,20 @@ def output_folder(out_dir: str | Path) -> Path:
     """The output folder ``out_dir``, created (with its parents) if missing.
 
     Raises:
-        InputError: the folder cannot be created.
+        InputError: the folder cannot be created (naming the path in the way).
     """
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"cannot use {out} as the output folder: it exists and is not a "
+                         "folder (a regular file?); choose another output folder (--out)")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise InputError(f"cannot use {out} as the output folder: {error.strerror}") from None
+        blocker = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+        why = (f"{blocker} is a regular file, not a folder" if blocker is not None
+               else error.strerror or str(error))
+        raise InputError(f"cannot use {out} as the output folder: {why}; choose another "
+                         "output folder (--out)") from None
     return out
 
 
@@ -62,10 +69,19 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
 
     Raises:
         OutputFolderBusy: another process holds the lock.
-        InputError: the folder cannot be created.
+        InputError: the folder cannot be created, or its lock file cannot be opened or locked
+            (naming the lock path).
     """
     out = output_folder(out_dir)
-    handle = open(out / LOCK_NAME, "a+", encoding="utf-8")
+    lock = out / LOCK_NAME
+    try:
+        handle = open(lock, "a+", encoding="utf-8")
+    except OSError as error:
+        kind = " (it is a directory)" if lock.is_dir() else ""
+        raise InputError(
+            f"cannot open the lock file {lock} of output folder {out}{kind}: "
+            f"{error.strerror or error}; remove it or choose another output folder (--out)"
+        ) from None
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -75,6 +91,11 @@ def output_lock(out_dir: str | Path) -> Iterator[Path]:
         raise OutputFolderBusy(
             f"{out} is in use by another icenav run ({holder}); wait for it to finish or "
             "choose another output folder (--out)") from None
+    except OSError as error:
+        handle.close()
+        raise InputError(f"cannot lock {lock} (output folder {out}): "
+                         f"{error.strerror or error}; choose another output folder (--out)"
+                         ) from None
     handle.seek(0)
     handle.truncate()
     handle.write(f"pid {os.getpid()} on {socket.gethostname()} since "

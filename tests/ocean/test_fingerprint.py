@@ -29,6 +29,8 @@ PIG_DT = 300.0
 PIG_ITERS = [77760, 77832, 77904]
 HOUR_AGO_NS = time.time_ns() - 3600 * 10**9
 
+pytestmark = pytest.mark.fault("changed data")
+
 
 @pytest.fixture
 def hashed(monkeypatch) -> list[Path]:
@@ -188,7 +190,11 @@ def test_a_rerun_after_a_snapshot_changed_says_which_and_samples_again(pig_copy,
     app.solve(mission, out, progress=False)
     assert "flow statistics loaded from the stage cache" in caplog.text
     caplog.clear()
-    rewrite_one_value(pig_copy / "V.0000077832.data", 4 * 2000)
+    path = pig_copy / "V.0000077832.data"
+    values = np.fromfile(path, dtype=">f4")
+    values[2000] += np.float32(1e-3)  # a plausible change of one value, in place
+    with open(path, "r+b") as handle:
+        handle.write(values.tobytes())
     app.solve(mission, out, progress=False)
     assert ("changed since the last run in this folder (1 file differ: V.0000077832.data)"
             in caplog.text)

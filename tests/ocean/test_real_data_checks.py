@@ -258,8 +258,10 @@ def raw_distance_km(xc: np.ndarray, yc: np.ndarray, feature: np.ndarray) -> np.n
 def test_piglike_grounding_zone_follows_its_documented_rule(piglike: Cavity,
                                                            piglike_dir: Path) -> None:
     """The zone is the water within grounding_zone_km of the ice-covered columns next to a dry
-    column whose water column (Depth) is at most a quarter of the thickest under ice, as
-    geometry.py/regions.py promise, recomputed from the raw Depth, rSurfC and hFacC."""
+    column whose draft (-rSurfC) lies in the deepest quarter of the range of those columns'
+    drafts and whose water column (Depth) is at most a quarter of the thickest under ice (or
+    within one level of the thinnest of those deep columns), as geometry.py/regions.py
+    promise, recomputed from the raw Depth, rSurfC, hFacC and DRF."""
     planner = PlannerConfig()
     (zone,) = default_regions(piglike.geometry, planner)
     hfac = read_raw(piglike_dir, "hFacC")
@@ -268,7 +270,11 @@ def test_piglike_grounding_zone_follows_its_documented_rule(piglike: Cavity,
     wet = (hfac > 0).any(axis=0)
     ice = wet & (r_surf < 0)
     np.testing.assert_allclose(piglike.geometry.thickness, depth, atol=1e-3)
-    feature = ice & neighbour_any(~wet) & (depth <= 0.25 * depth[ice].max())
+    wall = ice & neighbour_any(~wet)
+    draft = -r_surf
+    deep = wall & (draft >= draft[wall].max() - 0.25 * np.ptp(draft[wall]))
+    limit = max(0.25 * depth[ice].max(), depth[deep].min() + read_raw(piglike_dir, "DRF").max())
+    feature = deep & (depth <= limit)
     expected = wet & (raw_distance_km(xc, yc, feature) <= planner.grounding_zone_km)
     np.testing.assert_array_equal(zone_columns(zone, piglike.geometry.wet), expected)
     # every column at the grounding line itself (the last wet column, x = 93 km) is in it
@@ -276,11 +282,6 @@ def test_piglike_grounding_zone_follows_its_documented_rule(piglike: Cavity,
     assert expected[:, last][wet[:, last]].all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Geometry.grounding_line (geometry.py:124) takes every thin ice-covered wall column as "
-    "grounding line: on piglike the side embayment's back wall (water column 118-158 m, "
-    "x = 65-75 km) is flagged, and the default grounding zone covers most of the embayment, "
-    "17-33 km from the grounding line at x = 94 km"))
 def test_piglike_grounding_zone_lies_at_the_grounding_line(piglike: Cavity,
                                                           piglike_dir: Path) -> None:
     """README known answer: the grounding line is x = 94 km straight across (the water column

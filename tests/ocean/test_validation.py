@@ -227,7 +227,8 @@ def test_nan_velocity_in_a_wet_cell(run):
     k, j, i = _poke(run, "U.0000077832", np.nan, hfac_w > 0)
     cavity = open_mitgcm(run, delta_t=DT)  # lazy: nothing is loaded yet
     with pytest.raises(CavityDataError, match=rf"U holds NaN/Inf in 1 wet cell\(s\) at snapshot 1 "
-                                              rf"\(time = 23349600 s\).*index \({k}, {j}, {i}\)"):
+                                              rf"\(time = 23349600 s, iteration 77832\).*"
+                                              rf"index \({k}, {j}, {i}\)"):
         validate_record(cavity.dataset, cavity.source)
     x, y, z = cavity.grid.xg[i:i + 1] + 100.0, cavity.grid.yc[j:j + 1], cavity.grid.zc[k:k + 1]
     cavity.flow.snapshot_velocity(x, y, z, 0)

@@ -266,6 +266,7 @@ def test_the_cases_cover_every_category():
     assert {d.category for d in DAMAGES} == {d.category for d in DAMAGES if d.cli}
 
 
+@pytest.mark.fault("damaged outputs fed to report")
 @pytest.mark.parametrize("case", DAMAGES, ids=[f"{d.category}:{d.name}" for d in DAMAGES])
 def test_damage_is_reported_and_draws_nothing(case, request, finished, tmp_path):
     if case.cli:
@@ -289,6 +290,7 @@ def test_damage_is_reported_and_draws_nothing(case, request, finished, tmp_path)
     assert not (copy / "INCOMPLETE").exists()
 
 
+@pytest.mark.fault("damaged outputs fed to report")
 def test_legitimate_edits_still_report_the_same_table(reports, finished):
     result, copy = reports["legitimate"]
     assert result.returncode == 0, result.stderr
@@ -297,6 +299,7 @@ def test_legitimate_edits_still_report_the_same_table(reports, finished):
     assert (copy / "table.txt").read_text() in result.stdout
 
 
+@pytest.mark.fault("damaged outputs fed to report")
 @settings(max_examples=5, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(where=st.floats(0.0, 1.0, exclude_max=True), flips=st.binary(min_size=1, max_size=16))
 @example(where=0.1875, flips=b"\x00")  # once: netCDF4's AttributeError from ncattrs() escaped

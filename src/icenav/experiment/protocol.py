@@ -148,10 +148,12 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
             log.warning("the data at %s changed since the last run in this folder (%d file%s "
                         "differ: %s): what depends on them is computed again", record.source,
                         len(changed), "s" if len(changed) > 1 else "", shown)
-    cache.check_record(cavity)
+    cache.check_record(cavity, m.data.plausible)
     if m.plan.separate:  # a time window of the truth's own record was scanned with it
         for record in resolved.model_pool:
-            cache.check_record(record)
+            cache.check_record(record, m.data.plausible)
+    if resolved.estimate is not None:
+        log.info(resolved.estimate.text())
     if not resolved.in_sample:
         log.info("planning on %s; the vehicles fly in %s", model.source, cavity.source)
     for r in resolved.model_regions:

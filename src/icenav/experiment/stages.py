@@ -3,7 +3,8 @@
 Each stage is stored under a name that carries a hash of exactly what it depends on, and is
 checked against that hash when loaded:
 
-- the record scan (NaN/Inf in wet cells): once per data fingerprint (``record-ok-*.json``);
+- the record scan (NaN/Inf in wet cells, implausible speeds): once per data fingerprint and
+  plausibility bounds (``record-ok-*.json``);
 - the flow statistics: the data fingerprint, the extent of the end regions (not their rewards),
   the lattice strides, the sample fraction, the sea margin and the depth rating
   (``flowstats-<statistics key>.nc``);
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from icenav.atomic import write_text
-from icenav.config import PlannerConfig, VehicleConfig
+from icenav.config import PlannerConfig, PlausibilityConfig, VehicleConfig
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import validate_record
 from icenav.ocean.fingerprint import changed_files
@@ -89,25 +90,29 @@ class StageCache:
                      vehicle.model_dump())
 
     # ------------------------------------------------------------------ stages
-    def check_record(self, cavity: Cavity) -> None:
-        """Scan the whole record for NaN or Inf in wet cells (``validate_record``, chunk by
-        chunk, so memory stays bounded), once per data fingerprint; the marker it leaves
-        (``record-ok-*.json``) keeps the record's manifest, so a later run can say which files
-        changed (:meth:`changed_files`).
+    def check_record(self, cavity: Cavity, bounds: PlausibilityConfig) -> None:
+        """Scan the whole record for NaN or Inf in wet cells and for implausible speeds
+        (``validate_record``, chunk by chunk, so memory stays bounded), once per data
+        fingerprint and bounds; the marker it leaves (``record-ok-*.json``) keeps the record's
+        manifest, so a later run can say which files changed (:meth:`changed_files`).
 
         Raises:
             CavityDataError: naming the variable, snapshot and cell.
         """
         marker = self._record_marker(cavity.fingerprint)
-        if marker.exists():
-            return
+        try:
+            if json.loads(marker.read_text())["bounds"] == bounds.model_dump():
+                return
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
         clock = time.perf_counter()
-        validate_record(cavity.dataset, cavity.source)
-        log.info("record scanned for NaN/Inf: clean (%d snapshots, %.1f s)",
-                 cavity.flow.times.size, time.perf_counter() - clock)
+        validate_record(cavity.dataset, cavity.source, bounds)
+        log.info("record scanned for NaN/Inf and implausible speeds: clean (%d snapshots, "
+                 "%.1f s)", cavity.flow.times.size, time.perf_counter() - clock)
         self.folder.mkdir(parents=True, exist_ok=True)
         write_text(marker, json.dumps({"source": cavity.source, "fingerprint": cavity.fingerprint,
                                        "snapshots": int(cavity.flow.times.size),
+                                       "bounds": bounds.model_dump(),
                                        "files": cavity.manifest}) + "\n")
 
     def _record_marker(self, fingerprint: str) -> Path:

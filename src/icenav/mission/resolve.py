@@ -21,6 +21,7 @@ import numpy as np
 
 from icenav.config import Mission
 from icenav.errors import CavityDataError, MissionError
+from icenav.mission.preflight import Estimate, estimate, preflight_problems
 from icenav.mission.render import render_mission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.inflow import choose_start
@@ -50,6 +51,8 @@ class ResolvedMission:
         model_regions: the end regions in the model's local metres (the lattice's).
         model_pool: every planning record whose samples are pooled (``plan.path`` lists
             several), the model first; weighted by ``mission.plan.source_weights``.
+        estimate: the pre-flight estimate of sizes and memory (purposes ``"solve"`` and
+            ``"run"``; ``mission.preflight``).
     """
 
     mission: Mission
@@ -62,6 +65,7 @@ class ResolvedMission:
     model: Cavity | None = None
     model_regions: tuple[Region, ...] | None = None
     model_pool: tuple[Cavity, ...] | None = None
+    estimate: Estimate | None = None
 
     def __post_init__(self):
         if self.model is None:
@@ -188,7 +192,8 @@ def _open(data, key: str, source: str) -> Cavity:
                     for p in error.problems]
         raise MissionError(problems, source) from None
     except CavityDataError as error:
-        raise MissionError([f"{key}.path: {error}"], source) from None
+        field = "path" if data.path is not None else "synthetic"
+        raise MissionError([f"{key}.{field}: {error}"], source) from None
 
 
 def _same_grid(a: Cavity, b: Cavity) -> bool:
@@ -295,8 +300,15 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         return ResolvedMission(mission, cavity, cavity_given=cavity_given)
     model, pool, problems = _model(mission, cavity, source)
     planning = purpose in ("solve", "run")
+    found = None
     if planning:
         problems += _stride_problems(mission, model)
+        if not problems:
+            found = estimate(mission, model, flown=purpose == "run")
+            try:
+                problems += preflight_problems(found)
+            except ValueError as error:
+                problems.append(str(error))
     separate = model is not cavity
     region_problems, regions = _region_problems(
         mission, cavity, f" in the truth {cavity.source}" if separate else "")
@@ -337,4 +349,4 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
     if problems:
         raise MissionError(problems, source)
     return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text,
-                           cavity_given, model, tuple(model_regions), pool)
+                           cavity_given, model, tuple(model_regions), pool, found)

@@ -7,8 +7,10 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from icenav.config import PlausibilityConfig
 from icenav.errors import CavityDataError
 from icenav.ocean.analytic import face_open_fractions
+from icenav.ocean.plausibility import report_implausible
 
 VELOCITY_DIMS = {
     "U": ("time", "Z", "YC", "XG"),
@@ -77,40 +79,74 @@ def zero_closed_faces(ds: xr.Dataset) -> xr.Dataset:
     return masked
 
 
-def validate_record(ds: xr.Dataset, where: str | None = None) -> None:
-    """Scan every snapshot, chunk by chunk, for NaN or Inf in wet cells.
+def validate_record(ds: xr.Dataset, where: str | None = None,
+                    bounds: PlausibilityConfig | None = None) -> None:
+    """Scan every snapshot, chunk by chunk, for NaN or Inf in wet cells and for speeds beyond
+    ``bounds.max_speed_m_s`` (None: the default bounds) on open faces.
 
-    Checks U, V, W on open faces (and THETA, SALT in wet cells when present). Only one chunk
-    per dask task is held in memory at a time.
+    Checks U, V, W on open faces (and THETA, SALT in wet cells, for NaN/Inf, when present).
+    Only one chunk per dask task is held in memory at a time. A chunk that cannot be read (a
+    corrupt Zarr chunk, a truncated file) is an error naming the source.
 
     Raises:
-        CavityDataError: naming the variable, the first bad snapshot and time, and the cell.
+        CavityDataError: naming the variable, the first bad snapshot and time, the cell and,
+            for speeds, the bound (unless ``bounds.enforce`` is off: then a warning).
     """
+    bounds = bounds or PlausibilityConfig()
     where = where or str(ds.attrs.get("icenav_source", "cavity dataset"))
     masks = open_masks(ds)
     names = list(masks)
     bad = {n: (~np.isfinite(ds[n]) & masks[n]) for n in names}
-    counts = xr.Dataset(
-        {n: b.sum(dim=[d for d in b.dims if not d.startswith("time")]) for n, b in bad.items()}
-    ).compute()
+    fast = {n: ((abs(ds[n]) > bounds.max_speed_m_s) & masks[n]) for n in VELOCITY_DIMS}
+    per_snapshot = {**{("nonfinite", n): b for n, b in bad.items()},
+                    **{("fast", n): f for n, f in fast.items()}}
+    try:
+        counts = xr.Dataset({f"{kind}_{n}": b.sum(dim=[d for d in b.dims
+                                                        if not d.startswith("time")])
+                             for (kind, n), b in per_snapshot.items()}).compute()
+    except CavityDataError:
+        raise  # a reader's own message (files.read_dataset names the file, variable, chunk)
+    except (OSError, ValueError, RuntimeError, KeyError) as error:
+        raise CavityDataError(
+            f"{where}: a snapshot cannot be read ({type(error).__name__}: {error}); the file "
+            "or store is damaged") from None
     for name in names:
-        per_snapshot = counts[name].values
-        if per_snapshot.any():
-            index = int(np.argmax(per_snapshot > 0))
-            time_dim = ds[name].dims[0]
-            snapshot = bad[name].isel({time_dim: index}).values
-            cell = np.unravel_index(int(np.argmax(snapshot)), snapshot.shape)
-            dims = ds[name].dims[1:]
-            position = ", ".join(
-                f"{d}={float(ds[d].values[c]):.6g}" if d in ds.coords else f"{d}[{c}]"
-                for d, c in zip(dims, cell, strict=True)
-            )
-            raise CavityDataError(
-                f"{where}: {name} holds NaN/Inf in {int(per_snapshot[index])} wet cell(s) at "
-                f"snapshot {index} ({time_dim} = {float(ds[time_dim].values[index]):.10g} s), "
-                f"first at {position} (index {tuple(int(c) for c in cell)}); "
-                f"{int((per_snapshot > 0).sum())} of {per_snapshot.size} snapshots affected"
-            )
+        found = _first_snapshot(ds, name, counts[f"nonfinite_{name}"].values, bad[name])
+        if found is not None:
+            raise CavityDataError(f"{where}: {name} holds NaN/Inf in {found}")
+    problems = []
+    for name in VELOCITY_DIMS:
+        found = _first_snapshot(ds, name, counts[f"fast_{name}"].values, fast[name])
+        if found is not None:
+            problems.append(
+                f"{where}: {name} is faster than {bounds.max_speed_m_s:g} m/s "
+                f"(data.plausible.max_speed_m_s) in {found}: byte-swapped, mislabelled or "
+                "wrongly scaled data? Raise the bound where the data are right")
+    report_implausible(problems, bounds)
+
+
+def _first_snapshot(ds: xr.Dataset, name: str, per_snapshot: np.ndarray,
+                    flagged: xr.DataArray) -> str | None:
+    """Where ``flagged`` first holds: the cell count, snapshot, time and first cell (value
+    included) of its first flagged snapshot, and how many snapshots are affected."""
+    if not per_snapshot.any():
+        return None
+    index = int(np.argmax(per_snapshot > 0))
+    time_dim = ds[name].dims[0]
+    snapshot = flagged.isel({time_dim: index}).values
+    cell = np.unravel_index(int(np.argmax(snapshot)), snapshot.shape)
+    dims = ds[name].dims[1:]
+    position = ", ".join(
+        f"{d}={float(ds[d].values[c]):.6g}" if d in ds.coords else f"{d}[{c}]"
+        for d, c in zip(dims, cell, strict=True)
+    )
+    value = float(ds[name].isel({time_dim: index}).values[cell])
+    iteration = next((f", iteration {int(ds[c].values[index])}" for c in ("iter", "iter_tracer")
+                      if c in ds.coords and ds[c].dims == (time_dim,)), "")
+    return (f"{int(per_snapshot[index])} wet cell(s) at snapshot {index} ({time_dim} = "
+            f"{float(ds[time_dim].values[index]):.10g} s{iteration}), first at {position} (index "
+            f"{tuple(int(c) for c in cell)}, value {value:.6g}); "
+            f"{int((per_snapshot > 0).sum())} of {per_snapshot.size} snapshots affected")
 
 
 def coarsen_dataset(ds: xr.Dataset, factor: int) -> xr.Dataset:

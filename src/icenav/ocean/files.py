@@ -12,6 +12,7 @@ import shutil
 import uuid
 from pathlib import Path
 
+import dask.array as da
 import numpy as np
 import xarray as xr
 
@@ -101,6 +102,55 @@ def _seconds(ds: xr.Dataset, name: str, where: str) -> xr.Dataset:
     return ds.assign_coords({name: (var.dims, values, var.attrs)})
 
 
+class _GuardedChunks:
+    """A lazy variable whose reads turn decoding and I/O failures (a corrupt Zarr chunk, a
+    damaged NetCDF block) into :class:`CavityDataError` naming the file, variable and slice,
+    wherever the record is read (inflow, statistics, rollouts), not only in the record scan."""
+
+    def __init__(self, array: da.Array, where: str, name: str, dims: tuple[str, ...]):
+        self.array, self.where, self.name, self.dims = array, where, name, dims
+        self.shape, self.dtype, self.ndim = array.shape, array.dtype, array.ndim
+
+    def __getitem__(self, key) -> np.ndarray:
+        try:
+            return np.asarray(self.array[key].compute(scheduler="synchronous"))
+        except MemoryError:
+            raise
+        except Exception as error:
+            keys = key if isinstance(key, tuple) else (key,)
+            where = ", ".join(
+                f"{dim}={k.start or 0}:{size if k.stop is None else k.stop}"
+                if isinstance(k, slice) else f"{dim}={k}"
+                for dim, k, size in zip(self.dims, keys, self.shape, strict=False))
+            raise CavityDataError(
+                f"{self.where}: variable {self.name} cannot be read at {where} "
+                f"({type(error).__name__}: {error}); the file or store is damaged (a corrupt "
+                "or truncated chunk?)") from None
+
+
+def _guard_reads(ds: xr.Dataset, where: str) -> xr.Dataset:
+    for name, var in ds.variables.items():
+        if isinstance(var.data, da.Array):
+            guarded = da.from_array(_GuardedChunks(var.data, where, str(name), var.dims),
+                                    chunks=var.data.chunks, name=f"icenav-read-{var.data.name}",
+                                    asarray=False, meta=np.empty((0,) * var.ndim, var.dtype))
+            ds[name] = var.copy(data=guarded)
+    return ds
+
+
+def _zarr_culprit(path: Path) -> str:
+    """The first array of a Zarr store whose metadata cannot be opened (``''``: none found)."""
+    import zarr
+
+    for meta in sorted(path.glob("*/zarr.json")) + sorted(path.glob("*/.zarray")):
+        try:
+            zarr.open_array(store=str(path), path=meta.parent.name, mode="r")
+        except Exception as error:
+            return f" (variable {meta.parent.name}: {meta} cannot be used: " \
+                   f"{type(error).__name__}: {error})"
+    return ""
+
+
 def read_dataset(path: str | Path) -> xr.Dataset:
     """Open a cavity dataset from a ``.nc`` file or ``.zarr`` store, lazily (one dask chunk per
     snapshot), and check its names and time axes.
@@ -120,8 +170,10 @@ def read_dataset(path: str | Path) -> xr.Dataset:
         else:
             ds = xr.open_zarr(path, consolidated=False, **options)
     except Exception as exc:
+        culprit = _zarr_culprit(path) if suffix == ".zarr" and path.is_dir() else ""
         raise CavityDataError(
             f"{where}: cannot be read as {FORMATS[suffix]} ({type(exc).__name__}: {exc})"
+            f"{culprit}"
         ) from exc
     missing = [n for n in REQUIRED_VARIABLES if n not in ds.variables]
     if missing:
@@ -135,6 +187,7 @@ def read_dataset(path: str | Path) -> xr.Dataset:
     for dim in ("time", "time_tracer"):
         if dim in ds.dims:
             ds = ds.chunk({dim: 1})
+    ds = _guard_reads(ds, where)
     ds.attrs.setdefault("icenav_source", where)
     return zero_closed_faces(ds)
 

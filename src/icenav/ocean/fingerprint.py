@@ -37,8 +37,10 @@ log = logging.getLogger("icenav")
 
 #: Seconds: a file modified this close before its hashing is hashed again next time.
 RACY_S = 2.0
-#: Files hashed at once (hashlib releases the GIL while it hashes).
-HASH_THREADS = 4
+#: Files hashed at once: reading is I/O-bound and hashlib releases the GIL, so more threads than
+#: cores keep the disk busy (10 GB record, 2 cores, cold page cache: 27 s with 1, 14.6 s with 2,
+#: 13.1 s with 8; ``benchmarks/bench_fingerprint.py``).
+HASH_THREADS = 8
 _BLOCK = 1 << 24
 
 

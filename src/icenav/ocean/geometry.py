@@ -17,6 +17,10 @@ Between columns the ceiling and floor are interpolated bilinearly from the cell 
 is navigable when it lies within the outer cell centres (half a cell inside the model's edges),
 all four surrounding columns hold water, and ``floor <= z <= ceiling`` there. z is metres,
 negative downward.
+
+The grounding line (:func:`grounding_line_columns`) is where the ice base meets the bed under
+the deepest ice: ice-covered columns next to a dry column whose draft lies in the deepest
+quarter of the drafts along the walls and whose water column has thinned out.
 """
 
 from __future__ import annotations
@@ -29,9 +33,14 @@ from scipy import ndimage
 from icenav.errors import CavityDataError
 from icenav.ocean.grid import CGrid
 
-#: A wall column counts as grounding line where its water column is at most this fraction of the
-#: thickest ice-covered column: there the ice base has come down to (nearly) meet the sea bed.
+#: Thin: a wall column's water column is at most this fraction of the thickest ice-covered
+#: column: there the ice base has come down to (nearly) meet the sea bed.
 GROUNDING_LINE_THIN_FRACTION = 0.25
+#: Deep: a wall column's ice draft lies within this fraction of the range of ice-wall drafts of
+#: the deepest one (the deepest quarter of the drafts along the walls): the ice deepens toward
+#: the grounding line, so walls under shallow ice (side walls near the ice front, the walls of a
+#: side embayment) are not grounding line, however thin their water column.
+GROUNDING_LINE_DEEP_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -59,6 +68,40 @@ def locate(centres: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndar
     return index, np.clip(fraction, 0.0, 1.0), inside
 
 
+def grounding_line_columns(ice_wall: np.ndarray, draft: np.ndarray, thickness: np.ndarray,
+                           thickest: float, level_m: float) -> tuple[np.ndarray, bool]:
+    """The grounding line among the ice-wall columns, and whether its water column thins out.
+
+    The grounding line is where the ice base meets the bed under the deepest ice: the ice-wall
+    columns (ice-covered, next to a dry column) that are both
+
+    * deep: ice ``draft`` (m, positive down) at least ``deepest - GROUNDING_LINE_DEEP_FRACTION
+      * (deepest - shallowest)`` over the ice-wall drafts, and
+    * thin: water column at most ``GROUNDING_LINE_THIN_FRACTION * thickest`` (the thickest
+      ice-covered column), or within one model level (``level_m``) of the thinnest deep wall
+      column.
+
+    Where the water column pinches out against the bed (a sloping grounding line) the first
+    limit of "thin" decides and the second only adds columns as thin as the thinnest to within
+    a level. Where no column thins out (a cavity closed by vertical walls, like ISOMIP's) the
+    second picks the deep wall columns with the thinnest water column, which play the grounding
+    line's role. So the result is never empty when ``ice_wall`` is not.
+
+    Returns:
+        (mask, thins): the (ny, nx) grounding-line columns, and whether any of them is thin by
+        the first limit (False: the cavity ends in vertical walls).
+    """
+    if not ice_wall.any():
+        return np.zeros_like(ice_wall), False
+    wall_draft = draft[ice_wall]
+    deepest, shallowest = float(wall_draft.max()), float(wall_draft.min())
+    deep = ice_wall & (draft >= deepest - GROUNDING_LINE_DEEP_FRACTION * (deepest - shallowest))
+    thin_limit = GROUNDING_LINE_THIN_FRACTION * thickest
+    limit = max(thin_limit, float(thickness[deep].min()) + level_m)
+    mask = deep & (thickness <= limit)
+    return mask, bool((thickness[mask] <= thin_limit).any())
+
+
 def _neighbours(mask: np.ndarray) -> list[np.ndarray]:
     """The 4-neighbour values of a (ny, nx) mask; outside the domain counts as False."""
     padded = np.pad(mask, 1, constant_values=False)
@@ -76,8 +119,14 @@ class Geometry:
         thickness: (ny, nx) water-column thickness, m (0 in dry columns).
         ice_front: (ny, nx) ice-covered columns next to open water.
         ice_wall: (ny, nx) ice-covered columns next to a dry column.
-        grounding_line: (ny, nx) ice-wall columns whose water column has thinned to at most
-            ``GROUNDING_LINE_THIN_FRACTION`` of the thickest ice-covered column.
+        grounding_line: (ny, nx) ice-wall columns where the ice base meets the bed under the
+            deepest ice: deep (draft in the deepest ``GROUNDING_LINE_DEEP_FRACTION`` of the
+            ice-wall drafts) and thin (water column at most ``GROUNDING_LINE_THIN_FRACTION`` of
+            the thickest ice-covered column, or within one level of the thinnest deep wall
+            column); see :func:`grounding_line_columns`. Empty only without an ice wall.
+        grounding_line_thins: whether the water column thins out at the grounding line (False:
+            the cavity ends in vertical walls and the deep wall columns with the thinnest water
+            column stand in for it).
     """
 
     def __init__(self, grid: CGrid, ice_draft: np.ndarray | None = None):
@@ -120,10 +169,9 @@ class Geometry:
         dry = ~self.wet
         self.ice_front = self.ice & np.any(_neighbours(open_water), axis=0)
         self.ice_wall = self.ice & np.any(_neighbours(dry), axis=0)
-        thickest = self.thickness[self.ice].max() if self.ice.any() else 0.0
-        self.grounding_line = self.ice_wall & (
-            self.thickness <= GROUNDING_LINE_THIN_FRACTION * thickest
-        )
+        thickest = float(self.thickness[self.ice].max()) if self.ice.any() else 0.0
+        self.grounding_line, self.grounding_line_thins = grounding_line_columns(
+            self.ice_wall, -self.ceiling, self.thickness, thickest, float(drf.max()))
 
     # ---------------------------------------------------------------- point queries
     def locate(self, x, y) -> CellLocation:

@@ -62,19 +62,49 @@ _DELTA_T_HELP = ("pass delta_t=... (CLI: --delta-t SECONDS), or put MITgcm's `da
 
 
 # ----------------------------------------------------------------------------- namelists
-def _strip_comments(text: str) -> str:
-    """Drop ``#`` and ``!`` comments (to the end of the line) that are not inside quotes."""
+class Namelist(dict):
+    """Parameters of a namelist file: lower-case name -> last value, as written (a ``dict``).
+
+    Attributes:
+        settings: every value written for each name, in file order (a name set twice with
+            different values is reported by the typed readers below).
+        where: the file the text came from (for messages).
+    """
+
+    def __init__(self, where: str = "namelist"):
+        super().__init__()
+        self.settings: dict[str, list[str]] = {}
+        self.where = where
+
+
+def _fault(where: str, message: str) -> CavityDataError:
+    return CavityDataError(f"{where}: {message}")
+
+
+def _strip_comments(text: str, where: str = "namelist") -> str:
+    """Drop ``#`` and ``!`` comments (to the end of the line) that are not inside quotes.
+
+    Raises:
+        CavityDataError: a quote opened on a line is not closed on it (naming the line and the
+            parameter it belongs to).
+    """
     lines = []
-    for line in text.splitlines():
+    for number, line in enumerate(text.splitlines(), start=1):
         quote = None
+        opened = 0
         for n, char in enumerate(line):
             if quote:
                 quote = None if char == quote else quote
             elif char in "'\"":
-                quote = char
+                quote, opened = char, n
             elif char in "#!":
                 line = line[:n]
                 break
+        if quote:
+            names = re.findall(r"([A-Za-z_]\w*)\s*(?:\([^)]*\))?\s*=", line[:opened])
+            key = f"{names[-1]} = " if names else ""
+            raise _fault(where, f"line {number}: unterminated string {key}{line[opened:]!r} "
+                                f"(expected a closing {quote} on the same line)")
         lines.append(line)
     return "\n".join(lines)
 
@@ -83,39 +113,124 @@ _ASSIGNMENT = re.compile(
     r"(?<![\w(%])(?P<name>[A-Za-z_]\w*)\s*(?:\([^)]*\))?\s*=\s*"
     r"(?P<value>'[^']*'|\"[^\"]*\"|[^,\s/&]+)"
 )
+_QUOTED = re.compile(r"'[^'\n]*'|\"[^\"\n]*\"")
+_GROUP_MARK = re.compile(r"(?P<open>&(?!end\b)[A-Za-z_]\w*)|(?P<close>&end\b|&|\$end\b|/)",
+                         re.IGNORECASE)
 
 
-def parse_namelist(text: str) -> dict[str, str]:
-    """Parameters of Fortran namelist text: lower-case name -> first value, as written.
+def _check_groups(text: str, where: str) -> None:
+    """Every ``&NAME`` group is closed (``/``, ``&``, ``&end``) before the next opens."""
+    unquoted = _QUOTED.sub(lambda m: " " * len(m[0]), text)
+    opened = None
+    for match in _GROUP_MARK.finditer(unquoted):
+        line = unquoted.count("\n", 0, match.start()) + 1
+        if match["open"]:
+            if opened:
+                raise _fault(where, f"namelist group {opened[0]} (line {opened[1]}) is not "
+                                    f"closed before {match['open']} on line {line} (expected "
+                                    "/ or &end or & at its end)")
+            opened = (match["open"], line)
+        else:
+            opened = None
+    if opened:
+        raise _fault(where, f"namelist group {opened[0]} (line {opened[1]}) is never closed "
+                            "(expected / or &end or & at its end; truncated file?)")
+
+
+def parse_namelist(text: str, where: str = "namelist") -> Namelist:
+    """Parameters of Fortran namelist text: lower-case name -> value, as written.
 
     Comments (``#``/``!``), group markers (``&PARM01``, ``/``, ``&end``) and repeat counts are
-    tolerated; for a parameter set more than once the last setting wins, as in Fortran.
+    tolerated; for a parameter set more than once the last setting wins, as in Fortran (all
+    settings are kept in ``settings``). ``where`` names the file in messages.
+
+    Raises:
+        CavityDataError: an unterminated string or namelist group (naming ``where``).
     """
-    values: dict[str, str] = {}
-    for match in _ASSIGNMENT.finditer(_strip_comments(text)):
-        values[match["name"].lower()] = match["value"]
+    stripped = _strip_comments(text, where)
+    _check_groups(stripped, where)
+    values = Namelist(where)
+    for match in _ASSIGNMENT.finditer(stripped):
+        name = match["name"].lower()
+        values[name] = match["value"]
+        values.settings.setdefault(name, []).append(match["value"])
     return values
 
 
+def read_namelist_file(path: Path, expected: str) -> Namelist | None:
+    """Parse namelist file ``path`` (None when absent); ``expected`` says what it should hold.
+
+    Raises:
+        CavityDataError: ``path`` is a directory or unreadable, binary or empty, or has an
+            unterminated string or group.
+    """
+    if not path.exists() and not path.is_symlink():
+        return None
+    what = f"expected {expected}"
+    if path.is_dir():
+        raise _fault(str(path), f"is a directory, not a file ({what})")
+    if not path.is_file():
+        reason = "a dangling link" if path.is_symlink() else "not a regular file"
+        raise _fault(str(path), f"is {reason} ({what})")
+    try:
+        raw = path.read_bytes()
+    except OSError as error:
+        raise _fault(str(path), f"cannot be read ({error.strerror}; {what})") from None
+    control = re.search(rb"[\x00-\x08\x0e-\x1f\x7f]", raw)
+    if control:
+        raise _fault(str(path), f"byte {control[0]!r} at offset {control.start()}: a binary "
+                                f"file, not namelist text ({what})")
+    text = raw.decode("utf-8", errors="replace")
+    if not text.strip():
+        raise _fault(str(path), f"is empty ({what})")
+    return parse_namelist(text, str(path))
+
+
+def _single_value(values: dict[str, str], name: str, where: str) -> str | None:
+    settings = getattr(values, "settings", {}).get(name.lower(), [])
+    if len(set(settings)) > 1:
+        raise _fault(where, f"{name} is set {len(settings)} times with different values "
+                            f"({', '.join(settings)}); expected one setting")
+    return values.get(name.lower())
+
+
 def namelist_float(values: dict[str, str], name: str, where: str) -> float | None:
-    """A real parameter (Fortran ``d``/``e`` exponents allowed), or None when absent."""
-    raw = values.get(name.lower())
+    """A real parameter (Fortran ``d``/``e`` exponents, ``300.``, repeat counts ``3*300.``
+    allowed), or None when absent.
+
+    Raises:
+        CavityDataError: not a finite real number, or set twice with different values.
+    """
+    raw = _single_value(values, name, where)
     if raw is None:
         return None
     text = raw.split("*")[-1]  # a repeat count "3*300." -> "300."
-    try:
-        return float(re.sub(r"[dD]", "e", text))
-    except ValueError:
-        raise CavityDataError(
-            f"{where}: {name} = {raw!r} is not a number (expected e.g. {name}=300.)"
-        ) from None
+    expected = f"expected a real number, e.g. {name}=300."
+    if "\ufffd" in raw:
+        raise _fault(where, f"{name} = {raw!r} holds bytes that are not UTF-8 text ({expected})")
+    if raw[:1] in "'\"":
+        raise _fault(where, f"{name} = {raw} is a quoted string, not a number ({expected})")
+    if not re.fullmatch(r"[+-]?(\d+\.?\d*|\.\d+)([dDeEqQ][+-]?\d+)?", text):
+        kind = "not finite" if re.fullmatch(r"[+-]?(nan|inf(inity)?)", text, re.I) else \
+            "not a number"
+        raise _fault(where, f"{name} = {raw!r} is {kind} ({expected})")
+    number = float(re.sub(r"[dDqQ]", "e", text))
+    if not np.isfinite(number):
+        raise _fault(where, f"{name} = {raw!r} overflows a float64 ({expected}, finite)")
+    return number
 
 
-def namelist_bool(values: dict[str, str], name: str) -> bool | None:
-    """A logical parameter (``.TRUE.``, ``T``, ``.false.``, ...), or None when absent."""
-    raw = values.get(name.lower())
+def namelist_bool(values: dict[str, str], name: str, where: str = "namelist") -> bool | None:
+    """A logical parameter (``.TRUE.``, ``T``, ``.false.``, ...), or None when absent.
+
+    Raises:
+        CavityDataError: not a Fortran logical.
+    """
+    raw = _single_value(values, name, where)
     if raw is None:
         return None
+    if not re.fullmatch(r"\.?[tTfF]\w*\.?", raw):
+        raise _fault(where, f"{name} = {raw!r} is not a logical (expected .TRUE. or .FALSE.)")
     return raw.strip(".").lower().startswith("t")
 
 
@@ -140,26 +255,40 @@ class RunParameters:
     geometry: str | None = None
 
 
+_DATA_EXPECTED = "MITgcm's main `data` namelist, e.g. &PARM03 deltaT=300., /"
+_TIME_STEPS = ("deltaTClock", "deltaT", "deltaTtracer", "deltaTmom")
+
+
 def read_run_parameters(folder: Path) -> RunParameters:
-    """Parse ``folder/data`` (MITgcm's main namelist); empty parameters when it is absent."""
+    """Parse ``folder/data`` (MITgcm's main namelist); empty parameters when it is absent.
+
+    Raises:
+        CavityDataError: naming ``data`` and the parameter at fault and what was expected (a
+            time step that is not a positive finite number, a file that is no namelist).
+    """
     path = folder / "data"
-    if not path.is_file():
+    values = read_namelist_file(path, _DATA_EXPECTED)
+    if values is None:
         return RunParameters()
-    values = parse_namelist(path.read_text(errors="replace"))
     where = str(path)
-    delta_t = None
-    for name in ("deltaTClock", "deltaT", "deltaTtracer", "deltaTmom"):
-        delta_t = namelist_float(values, name, where)
-        if delta_t:
-            break
+    steps = {name: namelist_float(values, name, where) for name in _TIME_STEPS}
+    for name, step in steps.items():
+        if step is not None and step < 0:
+            raise _fault(where, f"{name} = {values[name.lower()]} is negative (expected the "
+                                "model time step in seconds, > 0)")
+    delta_t = next((step for step in steps.values() if step), None)
+    zero = [name for name, step in steps.items() if step == 0]
+    if delta_t is None and zero:
+        raise _fault(where, f"{zero[0]} = {values[zero[0].lower()]} is zero (expected the "
+                            "model time step in seconds, > 0)")
     geometry = "cartesian"  # MITgcm's default
     for flag, name in (("usingSphericalPolarGrid", "sphericalpolar"),
                        ("usingCurvilinearGrid", "curvilinear"),
                        ("usingCylindricalGrid", "cylindrical")):
-        if namelist_bool(values, flag):
+        if namelist_bool(values, flag, where):
             geometry = name
     return RunParameters(
-        delta_t=delta_t or None,
+        delta_t=delta_t,
         base_time=namelist_float(values, "baseTime", where) or 0.0,
         geometry=geometry,
     )
@@ -189,6 +318,9 @@ def read_header(base: Path, expected: tuple[int, ...] | None = None,
     ``what`` says where they come from) and that ``base.data`` has the size it announces."""
     meta, data = base.with_name(base.name + ".meta"), base.with_name(base.name + ".data")
     for path in (data, meta):
+        if path.is_dir():
+            raise CavityDataError(f"{path}: is a directory, not a file (expected an MDS "
+                                  ".data/.meta pair)")
         if not path.is_file():
             raise CavityDataError(f"{path}: file is missing (expected an MDS .data/.meta pair)")
     try:
@@ -415,17 +547,43 @@ def _velocity_group(folder: Path, located: dict[str, tuple[str, str]],
         for p in prefixes:
             absent = sorted(union - sets[p])
             if absent:
+                others = ", ".join(q for q in prefixes if absent[0] in sets[q])
                 raise CavityDataError(
-                    f"{folder}: velocity files disagree: {p}.<iteration>.data is missing at "
-                    f"iteration(s) {absent[:5]}{' ...' if len(absent) > 5 else ''} where other "
-                    "velocity components exist (pass iters=[...] to read a common subset)"
+                    f"{folder / f'{p}.{absent[0]:010d}.data'}: missing, although there are "
+                    f"{others} files at iteration {absent[0]}; velocity files disagree: "
+                    f"{p}.<iteration>.data is missing at iteration(s) "
+                    f"{absent[:5]}{' ...' if len(absent) > 5 else ''} where other velocity "
+                    "components exist (pass iters=[...] to read a common subset)"
                 )
         wanted = sorted(union)
+        _check_no_gap(folder, prefixes, wanted)
     fields = {c: located[c][1] for c in VELOCITY_ALIASES}
     for c in TRACER_ALIASES:
         if c in located and located[c][0] in prefixes:
             fields[c] = located[c][1]
     return _Group(prefixes=prefixes, iterations=tuple(wanted), fields=fields)
+
+
+def _check_no_gap(folder: Path, prefixes: tuple[str, ...], iterations: list[int]) -> None:
+    """Snapshots written every ``d`` iterations with some missing in between (a lost file):
+    an error naming the first missing file. Irregular output that is no multiple of one step
+    is left alone."""
+    steps = np.diff(iterations)
+    if steps.size < 2 or np.all(steps == steps[0]):
+        return
+    step = int(steps.min())
+    if step <= 0 or np.any(steps % step):
+        return
+    k = int(np.argmax(steps > step))
+    gap = list(range(iterations[k] + step, iterations[k + 1], step))
+    first = folder / f"{prefixes[0]}.{gap[0]:010d}.data"
+    listed = ", ".join(map(str, gap[:5])) + (" ..." if len(gap) > 5 else "")
+    raise CavityDataError(
+        f"{first}: missing ({', '.join(prefixes)} snapshots are every {step} iterations, but "
+        f"none is at iteration(s) {listed}, between {iterations[k]} and {iterations[k + 1]}): "
+        "a lost snapshot? Restore it, or remove the snapshots on one side of the gap (in "
+        "Python: pass iters=[...] to read an irregular subset)"
+    )
 
 
 def _tracer_group(located: dict[str, tuple[str, str]], available: dict[str, list[int]],
@@ -513,13 +671,18 @@ def _ice_draft_file(folder: Path, explicit: str | Path | None) -> Path | None:
         path = Path(explicit)
         return path if path.is_absolute() else folder / path
     namelist = folder / "data.shelfice"
-    if not namelist.is_file():
+    values = read_namelist_file(namelist, "MITgcm's SHELFICE namelist, e.g. &SHELFICE_PARM01 "
+                                          "SHELFICEtopoFile='icetopo.bin', /")
+    if values is None:
         return None
-    name = namelist_string(parse_namelist(namelist.read_text(errors="replace")),
-                           "SHELFICEtopoFile")
+    _single_value(values, "SHELFICEtopoFile", str(namelist))
+    name = namelist_string(values, "SHELFICEtopoFile")
     if not name:
         return None
     path = folder / name
+    if path.exists() and not path.is_file():
+        raise CavityDataError(f"{path}: SHELFICEtopoFile of {namelist} is not a regular file "
+                              "(expected the raw ice-draft file)")
     if not path.is_file():
         warnings.warn(f"{namelist}: SHELFICEtopoFile {name!r} is not in {folder}; the ice "
                       "draft is derived from hFacC", stacklevel=3)

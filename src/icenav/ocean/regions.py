@@ -93,28 +93,33 @@ class Region:
 def grounding_zone(geometry: Geometry, distance_km: float, reward: float) -> Region:
     """Navigable water within ``distance_km`` of the grounding line.
 
-    Where the geometry has no sloping grounding line (no ice-covered column thins out against
-    rock), the ice-covered wall segment with the deepest draft plays its role; the region's
-    description says which was used.
+    The grounding line is ``Geometry.grounding_line`` (one rule, see
+    :func:`icenav.ocean.geometry.grounding_line_columns`): the ice-covered columns next to a dry
+    column whose ice draft lies in the deepest quarter of the drafts along the walls and whose
+    water column has thinned out (at most a quarter of the thickest under ice, or within one
+    level of the thinnest of those deep wall columns). Where no water column thins out (a
+    cavity closed by vertical walls) the deep wall columns with the thinnest water column play
+    its role; the region's description says which.
+
+    Raises:
+        ValueError: no ice-covered water column meets rock in this geometry.
     """
-    if geometry.grounding_line.any():
-        feature = geometry.grounding_line
-        how = (f"grounding zone: navigable water within {distance_km:g} km of the grounding line "
-               f"({int(feature.sum())} columns where the ice-covered water column thins out)")
-    elif geometry.ice_wall.any():
-        draft = np.where(geometry.ice_wall, geometry.ceiling, np.inf)
-        deepest = draft.min()
-        # the wall segment: wall columns whose draft is within one level of the deepest
-        tolerance = float(geometry.grid.drf.max())
-        feature = geometry.ice_wall & (draft <= deepest + tolerance)
-        how = (f"no sloping grounding line in this geometry: using the ice-covered wall segment "
-               f"with the deepest draft ({-deepest:.0f} m, {int(feature.sum())} columns) and "
-               f"navigable water within {distance_km:g} km of it")
-    else:
+    feature = geometry.grounding_line
+    if not feature.any():
         raise ValueError(
             "cannot place a grounding zone automatically: no ice-covered water column meets "
             "rock in this geometry; give the end region explicitly (--target)"
         )
+    n = int(feature.sum())
+    drafts = -geometry.ceiling[feature]
+    if geometry.grounding_line_thins:
+        how = (f"grounding zone: navigable water within {distance_km:g} km of the grounding line "
+               f"({n} columns where the ice-covered water column thins out under the deepest "
+               f"ice, draft {drafts.min():.0f}-{drafts.max():.0f} m)")
+    else:
+        how = (f"no sloping grounding line in this geometry: using the ice-covered wall segment "
+               f"with the deepest draft ({drafts.max():.0f} m, {n} columns with the thinnest "
+               f"water column) and navigable water within {distance_km:g} km of it")
     distance = geometry.distance_to(feature)
     return Region(
         name="grounding_zone", reward=reward, column_distance_m=distance,

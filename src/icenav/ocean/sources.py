@@ -15,6 +15,7 @@ from typing import Literal
 from icenav.config import DataConfig
 from icenav.errors import MissionError
 from icenav.ocean.cavity import Cavity
+from icenav.ocean.plausibility import check_plausible
 
 SourceKind = Literal["synthetic", "mitgcm", "netcdf", "zarr"]
 
@@ -57,13 +58,21 @@ def open_source(data: DataConfig | None = None) -> Cavity:
     MITgcm output is read lazily with xmitgcm (``ocean.mitgcm.open_mitgcm``; ``delta_t_s`` or
     the folder's ``data`` namelist turns iterations into seconds), NetCDF/Zarr files lazily one
     snapshot per chunk (``ocean.files.open_cavity``); the synthetic cavity is generated from its
-    parameters. ``data.cyclic`` None lets the source decide.
+    parameters. ``data.cyclic`` None lets the source decide. The grid and snapshot times are
+    checked against ``data.plausible`` (``ocean.plausibility``).
 
     Raises:
         MissionError: a path or format problem, naming the key.
         CavityDataError: the data themselves are at fault (naming the file and variable).
     """
     data = data or DataConfig()
+    cavity = _open(data)
+    check_plausible(cavity.grid, cavity.flow.times, cavity.source, data.plausible,
+                    cavity.dataset.attrs.get("mitgcm_delta_t"))
+    return cavity
+
+
+def _open(data: DataConfig) -> Cavity:
     kind = source_kind(data)
     if kind == "synthetic":
         from icenav.ocean.synthetic import make_synthetic_dataset

@@ -52,6 +52,7 @@ import xarray as xr
 from scipy import ndimage
 
 from icenav.config import SyntheticConfig
+from icenav.errors import CavityDataError
 from icenav.ocean.analytic import face_open_fractions
 from icenav.ocean.cavity import Cavity
 
@@ -439,6 +440,11 @@ def make_synthetic_dataset(config: SyntheticConfig | None = None) -> xr.Dataset:
     # steering thickness at corners, capped at the thickest ice-covered column so that the
     # shelf's deeper water does not pile streamlines up along the ice front
     column_thickness = (grid.hfac_c * grid.drf[:, None, None]).sum(axis=0)
+    if not grid.ice.any():
+        raise CavityDataError(
+            "synthetic cavity: no ice-covered water column is left (geometry_perturbation_m = "
+            f"{cfg.geometry_perturbation_m:g} m against a {cfg.bed_depth_m:g} m deep bed?); "
+            "reduce the perturbation or deepen the bed")
     cap = float(column_thickness[grid.ice].max())
     steering = np.minimum(_corner_thickness(west, south), cap)
     wall_distance = ndimage.distance_transform_edt(steering > 0) * cell
@@ -482,6 +488,11 @@ def make_synthetic_dataset(config: SyntheticConfig | None = None) -> xr.Dataset:
         w = _vertical_velocity(u, v, west.weights * cell, south.weights * cell, cell * cell,
                                interior_top)
         u_all[block], v_all[block], w_all[block] = u, v, w
+    for name, values in (("U", u_all), ("V", v_all), ("W", w_all)):
+        if not np.isfinite(values).all():
+            raise CavityDataError(
+                f"synthetic cavity: these parameters give non-finite {name} velocities "
+                f"({source_description(cfg)}); bring the extreme ones back to ocean values")
 
     return xr.Dataset(
         {
