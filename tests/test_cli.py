@@ -350,10 +350,11 @@ def assert_whole_or_marked(out: Path, workspace: Path) -> str:
                           "did not finish")
         if (out / "trajectories.nc").exists():
             assert read_trajectory_parameters(out / "trajectories.nc")["run_id"] == run_id
-        for name in ("results.json", "table.txt", "table.csv", "trajectory_map.png"):
-            assert not (out / name).exists() or \
-                (out / name).stat().st_mtime >= (out / "provenance.json").stat().st_mtime, \
-                f"{name} of an earlier run sits beside the new outputs"
+        started = mark.stat().st_mtime  # written before this run removed or wrote anything
+        for path in final_files(out):
+            if path.parent == out and path.name != "INCOMPLETE":
+                assert path.stat().st_mtime >= started, \
+                    f"{path.name} of an earlier run sits beside the new outputs"
         return "marked"
     provenance = json.loads((out / "provenance.json").read_text())
     outputs = provenance["outputs"]
