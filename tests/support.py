@@ -5,7 +5,8 @@
 - small copies of real MITgcm run folders, and ways to break them, for reader tests (everything
   is copied, never linked, so breaking a copy cannot touch the shared data);
 - random planning problems with a slow, obviously correct dense reference model built with
-  loops (paper eqs. 2–3 and 6), and a uniform channel flow with hand-computable values.
+  loops (paper eqs. 2–3 and 6), and a uniform channel flow with hand-computable values;
+- rollout batches with chosen outcomes for the report layer.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from icenav.ocean.regions import Region
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP
+from icenav.simulation.outcomes import Outcome, Rollouts
 
 # ----------------------------------------------------------------------------- missions and CLI
 #: A coarse, short built-in scenario: 20 x 14 cells of 4 km, 19 levels of 60 m, 16 snapshots
@@ -370,3 +372,30 @@ def channel_cavity(stride: float, delta: float) -> Cavity:
                       times=3600.0 * np.arange(6),
                       u=lambda x, y, z, t: speed + 0 * x, mask_closed_faces=False)
     return Cavity(ds)
+
+
+def make_rollouts(policy: str, status, arrival_h, energy_j=None, n_obs: int = 6,
+                  seed: int = 0, diagnostics=None) -> Rollouts:
+    """A batch with the given outcomes and arrival times (h); tracks end at random records."""
+    rng = np.random.default_rng(seed)
+    status = np.asarray(status, dtype=np.int8)
+    n = status.size
+    arrival = np.asarray(arrival_h, dtype=np.float64) * 3600.0
+    start = rng.uniform(0.0, 1e6, n)
+    length = rng.integers(1, n_obs + 1, n)
+    valid = np.arange(n_obs)[None, :] < length[:, None]
+    elapsed = np.where(valid, 3600.0 * np.arange(n_obs)[None, :], np.nan)
+
+    def track(scale):
+        return np.where(valid, np.cumsum(rng.normal(0, scale, (n, n_obs)), axis=1), np.nan)
+
+    return Rollouts(
+        policy=policy, status=status, start_time_s=start,
+        end_time_s=start + np.nanmax(elapsed, axis=1), arrival_time_s=arrival,
+        region_index=np.where(status == Outcome.REACHED, 0, -1).astype(np.int64),
+        energy_j=(rng.uniform(1e3, 5e3, n) if energy_j is None
+                  else np.asarray(energy_j, dtype=np.float64)),
+        track_time_s=elapsed, track_x=6000.0 + track(300.0), track_y=1500.0 + np.abs(track(600.0)),
+        track_z=-200.0 + track(10.0), track_target_z=np.where(valid, -200.0, np.nan),
+        diagnostics=dict(diagnostics or {}),
+    )

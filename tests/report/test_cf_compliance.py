@@ -11,12 +11,13 @@ from pathlib import Path
 import netCDF4
 import numpy as np
 import pytest
+from support import make_rollouts
 
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
 from icenav.report.trajectories import write_trajectories
-from icenav.simulation.outcomes import Outcome, Rollouts
+from icenav.simulation.outcomes import Outcome
 
 runner = pytest.importorskip("compliance_checker.runner")
 pytestmark = pytest.mark.filterwarnings(
@@ -25,31 +26,6 @@ pytestmark = pytest.mark.filterwarnings(
 R, S, G, T = Outcome.REACHED, Outcome.SWEPT, Outcome.GROUNDED, Outcome.TIMEOUT
 #: Checker messages tolerated, each with its reason (none so far).
 ALLOWED_WARNINGS: dict[str, str] = {}
-
-
-def rollouts(policy: str, status, arrival_h, n_obs: int = 6, seed: int = 0) -> Rollouts:
-    """A batch with the given outcomes; tracks of random lengths, NaN after their end."""
-    rng = np.random.default_rng(seed)
-    status = np.asarray(status, dtype=np.int8)
-    n = status.size
-    start = rng.uniform(0.0, 1e6, n)
-    length = rng.integers(1, n_obs + 1, n)
-    valid = np.arange(n_obs)[None, :] < length[:, None]
-    elapsed = np.where(valid, 3600.0 * np.arange(n_obs)[None, :], np.nan)
-
-    def track(scale):
-        return np.where(valid, np.cumsum(rng.normal(0, scale, (n, n_obs)), axis=1), np.nan)
-
-    return Rollouts(
-        policy=policy, status=status, start_time_s=start,
-        end_time_s=start + np.nanmax(elapsed, axis=1),
-        arrival_time_s=np.asarray(arrival_h, dtype=np.float64) * 3600.0,
-        region_index=np.where(status == R, 0, -1).astype(np.int64),
-        energy_j=rng.uniform(1e3, 5e3, n), track_time_s=elapsed,
-        track_x=6000.0 + track(300.0), track_y=1500.0 + np.abs(track(600.0)),
-        track_z=-200.0 + track(10.0), track_target_z=np.where(valid, -200.0, np.nan),
-        diagnostics={"controller_fallbacks": 1},
-    )
 
 
 def cf_findings(path: Path, out: Path) -> dict[str, list[str]]:
@@ -73,9 +49,9 @@ GRIDS = {
 
 def write_file(tmp_path: Path, geometry: str = "cartesian", regions: bool = True) -> Path:
     grid = CGrid.from_dataset(make_dataset(shape=(4, 6, 8), **GRIDS[geometry]))
-    batches = [rollouts("mdp", [R, S, R, T], [10.0, np.nan, 30.0, np.nan], seed=1),
-               rollouts("qmdp", [G, R], [np.nan, 5.0], n_obs=4, seed=2),
-               rollouts("uncontrolled", [S], [np.nan], seed=3)]
+    batches = [make_rollouts("mdp", [R, S, R, T], [10.0, np.nan, 30.0, np.nan], seed=1),
+               make_rollouts("qmdp", [G, R], [np.nan, 5.0], n_obs=4, seed=2),
+               make_rollouts("uncontrolled", [S], [np.nan], seed=3)]
     ends = [Region(name="grounding zone", reward=100.0, box=(0, 1e5, 3000, 1e5))] if regions \
         else []
     return write_trajectories(tmp_path / "trajectories.nc", batches,

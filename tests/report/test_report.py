@@ -14,6 +14,7 @@ import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
+from support import make_rollouts
 
 from icenav.atomic import atomic_path, write_text
 from icenav.ocean.analytic import make_dataset
@@ -55,33 +56,6 @@ R, S, G, T = Outcome.REACHED, Outcome.SWEPT, Outcome.GROUNDED, Outcome.TIMEOUT
 
 
 # ---------------------------------------------------------------------- builders
-def make_rollouts(policy: str, status, arrival_h, energy_j=None, n_obs: int = 6,
-                  seed: int = 0, diagnostics=None) -> Rollouts:
-    """A batch with the given outcomes and arrival times (h); tracks end at random records."""
-    rng = np.random.default_rng(seed)
-    status = np.asarray(status, dtype=np.int8)
-    n = status.size
-    arrival = np.asarray(arrival_h, dtype=np.float64) * 3600.0
-    start = rng.uniform(0.0, 1e6, n)
-    length = rng.integers(1, n_obs + 1, n)
-    valid = np.arange(n_obs)[None, :] < length[:, None]
-    elapsed = np.where(valid, 3600.0 * np.arange(n_obs)[None, :], np.nan)
-
-    def track(scale):
-        return np.where(valid, np.cumsum(rng.normal(0, scale, (n, n_obs)), axis=1), np.nan)
-
-    return Rollouts(
-        policy=policy, status=status, start_time_s=start,
-        end_time_s=start + np.nanmax(elapsed, axis=1), arrival_time_s=arrival,
-        region_index=np.where(status == R, 0, -1).astype(np.int64),
-        energy_j=(rng.uniform(1e3, 5e3, n) if energy_j is None
-                  else np.asarray(energy_j, dtype=np.float64)),
-        track_time_s=elapsed, track_x=6000.0 + track(300.0), track_y=1500.0 + np.abs(track(600.0)),
-        track_z=-200.0 + track(10.0), track_target_z=np.where(valid, -200.0, np.nan),
-        diagnostics=dict(diagnostics or {}),
-    )
-
-
 def shelf_geometry(nz=8, ny=14, nx=12, dz=50.0, d=1000.0) -> Geometry:
     """An ice shelf over a flat bed: open water in the south, ice deepening to a grounding line
     along the north wall, rock on the east and west edges."""
