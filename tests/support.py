@@ -306,23 +306,21 @@ def random_problem(seed: int, *, end_reward: float = 20.0, n_samples: int = 5,
     return Problem(lattice, geometry, statistics, planner, vehicle, mdp)
 
 
-def dense_model(problem: Problem):
-    """(P, R, feasible) by a slow obvious loop over states, actions, samples and vertices.
+def sample_outcomes(problem: Problem):
+    """(outcomes, feasible) by a slow obvious loop over states, actions, samples and vertices.
 
-    P: (n_levels, n, n + 2) with column n the failure terminal and n + 1 the end terminal;
-    R: (n, n_levels) immediate reward plus the discounted expected lump reward of the step.
+    ``outcomes[s][a]`` (feasible actions only) lists, per flow sample (each 1 / n_samples), the
+    vertices its s' weighs: (kind, index, λ) with kind "state" (index: the state), "end"
+    (index: the region) or "fail" (index −1); a sample outside navigable water is one "fail"
+    of weight 1.
     """
     lat, geometry = problem.lattice, problem.geometry
     planner, vehicle, stats = problem.planner, problem.vehicle, problem.statistics
-    delta, gamma = planner.decision_period_s, planner.discount
-    hotel = vehicle.hotel_power_w * delta / 1000.0 * planner.energy_weight_per_kj
-    alpha = vehicle.ascent_energy_j_per_m / 1000.0 * planner.energy_weight_per_kj
+    delta = planner.decision_period_s
     n, n_levels, k_samples = lat.n_states, lat.n_levels, stats.n_samples
     xs, ys, zs = lat.state_positions()
-    fail, end = n, n + 1
-    P = np.zeros((n_levels, n, n + 2))
-    R = np.zeros((n, n_levels))
     feasible = np.zeros((n, n_levels), dtype=bool)
+    outcomes: list[dict[int, list]] = [{} for _ in range(n)]
     for s in range(n):
         i_s = int(np.argmin(np.abs(lat.x - xs[s])))
         j_s = int(np.argmin(np.abs(lat.y - ys[s])))
@@ -333,14 +331,13 @@ def dense_model(problem: Problem):
             feasible[s, a] = ok
             if not ok:
                 continue
-            lump = 0.0
+            samples = outcomes[s][a] = []
             for k in range(k_samples):
                 x1 = xs[s] + float(stats.u[s, k]) * delta
                 y1 = ys[s] + float(stats.v[s, k]) * delta
                 inside = lat.x[0] <= x1 <= lat.x[-1] and lat.y[0] <= y1 <= lat.y[-1]
                 if not (inside and geometry.navigable(x1, y1, lat.z[a])):
-                    P[a, s, fail] += 1.0 / k_samples
-                    lump += planner.failure_penalty / k_samples
+                    samples.append([("fail", -1, 1.0)])
                     continue
                 i = min(int(np.searchsorted(lat.x, x1, side="right")) - 1, lat.x.size - 2)
                 j = min(int(np.searchsorted(lat.y, y1, side="right")) - 1, lat.y.size - 2)
@@ -350,18 +347,56 @@ def dense_model(problem: Problem):
                     lam = [1.0 if d == min(dist) else 0.0 for d in dist]
                 else:
                     lam = [(1.0 / d) / sum(1.0 / e for e in dist) for d in dist]
+                vertex_list = []
                 for (vi, vj), weight in zip(vertices, lam, strict=True):
-                    p = weight / k_samples
                     kind = lat.kind[a, vj, vi]
                     if kind == NodeKind.STATE:
-                        P[a, s, lat.state_index[a, vj, vi]] += p
+                        vertex_list.append(("state", int(lat.state_index[a, vj, vi]), weight))
                     elif kind == NodeKind.END:
+                        vertex_list.append(("end", int(lat.region[a, vj, vi]), weight))
+                    else:
+                        vertex_list.append(("fail", -1, weight))
+                samples.append(vertex_list)
+    return outcomes, feasible
+
+
+def step_reward(problem: Problem, s: int, a: int) -> float:
+    """r(s, a) = −e_h − α_b · max(z_a − z, 0), from the planner and vehicle settings."""
+    planner, vehicle, lat = problem.planner, problem.vehicle, problem.lattice
+    hotel = vehicle.hotel_power_w * planner.decision_period_s / 1000.0 * \
+        planner.energy_weight_per_kj
+    ascent = vehicle.ascent_energy_j_per_m / 1000.0 * planner.energy_weight_per_kj
+    return -hotel - ascent * max(lat.z[a] - lat.state_positions()[2][s], 0.0)
+
+
+def dense_model(problem: Problem):
+    """(P, R, feasible) from ``sample_outcomes``, each sample weighing 1 / n_samples.
+
+    P: (n_levels, n, n + 2) with column n the failure terminal and n + 1 the end terminal;
+    R: (n, n_levels) immediate reward plus the discounted expected lump reward of the step.
+    """
+    lat, planner = problem.lattice, problem.planner
+    gamma = planner.discount
+    n, n_levels = lat.n_states, lat.n_levels
+    outcomes, feasible = sample_outcomes(problem)
+    fail, end = n, n + 1
+    P = np.zeros((n_levels, n, n + 2))
+    R = np.zeros((n, n_levels))
+    for s in range(n):
+        for a, samples in outcomes[s].items():
+            lump = 0.0
+            for vertices in samples:
+                for kind, index, weight in vertices:
+                    p = weight / len(samples)
+                    if kind == "state":
+                        P[a, s, index] += p
+                    elif kind == "end":
                         P[a, s, end] += p
-                        lump += p * lat.region_rewards[lat.region[a, vj, vi]]
+                        lump += p * lat.region_rewards[index]
                     else:
                         P[a, s, fail] += p
                         lump += p * planner.failure_penalty
-            R[s, a] = -hotel - alpha * max(change, 0.0) + gamma * lump
+            R[s, a] = step_reward(problem, s, a) + gamma * lump
     return P, R, feasible
 
 

@@ -89,6 +89,16 @@ class PlannerConfig(_Strict):
             on its level (a (2r+1)² stencil), so a plan does not rely on the model placing
             every current to the stride. 0: each state's own samples (the paper's). Memory
             and planning time grow (2r+1)²-fold.
+        flow_spread_factor: robust planning against model error: each state's flow samples
+            (after pooling) are spread about their mean by this factor κ, u' = ū + κ (u − ū),
+            so the plan allows for currents more variable than the model's (κ > 1). 1: the
+            model's own spread (the paper's); 0: the mean flow alone.
+        risk_level: robust planning: the level α of a risk-averse objective. Each action is
+            valued by the CVaR_α of its next-step value over the flow samples — the mean of the
+            worst α of them by probability — instead of their mean (a nested, time-consistent
+            risk measure), so the plan shuns actions that fail under a minority of the
+            sampled currents. 1: the expectation (the paper's); 0.25: the worst quarter.
+            Below 1 each sample has a kernel row of its own (more memory and planning time).
     """
 
     decision_period_s: float = Field(4 * 3600.0, gt=0)
@@ -104,6 +114,8 @@ class PlannerConfig(_Strict):
     grounding_zone_km: float = Field(5.0, gt=0)
     sea_margin_km: float = Field(5.0, ge=0)
     pool_radius_strides: int = Field(0, ge=0, le=3)
+    flow_spread_factor: float = Field(1.0, ge=0, le=10)
+    risk_level: float = Field(1.0, gt=0, le=1)
 
 
 class LocalisationConfig(_Strict):
@@ -174,6 +186,12 @@ class ExperimentConfig(_Strict):
             raise ValueError(f"release_window_days must be [start, end] with 0 <= start <= end, "
                              f"got {list(window)}")
         return self
+
+
+def check_window(window: tuple[float, float] | None, key: str) -> None:
+    """Raise ``ValueError`` unless ``window`` is None or [start, end] days, 0 <= start < end."""
+    if window is not None and not 0 <= window[0] < window[1]:
+        raise ValueError(f"{key} must be [start, end] with 0 <= start < end, got {list(window)}")
 
 
 #: Fastest speed parameter of the built-in scenario, m/s (no ocean current is faster).
@@ -468,6 +486,10 @@ class DataConfig(_Strict):
             output is not, .nc/.zarr files say so in their icenav_cyclic attribute).
         synthetic: the built-in scenario's parameters (used only when path is not set).
         plausible: the bounds of plausible data, for [data] and [plan].
+        window_days: [start, end] days since the record's first snapshot: the vehicles fly in
+            the snapshots inside only (looped when cyclic), a held-out window of the record.
+            With plan.window_days on another window of the same record, a train/test split
+            in time. Not set: the whole record.
     """
 
     path: str | None = Field(None, min_length=1, examples=["/data/pig-run"])
@@ -476,6 +498,12 @@ class DataConfig(_Strict):
     cyclic: bool | None = Field(None, examples=[True])
     synthetic: SyntheticConfig = Field(default_factory=SyntheticConfig)
     plausible: PlausibilityConfig = Field(default_factory=PlausibilityConfig)
+    window_days: tuple[float, float] | None = Field(None, examples=[(7.5, 15.0)])
+
+    @model_validator(mode="after")
+    def _window(self) -> DataConfig:
+        check_window(self.window_days, "window_days")
+        return self
 
 
 class PlanConfig(_Strict):
@@ -486,7 +514,8 @@ class PlanConfig(_Strict):
     use the same kind of coordinates and cover the same place; they may differ in time window,
     forcing, grid and geometry. The controllers know only the model: where the model has rock
     but the truth has water (or the reverse), the outputs count the events. A record can also be
-    split in time: window_days alone plans on a window of [data] itself.
+    split in time: window_days alone plans on a window of [data]'s own record (and
+    data.window_days flies the vehicles in another).
 
     Attributes:
         path: the planning model's output: an MITgcm folder, or a .nc / .zarr cavity file,
@@ -505,8 +534,8 @@ class PlanConfig(_Strict):
             perturbed truth. Not with path.
         window_days: [start, end] days since the planning record's first snapshot: plan on the
             snapshots inside only. Not set: the whole record.
-        allow_overlap: when planning on a window of [data] itself, allow the release window
-            (experiment.release_window_days) to overlap the planning window (an in-sample
+        allow_overlap: when planning on [data]'s own record, allow the flight (data.window_days,
+            else experiment.release_window_days) to overlap the planning window (an in-sample
             check); refused otherwise.
     """
 
@@ -530,10 +559,7 @@ class PlanConfig(_Strict):
                                          not all(w > 0 for w in self.weights)):
             raise ValueError(f"weights must be one positive number per plan.path "
                              f"({len(self.paths)}), got {list(self.weights)}")
-        window = self.window_days
-        if window is not None and not 0 <= window[0] < window[1]:
-            raise ValueError(f"window_days must be [start, end] with 0 <= start < end, got "
-                             f"{list(window)}")
+        check_window(self.window_days, "window_days")
         return self
 
     @property

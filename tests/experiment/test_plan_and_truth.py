@@ -5,7 +5,9 @@ errors for sources that cannot be paired, naming both."""
 
 from __future__ import annotations
 
+import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,19 +28,24 @@ from icenav.mission import resolve, validate
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.files import save_dataset
 from icenav.ocean.synthetic import make_synthetic_dataset
+from icenav.report import figures
 
 DAY = 86400.0
 SPEED = 0.05  # m/s
 
 
-def channel(path, *, turn_at: float | None = None, origin=(0.0, 0.0), attrs=None):
+def channel(path, *, turn_at: float | None = None, reverse_after_days: float | None = None,
+            origin=(0.0, 0.0), attrs=None):
     """A 40 km x 5 km x 100 m channel under ice (level 0 dry), 1 km cells, 4 days 6-hourly.
-    The current is eastward at ``SPEED`` everywhere, or, with ``turn_at`` (m), eastward west of
-    it and westward east of it (a convergence the vehicles cannot cross)."""
+    The current is eastward at ``SPEED`` everywhere; or, with ``turn_at`` (m), eastward west of
+    it and westward east of it (a convergence the vehicles cannot cross); or, with
+    ``reverse_after_days``, westward after that time."""
     hfac = np.ones((5, 5, 40))
     hfac[0] = 0.0
 
     def u(x, y, z, t):
+        if reverse_after_days is not None:
+            return np.where(t > reverse_after_days * DAY, -SPEED, SPEED) + 0 * x + 0 * y + 0 * z
         if turn_at is None:
             return SPEED + 0 * x + 0 * y + 0 * z + 0 * t
         return SPEED * np.tanh((turn_at - x) / 1500.0) + 0 * y + 0 * z + 0 * t
@@ -208,6 +215,73 @@ def test_releases_fall_in_the_release_window(tmp_path):
     for batch in read_trajectories(tmp_path / "trajectories.nc").values():
         release_days = (batch.start_time_s - 0.0) / DAY
         assert np.all((release_days >= 1.25) & (release_days <= 1.5))
+
+
+def test_a_held_out_window_is_flown_looped_and_apart_from_the_planning_window():
+    mission = tiny_split(**{"plan.window_days": [0.0, 0.875], "data.window_days": [1.0, 2.0]})
+    resolved = resolve(mission)
+    truth, model = resolved.cavity, resolved.model
+    assert not resolved.in_sample and not resolved.model_in_truth_record
+    assert truth.flow.times.size == 8 and model.flow.times.size == 8  # 3-hourly, 2-day record
+    assert truth.flow.times[0] == pytest.approx(DAY) and model.flow.times[-1] < DAY
+    assert truth.flow.cyclic and truth.flow.period == pytest.approx(DAY)
+    assert "[days 1..2]" in truth.source and "[days 0..0.875]" in model.source
+    with pytest.raises(MissionError, match=r"data.window_days = \[1.0, 2.0\] and "
+                                           r"plan.window_days = \[0.0, 1.0\] share 1 snapshot"):
+        resolve(tiny_split(**{"plan.window_days": [0.0, 1.0], "data.window_days": [1.0, 2.0]}))
+    with pytest.raises(MissionError, match=r"plan.window_days = not set \(every day\) share 8"):
+        resolve(tiny_split(**{"data.window_days": [1.0, 2.0]}))
+    with pytest.raises(MissionError, match=r"data.window_days = \[5.0, 6.0\]: .*no snapshot "
+                                           r"between 5 and 6 days"):
+        resolve(tiny_split(**{"data.window_days": [5.0, 6.0]}))
+
+
+def test_a_planning_model_other_than_the_truth_is_refused_on_a_cluster(tmp_path):
+    from icenav.errors import InputError
+    from icenav.experiment import run_experiment
+
+    resolved = resolve(tiny_split(**{"plan.window_days": [0.0, 0.875],
+                                     "data.window_days": [1.0, 2.0]}))
+    with pytest.raises(InputError, match=r"held-out data.window_days\) runs in-process only"):
+        run_experiment(resolved, tmp_path / "out", progress=False, cluster=object())
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def test_a_current_that_reverses_in_the_held_out_window_is_a_known_answer(tmp_path, monkeypatch):
+    """Eastward for the first two days, westward after: planned on days 0–1.75 (eastward) and
+    flown in days 2.25–4 (westward), looped. The tables and figures say which is which."""
+    record = channel(tmp_path / "record.nc", reverse_after_days=2.0)
+    mission = channel_mission(record, compare_in_sample=True).model_copy(update={
+        "plan": PlanConfig(window_days=(0.0, 1.75)),
+        "data": DataConfig(path=str(record), window_days=(2.25, 4.0))})
+    captions = {}
+    save = figures.save_figure
+
+    def recording_save(fig, path, dpi=150):
+        captions[Path(path).name] = fig.get_suptitle()
+        return save(fig, path, dpi)
+
+    monkeypatch.setattr(figures, "save_figure", recording_save)
+    result = run(mission, tmp_path / "out", progress=False)
+    results = result.results
+    for name in ("uncontrolled", "mdp"):
+        # in the planning window the current carries every vehicle 28.5 km east at 0.05 m/s
+        in_sample = results["in_sample_policies"][name]
+        assert in_sample["reached_fraction"] == 1.0, name
+        assert in_sample["median_time_h"] == pytest.approx(28500.0 / SPEED / 3600.0, rel=0.02)
+        # in the held-out window it carries them into the west wall, under the ice: grounded
+        flown = results["policies"][name]
+        assert flown["reached_fraction"] == 0.0 and flown["grounded_fraction"] == 1.0, name
+    assert "[days 0..1.75]; flown in" in result.table_text
+    assert "[days 2.25..4] (out of sample)" in result.table_text
+    assert "flown in the planning model" in result.table_text
+    planned, flown = f"{record} [days 0..1.75]", f"{record} [days 2.25..4]"
+    for stem, flight in (("table", flown), ("table_in_sample", planned)):
+        rows = list(csv.DictReader((tmp_path / "out" / f"{stem}.csv").open()))
+        assert [(r["planned_on"], r["flown_in"]) for r in rows] == [(planned, flight)] * 2
+    assert captions["trajectories.png"] == captions["arrival_times.png"] == \
+        f"Planned on {planned}; flown in {flown} (out of sample)"
+    assert captions["value_map.png"] == captions["policy_map.png"] == f"Planned on {planned}"
 
 
 def test_a_release_window_past_the_record_is_refused(tmp_path):

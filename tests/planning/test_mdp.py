@@ -6,7 +6,7 @@ from __future__ import annotations
 import dask.array as da
 import numpy as np
 import pytest
-from support import Problem, dense_model, random_problem
+from support import Problem, dense_model, random_problem, sample_outcomes, step_reward
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
@@ -93,6 +93,60 @@ def test_structured_backup_equals_dense_backup(problem, reference):
     q_ref = R_ref + problem.planner.discount * np.einsum("asj,j->sa", P_ref, terminal_zero)
     assert np.allclose(q[feasible], q_ref[feasible], atol=1e-10)
     assert np.all(np.isneginf(q[~feasible]))
+
+
+def lower_tail_mean(values: list[float], alpha: float) -> float:
+    """CVaR_α of equally likely ``values``: the mean of the lowest α of probability."""
+    ordered = sorted(values)
+    mass, taken, total = 1.0 / len(ordered), 0.0, 0.0
+    for v in ordered:
+        take = min(mass, alpha - taken)
+        if take <= 1e-15:
+            break
+        total, taken = total + take * v, taken + take
+    return total / taken
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.6, 0.2, 1e-6])
+def test_risk_averse_backup_equals_a_loop_reference(alpha):
+    """Q(s, a) = r + γ·CVaR_α over the samples of each sample's vertex-weighted next value,
+    by loops; α = 1 is the expectation, α below one sample's weight the worst sample."""
+    problem = random_problem(3, risk_level=alpha)
+    outcomes, feasible = sample_outcomes(problem)
+    lat, planner = problem.lattice, problem.planner
+    value = np.random.default_rng(0).normal(0.0, 10.0, lat.n_states)
+    worth = {"state": lambda i: value[i], "end": lambda i: lat.region_rewards[i],
+             "fail": lambda i: planner.failure_penalty}
+    q = problem.mdp.q_values(value)
+    worst_case_differs = 0
+    for s in range(lat.n_states):
+        for a, samples in outcomes[s].items():
+            next_values = [sum(w * worth[kind](i) for kind, i, w in vertices)
+                           for vertices in samples]
+            expected = step_reward(problem, s, a) + planner.discount * lower_tail_mean(
+                next_values, alpha)
+            assert q[s, a] == pytest.approx(expected, abs=1e-9), (s, a)
+            worst_case_differs += min(next_values) < np.mean(next_values) - 1e-6
+    assert worst_case_differs > 0  # the samples disagree somewhere: the test can tell α apart
+    assert np.all(np.isneginf(q[~feasible]))
+    assert problem.mdp.summary()["risk_level"] == alpha
+
+
+def test_a_risk_averse_plan_values_no_more_than_the_expectation():
+    """CVaR_α ≤ the mean, so V*_α ≤ V*_1 everywhere, and decreasing in α; policy iteration,
+    whose evaluation is linear, refuses a risk level."""
+    from icenav.planning.solve import solve
+
+    options = {"tolerance": 1e-9, "max_iterations": 100_000, "progress": False}
+    values = [solve(random_problem(4, risk_level=alpha).mdp, method="modified-policy-iteration",
+                    **options).value for alpha in (1.0, 0.5, 0.1)]
+    assert np.all(values[1] <= values[0] + 1e-7) and np.all(values[2] <= values[1] + 1e-7)
+    assert np.any(values[2] < values[0] - 1e-3)
+    gauss_seidel = solve(random_problem(4, risk_level=0.5).mdp, method="gauss-seidel",
+                         **options).value
+    np.testing.assert_allclose(gauss_seidel, values[1], atol=1e-6)
+    with pytest.raises(ValueError, match="policy-iteration .* expectation only"):
+        solve(random_problem(4, risk_level=0.5).mdp, method="policy-iteration", **options)
 
 
 def test_policy_system_matches_dense(problem, reference):
@@ -215,6 +269,30 @@ def test_pooled_samples_take_the_neighbours_on_the_level(problem):
     np.testing.assert_array_equal(pooled.snapshot_index, np.tile(stats.snapshot_index, 9))
 
 
+def test_spread_samples_keep_the_mean_and_scale_the_spread(problem):
+    stats = problem.statistics
+    assert stats.spread(1.0) is stats
+    weights = np.arange(1.0, stats.n_samples + 1.0)
+    weighted = FlowStatistics(u=stats.u, v=stats.v, snapshot_index=stats.snapshot_index,
+                              snapshot_time=stats.snapshot_time, state_x=stats.state_x,
+                              state_y=stats.state_y, state_z=stats.state_z,
+                              sample_fraction=stats.sample_fraction, sample_weight=weights)
+    p = weights / weights.sum()
+    for factor in (0.0, 2.5):
+        spread = weighted.spread(factor)
+        for name in ("u", "v"):
+            before = getattr(weighted, name).astype(np.float64)
+            after = getattr(spread, name).astype(np.float64)
+            mean = before @ p
+            np.testing.assert_allclose(after @ p, mean, atol=1e-6)
+            np.testing.assert_allclose(after - mean[:, None], factor * (before - mean[:, None]),
+                                       atol=1e-6)
+        np.testing.assert_array_equal(spread.sample_weight, weighted.sample_weight)
+    mean_only = stats.spread(0.0)
+    np.testing.assert_allclose(mean_only.u, stats.u.mean(axis=1, keepdims=True).repeat(
+        stats.n_samples, axis=1), atol=1e-6)
+
+
 def test_pooling_a_uniform_flow_changes_nothing():
     from support import channel_cavity
 
@@ -234,3 +312,7 @@ def test_pooling_a_uniform_flow_changes_nothing():
                                atol=1e-8)
     assert robust.report["mdp"]["samples_per_state"] == 9 * plain.report["mdp"][
         "samples_per_state"]
+    # a steady flow has no spread to scale: the same values at any spread factor
+    spread = plan(cavity, lattice, planner.model_copy(update={"flow_spread_factor": 3.0}),
+                  VehicleConfig(), flow_statistics=plain.flow_statistics, progress=False)
+    np.testing.assert_allclose(spread.store.value, plain.store.value, atol=1e-8)

@@ -10,10 +10,11 @@ sensor, QMDP with the paper's Gaussian fix.
 
 Planning model and truth: the plan (flow statistics, lattice, policy) is made on the resolved
 mission's ``model`` and the vehicles fly in its ``cavity``, the truth; they are the same flow
-unless the mission's ``[plan]`` names another source or a time window. Flown in another truth,
-each controller is wrapped in a ``ModelFrameController`` (it sees its observations in its
-model's frame, and counts decisions where its model has no water), and the results count the
-vehicles grounded where the model has water; both say where plan and truth disagree. With
+unless the mission's ``[plan]`` names another source or a time window, or ``[data]`` a held-out
+window of the record. Flown in another truth, each controller is wrapped in a
+``ModelFrameController`` (it sees its observations in its model's frame, and counts decisions
+where its model has no water), and the results count the vehicles grounded where the model has
+water; both say where plan and truth disagree. With
 ``compare_in_sample`` the same policies are also flown in the model itself, so the in-sample
 and the out-of-sample rows stand side by side.
 
@@ -134,8 +135,9 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
         raise ValueError("the mission was resolved without a lattice: resolve it for 'solve' "
                          "or 'run'")
     if cluster is not None and not resolved.in_sample:
-        raise InputError("a planning model other than the truth ([plan]) runs in-process only "
-                         "for now: drop --workers / --scheduler")
+        raise InputError("a planning model other than the truth ([plan], or a held-out "
+                         "data.window_days) runs in-process only for now: drop --workers / "
+                         "--scheduler")
     cache = StageCache(out / "cache")
     previous = recorded_fingerprints(out)
     write_provenance(out, cavity, resolved.mission_text, model, run_id)
@@ -149,7 +151,7 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
                         "differ: %s): what depends on them is computed again", record.source,
                         len(changed), "s" if len(changed) > 1 else "", shown)
     cache.check_record(cavity, m.data.plausible)
-    if m.plan.separate:  # a time window of the truth's own record was scanned with it
+    if not (resolved.in_sample or resolved.model_in_truth_record):  # else scanned with it
         for record in resolved.model_pool:
             cache.check_record(record, m.data.plausible)
     if resolved.estimate is not None:
@@ -176,7 +178,8 @@ def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     with outputs_in_progress(out, "solve") as outputs:
         stages = _plan(resolved, out, progress, cluster, outputs.run_id)
         maps = write_policy_maps(out, stages.store, resolved.model,
-                                 regions=resolved.model_regions)
+                                 regions=resolved.model_regions,
+                                 caption=f"Planned on {resolved.model.source}")
         outputs.add(*maps.values())
     return _planning_summary(stages) + f"\nmaps: {', '.join(str(p) for p in maps.values())}"
 
@@ -216,22 +219,49 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, cavity: Cavity, regions:
     return rollouts, diagnostics
 
 
-def _table_title(parameters: dict) -> str | None:
-    """The results table's title when the plan was made on another flow than the truth."""
+def _sources(parameters: dict) -> tuple[str, str]:
+    """(planned on, flown in): the data sources of a run's plan (pooled records joined by
+    " + ") and of its flight, from its recorded parameters."""
+    flown = parameters["data"]["source"]
     planning = parameters.get("planning_data")
     if planning is None:
+        return flown, flown
+    pooled = planning.get("pooled")
+    return (" + ".join(r["source"] for r in pooled) if pooled else planning["source"]), flown
+
+
+def _table_title(parameters: dict) -> str | None:
+    """The results table's title when the plan was made on another flow than the truth."""
+    if parameters.get("planning_data") is None:
         return None
-    return (f"Planned on {planning['source']}; flown in {parameters['data']['source']} "
-            "(out of sample):")
+    planned, flown = _sources(parameters)
+    return f"Planned on {planned}; flown in {flown} (out of sample):"
+
+
+def _captions(parameters: dict) -> tuple[str, str]:
+    """The figures' captions: (trajectory figures, value and policy maps)."""
+    planned, flown = _sources(parameters)
+    flight = (f"Planned on and flown in {flown}" if parameters.get("planning_data") is None
+              else f"Planned on {planned}; flown in {flown} (out of sample)")
+    return flight, f"Planned on {planned}"
 
 
 def _titled(table: str, title: str | None) -> str:
     return table if title is None else f"{title}\n{table}"
 
 
+def _in_sample_flight(resolved: ResolvedMission) -> str:
+    """Where the in-sample comparison flies: the planning model, or the planning window of the
+    truth's own record."""
+    window = resolved.mission.plan.window_days
+    if not resolved.model_in_truth_record:
+        return resolved.model.source
+    return f"{resolved.cavity.source}, released in days {window[0]:g}..{window[1]:g}"
+
+
 def _in_sample_text(resolved: ResolvedMission) -> str:
     window = resolved.mission.plan.window_days
-    if resolved.mission.plan.separate:
+    if not resolved.model_in_truth_record:
         return f"the same policies flown in the planning model {resolved.model.source}"
     return (f"the same policies released inside the planning window (days {window[0]:g}.."
             f"{window[1]:g}) of {resolved.cavity.source}")
@@ -309,7 +339,7 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         in_sample = None
         if experiment.compare_in_sample and not resolved.in_sample:
             log.info("in-sample comparison: %s", _in_sample_text(resolved))
-            if m.plan.separate:
+            if not resolved.model_in_truth_record:
                 in_sample, _ = _fly(resolved, store, resolved.model, list(resolved.model_regions),
                                     _model_start(resolved), progress, None, timings, "in_sample_")
             else:  # a window of the truth's own record: released inside the planning window
@@ -349,23 +379,28 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         }
         summaries = summarise_all(rollouts)
         title = _table_title(parameters)
+        sources = _sources(parameters)
+        flight_caption, map_caption = _captions(parameters)
         table_text = _titled(format_table(summaries), title)
         if in_sample is not None:
             in_sample_summaries = summarise_all(in_sample)
             in_sample_title = f"In sample: {_in_sample_text(resolved)}:"
             table_text += f"\n{in_sample_title}\n" + format_table(in_sample_summaries)
             outputs.add(*write_table(out, in_sample_summaries, stem="table_in_sample",
-                                     title=in_sample_title))
+                                     title=in_sample_title,
+                                     sources=(sources[0], _in_sample_flight(resolved))))
         if warning:
             table_text += f"\n\n{warning}"
         outputs.add(write_trajectories(out / "trajectories.nc", rollouts,
                                        parameters=parameters, grid=cavity.grid,
                                        regions=regions))
-        outputs.add(*write_table(out, summaries, title=title))
+        outputs.add(*write_table(out, summaries, title=title, sources=sources))
         outputs.add(*write_policy_maps(out, store, resolved.model,
                                        regions=resolved.model_regions,
-                                       start_xy=_model_start(resolved)[:2]).values())
-        outputs.add(*write_figures(out, rollouts, cavity, regions=regions).values())
+                                       start_xy=_model_start(resolved)[:2],
+                                       caption=map_caption).values())
+        outputs.add(*write_figures(out, rollouts, cavity, regions=regions,
+                                   caption=flight_caption).values())
         timings["report"] = time.perf_counter() - clock
         timings["total"] = sum(timings.values())
         outputs.add(write_results(out / "results.json", rollouts, parameters=parameters,
@@ -400,9 +435,11 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
         read_results(out / "results.json", expected=summaries)
     notes = _changed_since_the_run(out, parameters)
     title = _table_title(parameters)
+    flight_caption, map_caption = _captions(parameters)
     with outputs_in_progress(out, "report") as outputs:
-        outputs.add(*write_table(out, summaries, title=title))
-        outputs.add(*write_figures(out, rollouts, cavity, regions=regions).values())
+        outputs.add(*write_table(out, summaries, title=title, sources=_sources(parameters)))
+        outputs.add(*write_figures(out, rollouts, cavity, regions=regions,
+                                   caption=flight_caption).values())
         store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
         try:
             store = PolicyStore.load(store_path)
@@ -413,7 +450,8 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
             outputs.add(*write_policy_maps(
                 out, store, cavity if model is None else model,
                 regions=regions if model_regions is None else model_regions,
-                start_xy=tuple(parameters["start"]["local_m"][:2])).values())
+                start_xy=tuple(parameters["start"]["local_m"][:2]),
+                caption=map_caption).values())
     return "\n".join([_titled(format_table(summaries), title), *notes])
 
 

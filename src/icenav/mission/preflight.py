@@ -22,11 +22,13 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import sample_indices
 
 #: Bytes per lattice box node (kind, region, value, policy), per state and flow sample (two
-#: float32 velocities and four CSR neighbours of int64 index and float64 weight), per state and
+#: float32 velocities and four CSR neighbours of int64 index and float64 weight; with a risk
+#: level below 1 also a kernel row of its own: state, band, pointer and mass), per state and
 #: lattice level (a float64 Q value of each target depth), and per vehicle and decision (time,
 #: x, y, z, target of the tracks, their working copies).
 BOX_NODE_BYTES = 32
 SAMPLE_BYTES = 8 + 4 * 16
+SAMPLE_ROW_BYTES = 5 * 8
 LEVEL_BYTES = 8
 VEHICLE_DECISION_BYTES = 10 * 8
 
@@ -38,7 +40,7 @@ class Estimate:
     Attributes:
         box_nodes: lattice nodes of the box over the navigable domain.
         states: lattice nodes in navigable water (estimated from the navigable volume).
-        samples: flow samples per state (the sampled snapshots).
+        samples: flow samples per state (the sampled snapshots, times the pooling stencil).
         decisions: decisions per rollout (horizon / decision period), 0 when not flown.
         memory: bytes per part: ``lattice``, ``planning`` (flow statistics and MDP) and
             ``rollouts`` (of one policy).
@@ -90,11 +92,13 @@ def estimate(mission: Mission, model: Cavity, flown: bool) -> Estimate:
     volume = float((areas * np.minimum(geo.thickness, vehicle.depth_rating_m)).sum())
     states = min(box_nodes, volume / planner.stride_xy_m / planner.stride_xy_m
                  / planner.stride_z_m + float(np.count_nonzero(geo.wet)))
-    samples = int(sample_indices(model.flow.times.size, planner.sample_fraction).size)
+    samples = int(sample_indices(model.flow.times.size, planner.sample_fraction).size) * (
+        2 * planner.pool_radius_strides + 1) ** 2
+    sample_bytes = SAMPLE_BYTES + (SAMPLE_ROW_BYTES if planner.risk_level < 1 else 0)
     decisions = (mission.experiment.horizon_days * 86400.0 / planner.decision_period_s
                  if flown else 0.0)
     memory = {"lattice": box_nodes * BOX_NODE_BYTES,
-              "planning": states * (samples * SAMPLE_BYTES + levels * LEVEL_BYTES)}
+              "planning": states * (samples * sample_bytes + levels * LEVEL_BYTES)}
     if flown:
         memory["rollouts"] = (mission.experiment.rollouts * (decisions + 1)
                               * VEHICLE_DECISION_BYTES)
@@ -103,7 +107,7 @@ def estimate(mission: Mission, model: Cavity, flown: bool) -> Estimate:
 
 _KEYS = {
     "lattice": "planner.stride_xy_m / stride_z_m",
-    "planning": "planner.stride_xy_m / stride_z_m / sample_fraction",
+    "planning": "planner.stride_xy_m / stride_z_m / sample_fraction / pool_radius_strides",
     "rollouts": "experiment.rollouts / experiment.horizon_days / planner.decision_period_s",
 }
 

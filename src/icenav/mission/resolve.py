@@ -81,6 +81,14 @@ class ResolvedMission:
         return self.model is self.cavity
 
     @property
+    def model_in_truth_record(self) -> bool:
+        """Whether the planning model is a time window of the very record the vehicles fly in
+        (a time split by release windows): it is scanned with the truth, and
+        ``experiment.compare_in_sample`` releases vehicles inside its window rather than flying
+        them in the model itself (another source, or a window when the truth is one too)."""
+        return model_in_truth_record(self.mission)
+
+    @property
     def mission_text(self) -> str:
         """The mission as a commented file (``mission.toml`` of a run); a note at its top says
         when the cavity was not opened from its ``[data]`` section."""
@@ -90,6 +98,13 @@ class ResolvedMission:
         return (f"# Note: this run's cavity ({self.cavity.source}) was given to icenav.resolve\n"
                 "# directly, not opened from [data] below: rerunning this file flies in [data].\n"
                 "\n" + text)
+
+
+def model_in_truth_record(mission: Mission) -> bool:
+    """See ``ResolvedMission.model_in_truth_record``."""
+    plan = mission.plan
+    return not plan.separate and mission.data.window_days is None and \
+        plan.window_days is not None
 
 
 def _native_text(cavity: Cavity) -> str:
@@ -208,12 +223,17 @@ def _model(mission: Mission, cavity: Cavity, source: str
     """The planning model of the mission (see ``PlanConfig``), every record pooled into it (the
     model first), and the problems of their pairing with the truth ``cavity``."""
     plan = mission.plan
-    pool = tuple(_open(data, "plan", source) for data in plan.sources(mission.data)) \
-        if plan.separate else (cavity,)
+    if plan.separate:
+        pool = tuple(_open(data, "plan", source) for data in plan.sources(mission.data))
+    elif mission.data.window_days is not None:  # the truth is a window of the record
+        pool = (_open(mission.data.model_copy(update={"window_days": None}), "data", source),)
+    else:
+        pool = (cavity,)
     problems: list[str] = []
     if plan.window_days is not None:
         try:
-            pool = tuple(record.time_window(*plan.window_days) for record in pool)
+            pool = tuple(record.time_window(*plan.window_days, cyclic=record.flow.cyclic)
+                         for record in pool)
         except CavityDataError as error:
             problems.append(f"plan.window_days = {list(plan.window_days)}: {error}")
     model = pool[0]
@@ -242,14 +262,22 @@ def _pairing_problems(mission: Mission, cavity: Cavity, model: Cavity) -> list[s
         problems.append(f"plan: the planning model {model.source} (x {mx0:g}..{mx1:g}, y "
                         f"{my0:g}..{my1:g}) and the truth {cavity.source} (x {tx0:g}..{tx1:g}, "
                         f"y {ty0:g}..{ty1:g}) do not overlap: they must cover the same place")
+    if plan.separate or plan.allow_overlap:
+        return problems
+    advice = ("the vehicles would fly in the flow the plan was made on; move the windows apart, "
+              "or set plan.allow_overlap = true for an in-sample check")
+    if mission.data.window_days is not None:  # two windows of one record: compare snapshots
+        shared = np.intersect1d(model.flow.times, cavity.flow.times).size
+        if shared:
+            planned = list(plan.window_days) if plan.window_days else "not set (every day)"
+            problems.append(f"data.window_days = {list(mission.data.window_days)} and "
+                            f"plan.window_days = {planned} share {shared} snapshot(s): {advice}")
+        return problems
     window = mission.experiment.release_window_days
-    if not plan.separate and plan.window_days is not None and window is not None and \
-            not plan.allow_overlap and window[0] < plan.window_days[1] and \
+    if window is not None and window[0] < plan.window_days[1] and \
             plan.window_days[0] < window[1]:
         problems.append(f"experiment.release_window_days = {list(window)} overlaps "
-                        f"plan.window_days = {list(plan.window_days)}: the vehicles would fly "
-                        "in the flow the plan was made on; move the windows apart, or set "
-                        "plan.allow_overlap = true for an in-sample check")
+                        f"plan.window_days = {list(plan.window_days)}: {advice}")
     return problems
 
 
@@ -259,7 +287,7 @@ def _release_problems(mission: Mission, cavity: Cavity) -> list[str]:
     problems = _window_problem(mission, cavity, mission.experiment.release_window_days,
                                "experiment.release_window_days")
     plan = mission.plan
-    if mission.experiment.compare_in_sample and not plan.separate and plan.window_days:
+    if mission.experiment.compare_in_sample and model_in_truth_record(mission):
         problems += _window_problem(mission, cavity, plan.window_days,
                                     "plan.window_days (the in-sample releases)")
     return problems
@@ -339,13 +367,15 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         problems += _release_problems(mission, cavity)
         if mission.experiment.compare_in_sample and not separate:
             problems.append("experiment.compare_in_sample: the mission plans on the flow it "
-                            "flies in (no [plan] source or plan.window_days), so every row is "
-                            "in sample already")
-        if mission.experiment.compare_in_sample and mission.plan.separate:
+                            "flies in (no [plan] source, plan.window_days or data.window_days), "
+                            "so every row is in sample already")
+        if mission.experiment.compare_in_sample and separate and \
+                not model_in_truth_record(mission):
             problem = model.flow.horizon_problem(horizon * 86400.0)
             if problem:
+                cyclic_key = "plan.cyclic" if mission.plan.separate else "data.cyclic"
                 problems.append(f"experiment.compare_in_sample: the planning model "
-                                f"{model.source}: {problem}: loop it with plan.cyclic = true")
+                                f"{model.source}: {problem}: loop it with {cyclic_key} = true")
     if problems:
         raise MissionError(problems, source)
     return ResolvedMission(mission, cavity, tuple(regions), lattice, start, start_text,

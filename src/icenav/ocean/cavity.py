@@ -42,9 +42,11 @@ class Cavity:
             cyclic = bool(int(dataset.attrs.get("icenav_cyclic", 0)))
         self.flow = FlowField(dataset, self.grid, cyclic=cyclic, where=where)
 
-    def time_window(self, start_days: float, end_days: float) -> Cavity:
+    def time_window(self, start_days: float, end_days: float, *, cyclic: bool = False
+                    ) -> Cavity:
         """The cavity restricted to the snapshots between ``start_days`` and ``end_days`` after
-        its first one (both included), not cyclic: a window of the record to plan on.
+        its first one (both included): a window of the record to plan on or fly in, looped
+        (period: the window's span + one snapshot interval) when ``cyclic``.
 
         Raises:
             CavityDataError: the window holds no snapshot.
@@ -57,7 +59,7 @@ class Cavity:
                 f"the first (the record spans {elapsed[-1]:.6g} days, {elapsed.size} snapshots)")
         where = f"{self.source} [days {start_days:g}..{end_days:g}]"
         files = None if self.files is None else self.files.window(inside)
-        return Cavity(self.dataset.isel(time=inside), cyclic=False, where=where, files=files)
+        return Cavity(self.dataset.isel(time=inside), cyclic=cyclic, where=where, files=files)
 
     @cached_property
     def _fingerprint(self) -> tuple[str, dict[str, str]]:

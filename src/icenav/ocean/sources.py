@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 from icenav.config import DataConfig
-from icenav.errors import MissionError
+from icenav.errors import CavityDataError, MissionError
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.plausibility import check_plausible
 
@@ -59,7 +59,8 @@ def open_source(data: DataConfig | None = None) -> Cavity:
     the folder's ``data`` namelist turns iterations into seconds), NetCDF/Zarr files lazily one
     snapshot per chunk (``ocean.files.open_cavity``); the synthetic cavity is generated from its
     parameters. ``data.cyclic`` None lets the source decide. The grid and snapshot times are
-    checked against ``data.plausible`` (``ocean.plausibility``).
+    checked against ``data.plausible`` (``ocean.plausibility``). ``data.window_days`` keeps
+    the snapshots of that window only (``Cavity.time_window``, looped when the record is).
 
     Raises:
         MissionError: a path or format problem, naming the key.
@@ -69,7 +70,12 @@ def open_source(data: DataConfig | None = None) -> Cavity:
     cavity = _open(data)
     check_plausible(cavity.grid, cavity.flow.times, cavity.source, data.plausible,
                     cavity.dataset.attrs.get("mitgcm_delta_t"))
-    return cavity
+    if data.window_days is None:
+        return cavity
+    try:
+        return cavity.time_window(*data.window_days, cyclic=cavity.flow.cyclic)
+    except CavityDataError as error:
+        raise MissionError([f"data.window_days = {list(data.window_days)}: {error}"]) from None
 
 
 def _open(data: DataConfig) -> Cavity:

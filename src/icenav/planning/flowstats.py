@@ -209,6 +209,25 @@ class FlowStatistics:
             sample_fraction=self.sample_fraction, input_hash=self.input_hash,
             sample_weight=np.tile(self.sample_weight, count) / count)
 
+    def spread(self, factor: float) -> FlowStatistics:
+        """Each state's samples spread about their weighted mean ū by ``factor`` κ:
+        u' = ū + κ (u − ū), likewise v (``PlannerConfig.flow_spread_factor``). The mean flow is
+        kept and the spread scaled by κ, so κ > 1 plans for currents more variable than the
+        model's, κ = 0 for the mean flow alone. ``factor`` 1 returns these statistics."""
+        if factor == 1.0:
+            return self
+        w = self.sample_weight[None, :]
+
+        def scaled(a: np.ndarray) -> np.ndarray:
+            mean = (a.astype(np.float64) * w).sum(axis=1, keepdims=True)
+            return (mean + factor * (a - mean)).astype(np.float32)
+
+        return FlowStatistics(
+            u=scaled(self.u), v=scaled(self.v), snapshot_index=self.snapshot_index,
+            snapshot_time=self.snapshot_time, state_x=self.state_x, state_y=self.state_y,
+            state_z=self.state_z, sample_fraction=self.sample_fraction,
+            input_hash=self.input_hash, sample_weight=self.sample_weight)
+
     @classmethod
     def combine(cls, parts: list[tuple[FlowStatistics, float]]) -> FlowStatistics:
         """Pool the samples of several records (ensemble members, years, windows) taken at the

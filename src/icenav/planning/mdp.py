@@ -31,6 +31,17 @@ terminal values filled in, so W = 0 at failure nodes) and Σλ = 1:
     Q(s, a) = r(s, a) + γ · (penalty + Σ_{rows of s whose band holds a} (K @ W)[row, a]),
 
 then infeasible actions are masked (−inf). The compiled backups below evaluate this directly.
+
+Risk-averse backup (``PlannerConfig.risk_level`` α < 1): every flow sample k of s has a kernel
+row of its own, with mass p_k (its weight), and the expectation above becomes the lower-tail
+CVaR of the next-step offset value,
+
+    Q(s, a) = r(s, a) + γ · (penalty + CVaR_α[W_k(a)]),   W_k(a) = (K @ W)[row k, a] / p_k,
+
+W_k(a) = 0 (failure) where the sample's band misses a, and the mass of samples outside the
+domain at 0 too; CVaR_α is the mean of the lowest α of probability. CVaR is monotone and
+translation-equivariant, so this Bellman operator is a γ-contraction and every solver but the
+exact, linear policy iteration applies unchanged; α = 1 is the expectation.
 """
 
 from __future__ import annotations
@@ -80,25 +91,110 @@ def _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, l
 
 
 @njit(cache=True, inline="always")
+def _lower_tail_mean(values, masses, n, alpha):
+    """CVaR_α of the lower tail: the mean of the lowest ``alpha`` of probability of the
+    distribution with ``values[:n]`` and probabilities ``masses[:n]`` (summing to 1); sorts
+    both in place (insertion sort: a state has few samples)."""
+    for i in range(1, n):
+        v, p = values[i], masses[i]
+        j = i - 1
+        while j >= 0 and values[j] > v:
+            values[j + 1] = values[j]
+            masses[j + 1] = masses[j]
+            j -= 1
+        values[j + 1] = v
+        masses[j + 1] = p
+    taken = 0.0
+    total = 0.0
+    for i in range(n):
+        take = min(masses[i], alpha - taken)
+        if take <= 0.0:
+            break
+        total += take * values[i]
+        taken += take
+    return total / taken if taken > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
+                     lo_a, hi_a, alpha, acc, sample_values, tail_values, tail_masses):
+    """acc[a] = CVaR_α over the flow samples of s (one kernel row each) of the next-step offset
+    value: a sample whose band holds a is worth its vertex-weighted W, any other sample (and the
+    mass of samples outside the domain) failure, W = 0; for a in lo_a..hi_a."""
+    first, last = state_rows[s], state_rows[s + 1]
+    m = last - first
+    total = 0.0
+    for q in range(m):
+        r = first + q
+        total += row_mass[r]
+        for a in range(lo_a, hi_a + 1):
+            sample_values[q, a] = 0.0
+        lo = max(row_lo[r], lo_a)
+        hi = min(row_hi[r], hi_a)
+        if lo > hi:
+            continue
+        target = sample_values[q, lo:hi + 1]
+        for e in range(indptr[r], indptr[r + 1]):
+            w = data[e] / row_mass[r]
+            source = w_field[indices[e], lo:hi + 1]
+            for t in range(target.size):
+                target[t] += w * source[t]
+    rest = 1.0 - total
+    for a in range(lo_a, hi_a + 1):
+        for q in range(m):
+            tail_values[q] = sample_values[q, a]
+            tail_masses[q] = row_mass[first + q]
+        n = m
+        if rest > 1e-12:
+            tail_values[n] = 0.0
+            tail_masses[n] = rest
+            n += 1
+        acc[a] = _lower_tail_mean(tail_values, tail_masses, n, alpha)
+
+
+@njit(cache=True, inline="always")
+def _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
+                   lo_a, hi_a, alpha, acc, sample_values, tail_values, tail_masses):
+    """acc[a] for a in lo_a..hi_a: the expectation (α = 1) or CVaR_α of the next-step W."""
+    if alpha < 1.0:
+        _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
+                         w_field, lo_a, hi_a, alpha, acc, sample_values, tail_values,
+                         tail_masses)
+    else:
+        _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a, hi_a,
+                    acc)
+
+
+@njit(cache=True, inline="always")
+def _scratch(max_rows, n_levels, alpha):
+    """Per-worker buffers of the risk-averse backup (samples × levels, tail values, tail
+    masses), for states of at most ``max_rows`` rows; empty for the expectation (α = 1)."""
+    rows = max_rows if alpha < 1.0 else 0
+    return np.empty((rows, n_levels)), np.empty(rows + 1), np.empty(rows + 1)
+
+
+@njit(cache=True, inline="always")
 def _q_value(a, level, acc, gamma, penalty, hotel, ascent_cost, stride_z):
     rise = (level - a) * stride_z
     return -hotel - ascent_cost * max(rise, 0.0) + gamma * (penalty + acc[a])
 
 
 @njit(parallel=True, cache=True)
-def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act_lo, act_hi,
-                  feasible, state_level, gamma, penalty, hotel, ascent_cost, stride_z,
-                  value_out, action_out):
+def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+                  w_field, act_lo, act_hi, feasible, state_level, gamma, penalty, hotel,
+                  ascent_cost, stride_z, alpha, value_out, action_out):
     """One Bellman backup of every state from the offset field W (parallel over states)."""
     n = act_lo.size
     n_levels = w_field.shape[1]
     n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
     for c in prange(n_chunks):
         acc = np.empty(n_levels)
+        sample_values, tail_values, tail_masses = _scratch(max_rows, n_levels, alpha)
         for s in range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK)):
             lo_a, hi_a = act_lo[s], act_hi[s]
-            _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a,
-                        hi_a, acc)
+            _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
+                           w_field, lo_a, hi_a, alpha, acc, sample_values, tail_values,
+                           tail_masses)
             best = -np.inf
             best_a = -1
             for a in range(lo_a, hi_a + 1):
@@ -113,9 +209,9 @@ def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, w_field, ac
 
 
 @njit(cache=True)
-def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act_lo,
-                       act_hi, feasible, state_column, state_level, gamma, penalty, hotel,
-                       ascent_cost, stride_z, value):
+def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+                       w_field, act_lo, act_hi, feasible, state_column, state_level, gamma,
+                       penalty, hotel, ascent_cost, stride_z, alpha, value):
     """One in-place Gauss–Seidel Bellman sweep over the states in order; returns ‖ΔV‖∞.
 
     ``value`` and the state entries of ``w_field`` are updated as each state is backed up, so
@@ -123,11 +219,12 @@ def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, w_fiel
     """
     n_levels = w_field.shape[1]
     acc = np.empty(n_levels)
+    sample_values, tail_values, tail_masses = _scratch(max_rows, n_levels, alpha)
     residual = 0.0
     for s in range(act_lo.size):
         lo_a, hi_a = act_lo[s], act_hi[s]
-        _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a, hi_a,
-                    acc)
+        _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
+                       lo_a, hi_a, alpha, acc, sample_values, tail_values, tail_masses)
         best = -np.inf
         for a in range(lo_a, hi_a + 1):
             if feasible[s, a]:
@@ -142,20 +239,29 @@ def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, w_fiel
 
 
 @njit(cache=True)
-def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, w_field, action,
-                 state_column, state_level, gamma, penalty, hotel, ascent_cost, stride_z,
-                 value):
-    """One in-place Gauss–Seidel sweep of V ← r_π + γ·P_π·V for the fixed policy ``action``
-    (a policy-evaluation sweep: one action per state, so far cheaper than a Bellman sweep);
-    returns ‖ΔV‖∞."""
+def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+                 w_field, action, state_column, state_level, gamma, penalty, hotel,
+                 ascent_cost, stride_z, alpha, value):
+    """One in-place Gauss–Seidel sweep of V ← r_π + γ·P_π·V (with α < 1: r_π + γ·CVaR_α) for
+    the fixed policy ``action`` (a policy-evaluation sweep: one action per state, so far
+    cheaper than a Bellman sweep); returns ‖ΔV‖∞."""
     residual = 0.0
+    n_levels = w_field.shape[1]
+    risk_acc = np.empty(n_levels)
+    sample_values, tail_values, tail_masses = _scratch(max_rows, n_levels, alpha)
     for s in range(action.size):
         a = action[s]
         acc = 0.0
-        for r in range(state_rows[s], state_rows[s + 1]):
-            if row_lo[r] <= a <= row_hi[r]:
-                for e in range(indptr[r], indptr[r + 1]):
-                    acc += data[e] * w_field[indices[e], a]
+        if alpha < 1.0:
+            _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
+                             w_field, a, a, alpha, risk_acc, sample_values, tail_values,
+                             tail_masses)
+            acc = risk_acc[a]
+        else:
+            for r in range(state_rows[s], state_rows[s + 1]):
+                if row_lo[r] <= a <= row_hi[r]:
+                    for e in range(indptr[r], indptr[r + 1]):
+                        acc += data[e] * w_field[indices[e], a]
         rise = (state_level[s] - a) * stride_z
         v = -hotel - ascent_cost * max(rise, 0.0) + gamma * (penalty + acc)
         residual = max(residual, abs(v - value[s]))
@@ -165,18 +271,21 @@ def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act
 
 
 @njit(parallel=True, cache=True)
-def q_table(state_rows, row_lo, row_hi, indptr, indices, data, w_field, act_lo, act_hi,
-            feasible, state_level, gamma, penalty, hotel, ascent_cost, stride_z, q_out):
+def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows, w_field,
+            act_lo, act_hi, feasible, state_level, gamma, penalty, hotel, ascent_cost,
+            stride_z, alpha, q_out):
     """Q(s, a) for every state and level from the offset field W; −inf where infeasible."""
     n = act_lo.size
     n_levels = w_field.shape[1]
     n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
     for c in prange(n_chunks):
         acc = np.empty(n_levels)
+        sample_values, tail_values, tail_masses = _scratch(max_rows, n_levels, alpha)
         for s in range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK)):
             lo_a, hi_a = act_lo[s], act_hi[s]
-            _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a,
-                        hi_a, acc)
+            _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
+                           w_field, lo_a, hi_a, alpha, acc, sample_values, tail_values,
+                           tail_masses)
             for a in range(n_levels):
                 q_out[s, a] = -np.inf
             for a in range(lo_a, hi_a + 1):
@@ -207,6 +316,8 @@ class GuidanceMDP:
         ascent_cost_per_m: α_b, reward units per metre of ascent.
         decision_period_s: δ, s.
         n_samples: flow samples per state.
+        risk_level: α of the backup: 1 the expectation over the flow samples (the paper's);
+            below 1 the CVaR_α of the next-step value (each sample then has a row of its own).
     """
 
     lattice: Lattice
@@ -224,21 +335,25 @@ class GuidanceMDP:
     ascent_cost_per_m: float
     decision_period_s: float
     n_samples: int
+    risk_level: float = 1.0
 
     # ---------------------------------------------------------------- construction
     @classmethod
     def build(cls, lattice: Lattice, geometry: Geometry, statistics: FlowStatistics,
               planner: PlannerConfig, vehicle: VehicleConfig) -> GuidanceMDP:
         """Action sets, rewards and the horizontal kernel from the flow samples (pooled over
-        ``planner.pool_radius_strides``, ``FlowStatistics.pooled``)."""
-        statistics = statistics.pooled(lattice, planner.pool_radius_strides)
+        ``planner.pool_radius_strides``, ``FlowStatistics.pooled``, then spread by
+        ``planner.flow_spread_factor``, ``FlowStatistics.spread``)."""
+        statistics = statistics.pooled(lattice, planner.pool_radius_strides).spread(
+            planner.flow_spread_factor)
         delta = planner.decision_period_s
         feasible = action_sets(lattice, delta, vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s)
         levels = np.arange(lattice.n_levels)
         action_lo = np.where(feasible, levels, lattice.n_levels).min(axis=1)
         action_hi = np.where(feasible, levels, -1).max(axis=1)
-        kernel, row_state, row_lo, row_hi = horizontal_kernel(lattice, geometry, statistics,
-                                                              delta)
+        risk_level = float(planner.risk_level)
+        kernel, row_state, row_lo, row_hi = horizontal_kernel(
+            lattice, geometry, statistics, delta, by_sample=risk_level < 1.0)
         state_rows = np.searchsorted(row_state, np.arange(lattice.n_states + 1)).astype(np.int64)
         hotel, ascent = energy_costs(planner, vehicle)
         return cls(lattice=lattice, kernel=kernel, row_state=row_state, row_lo=row_lo,
@@ -246,7 +361,7 @@ class GuidanceMDP:
                    action_hi=action_hi, discount=planner.discount,
                    failure_penalty=planner.failure_penalty, hotel_cost=hotel,
                    ascent_cost_per_m=ascent, decision_period_s=delta,
-                   n_samples=statistics.n_samples)
+                   n_samples=statistics.n_samples, risk_level=risk_level)
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -271,6 +386,7 @@ class GuidanceMDP:
             "kernel_rows": int(self.kernel.shape[0]),
             "kernel_nonzeros": int(self.kernel.nnz),
             "samples_per_state": self.n_samples,
+            "risk_level": self.risk_level,
             "kernel_bytes": int(self.kernel.data.nbytes + self.kernel.indices.nbytes
                                 + self.kernel.indptr.nbytes),
             "hotel_cost_per_step": self.hotel_cost,
@@ -301,14 +417,19 @@ class GuidanceMDP:
         return np.ascontiguousarray(field)
 
     def backup_arguments(self) -> tuple:
-        """The model arrays the compiled backups take, in order (up to the value field)."""
+        """The model arrays the compiled backups take, in order (up to the value field): the
+        row pointers and bands, the CSR kernel, each row's probability mass and the most rows
+        of a state."""
         k = self.kernel
+        row_mass = np.asarray(k.sum(axis=1), dtype=np.float64).ravel()
+        max_rows = int(np.max(np.diff(self.state_rows), initial=0))
         return (self.state_rows, self.row_lo, self.row_hi, k.indptr.astype(np.int64),
-                k.indices.astype(np.int64), k.data)
+                k.indices.astype(np.int64), k.data, row_mass, max_rows)
 
     def scalar_arguments(self) -> tuple:
         return (float(self.discount), float(self.failure_penalty), float(self.hotel_cost),
-                float(self.ascent_cost_per_m), float(self.lattice.stride_z_m))
+                float(self.ascent_cost_per_m), float(self.lattice.stride_z_m),
+                float(self.risk_level))
 
     def q_values(self, value: np.ndarray) -> np.ndarray:
         """Q(s, a) (n_states, n_levels) for state values ``value``; −inf where infeasible."""
@@ -449,12 +570,14 @@ def action_sets(lattice: Lattice, decision_period_s: float, ascent_rate_m_s: flo
 
 
 @njit(cache=True)
-def _kernel_block(xs, ys, valid, lo, hi, sample_weight, x0, y0, stride, nx, ny, snap):
+def _kernel_block(xs, ys, valid, lo, hi, sample_weight, x0, y0, stride, nx, ny, snap,
+                  by_sample):
     """CSR pieces of the kernel for a block of states (samples state-major, one weight in
     ``sample_weight`` per sample of a state).
 
-    Per state, the valid samples are grouped by band; each group's 4 vertex weights per sample
-    (inverse distance, paper eq. 6; a sample on a vertex gives it all) are summed per column.
+    Per state, the valid samples are grouped by band (``by_sample``: each sample is a group of
+    its own); each group's 4 vertex weights per sample (inverse distance, paper eq. 6; a sample
+    on a vertex gives it all) are summed per column.
     Returns (indptr, columns, weights, row_state, row_lo, row_hi) with local state numbers.
     """
     n_samples = sample_weight.size
@@ -483,7 +606,7 @@ def _kernel_block(xs, ys, valid, lo, hi, sample_weight, x0, y0, stride, nx, ny, 
             band_of[k] = -1
             if not valid[first + k]:
                 continue
-            for g in range(n_bands):
+            for g in range(0 if by_sample else n_bands):
                 if band_lo[g] == lo[first + k] and band_hi[g] == hi[first + k]:
                     band_of[k] = g
                     break
@@ -552,8 +675,9 @@ def _kernel_block(xs, ys, valid, lo, hi, sample_weight, x0, y0, stride, nx, ny, 
 
 
 def horizontal_kernel(lattice: Lattice, geometry: Geometry, statistics: FlowStatistics,
-                      decision_period_s: float):
-    """The kernel and its rows' (state, band lo, band hi), built in blocks of states."""
+                      decision_period_s: float, *, by_sample: bool = False):
+    """The kernel and its rows' (state, band lo, band hi), built in blocks of states; one row
+    per band of a state's samples, or per sample (``by_sample``, for the risk-averse backup)."""
     x, y, _ = lattice.state_positions()
     n_states, n_samples = statistics.n_states, statistics.n_samples
     depth = -lattice.z  # increasing
@@ -575,7 +699,7 @@ def horizontal_kernel(lattice: Lattice, geometry: Geometry, statistics: FlowStat
         indptr, columns, weights, states, los, his = _kernel_block(
             xs, ys, valid, lo, hi, statistics.sample_weight, float(lattice.x[0]),
             float(lattice.y[0]),
-            lattice.stride_xy, lattice.x.size, lattice.y.size, snap)
+            lattice.stride_xy, lattice.x.size, lattice.y.size, snap, by_sample)
         blocks.append(sp.csr_matrix((weights, columns, indptr),
                                     shape=(states.size, lattice.n_columns)))
         row_state.append(start + states)

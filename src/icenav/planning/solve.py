@@ -208,6 +208,10 @@ def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
 
 def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, max_iterations: int,
                       progress: bool, started: float, tolerance: float) -> Solution:
+    if mdp.risk_level < 1.0:
+        raise ValueError(f"solve: policy-iteration evaluates a policy by a linear solve, which "
+                         f"holds for the expectation only, not for risk_level = "
+                         f"{mdp.risk_level:g}: use another method")
     n = mdp.n_states
     states = np.arange(n)
     rewards = mdp.rewards()

@@ -496,33 +496,43 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
     return Path(path)
 
 
+def _captioned(fig: Figure, caption: str | None) -> Figure:
+    """``fig`` with ``caption`` (e.g. what was planned on and flown in) as its overall title."""
+    if caption:
+        fig.suptitle(caption, fontsize="small")
+    return fig
+
+
 def write_policy_maps(folder: str | Path, store, cavity=None, *, z_m: float | None = None,
                       regions: Sequence[Region] = (),
                       start_xy: tuple[float, float] | None = None,
-                      dpi: int = 150) -> dict[str, Path]:
+                      caption: str | None = None, dpi: int = 150) -> dict[str, Path]:
     """Write ``value_map.png`` and ``policy_map.png`` of a PolicyStore into ``folder`` at the
-    level nearest ``z_m`` (default: the level with the most states)."""
+    level nearest ``z_m`` (default: the level with the most states), under ``caption``."""
     folder = Path(folder)
     x, y, z, value, depth_change = lattice_maps(store)
     z_m = busiest_level(value, z) if z_m is None else z_m
     common = {"z_m": z_m, "cavity": cavity, "regions": regions, "start_xy": start_xy}
     return {
-        "value_map": save_figure(figure_value_map(x, y, z, value, **common),
-                                 folder / "value_map.png", dpi),
-        "policy_map": save_figure(figure_policy_map(x, y, z, depth_change, **common),
-                                  folder / "policy_map.png", dpi),
+        "value_map": save_figure(_captioned(figure_value_map(x, y, z, value, **common),
+                                            caption), folder / "value_map.png", dpi),
+        "policy_map": save_figure(_captioned(figure_policy_map(x, y, z, depth_change, **common),
+                                             caption), folder / "policy_map.png", dpi),
     }
 
 
 def write_figures(folder: str | Path, rollouts: Mapping[str, Rollouts] | Iterable[Rollouts],
-                  cavity, *, regions: Sequence[Region] = (), dpi: int = 150) -> dict[str, Path]:
+                  cavity, *, regions: Sequence[Region] = (), caption: str | None = None,
+                  dpi: int = 150) -> dict[str, Path]:
     """Write ``trajectories.png`` and ``arrival_times.png`` into ``folder`` (``cavity``: a
-    Cavity, its Geometry, or ``None`` to draw the tracks without the cavity)."""
+    Cavity, its Geometry, or ``None`` to draw the tracks without the cavity), under
+    ``caption``."""
     folder = Path(folder)
     batches = _batches(rollouts)
     return {
-        "trajectories": save_figure(figure_trajectories(batches, cavity, regions=regions),
+        "trajectories": save_figure(_captioned(figure_trajectories(batches, cavity,
+                                                                   regions=regions), caption),
                                     folder / "trajectories.png", dpi),
-        "arrival_times": save_figure(figure_arrival_times(batches),
+        "arrival_times": save_figure(_captioned(figure_arrival_times(batches), caption),
                                      folder / "arrival_times.png", dpi),
     }

@@ -32,7 +32,7 @@ POLICY_LABELS = {
 CSV_COLUMNS = (
     "policy", "n", "reached", "reached_fraction", "reached_ci95_low", "reached_ci95_high",
     "median_time_h", "std_time_h", "swept", "swept_fraction", "grounded", "grounded_fraction",
-    "timeout", "timeout_fraction", "running", "mean_energy_kj",
+    "timeout", "timeout_fraction", "running", "mean_energy_kj", "planned_on", "flown_in",
 )
 
 
@@ -234,8 +234,10 @@ def format_table(summaries: Mapping[str, dict]) -> str:
     return "\n".join([line(header), rule, *(line(r) for r in rows)]) + "\n"
 
 
-def table_csv(summaries: Mapping[str, dict]) -> str:
-    """The results as CSV (columns ``CSV_COLUMNS``; empty cells where undefined)."""
+def table_csv(summaries: Mapping[str, dict], sources: tuple[str, str] | None = None) -> str:
+    """The results as CSV (columns ``CSV_COLUMNS``; empty cells where undefined).
+    ``sources``: (planned on, flown in), the data sources of the plan and of the flight."""
+    planned_on, flown_in = sources or ("", "")
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
@@ -246,7 +248,7 @@ def table_csv(summaries: Mapping[str, dict]) -> str:
             name, s["n"], counts["reached"], s["reached_fraction"], ci[0], ci[1],
             s["median_time_h"], s["std_time_h"], counts["swept"], s["swept_fraction"],
             counts["grounded"], s["grounded_fraction"], counts["timeout"], s["timeout_fraction"],
-            counts["running"], s["mean_energy_kj"],
+            counts["running"], s["mean_energy_kj"], planned_on, flown_in,
         )
         writer.writerow(["" if v is None else repr(v) if isinstance(v, float) else v
                          for v in row])
@@ -254,10 +256,11 @@ def table_csv(summaries: Mapping[str, dict]) -> str:
 
 
 def write_table(folder: str | Path, summaries: Mapping[str, dict], stem: str = "table",
-                title: str | None = None) -> tuple[Path, Path]:
-    """Write ``<stem>.txt`` (text table, under ``title`` when given) and ``<stem>.csv`` into
-    ``folder`` atomically."""
+                title: str | None = None, sources: tuple[str, str] | None = None
+                ) -> tuple[Path, Path]:
+    """Write ``<stem>.txt`` (text table, under ``title`` when given) and ``<stem>.csv`` (with
+    ``sources``, see ``table_csv``) into ``folder`` atomically."""
     folder = Path(folder)
     text = format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"
     return (write_text(folder / f"{stem}.txt", text),
-            write_text(folder / f"{stem}.csv", table_csv(summaries)))
+            write_text(folder / f"{stem}.csv", table_csv(summaries, sources)))
