@@ -26,6 +26,7 @@ from icenav.config import (
 from icenav.errors import MissionError
 from icenav.mission import resolve, validate
 from icenav.ocean.analytic import make_dataset
+from icenav.ocean.cavity import Cavity
 from icenav.ocean.files import save_dataset
 from icenav.ocean.synthetic import make_synthetic_dataset
 from icenav.report import figures
@@ -234,6 +235,15 @@ def test_a_held_out_window_is_flown_looped_and_apart_from_the_planning_window():
     with pytest.raises(MissionError, match=r"data.window_days = \[5.0, 6.0\]: .*no snapshot "
                                            r"between 5 and 6 days"):
         resolve(tiny_split(**{"data.window_days": [5.0, 6.0]}))
+    # a cavity handed to resolve is the record the windows are cut from
+    record = resolve(tiny_split(), "data").cavity.dataset  # 16 snapshots, 3-hourly
+    given = resolve(mission, cavity=Cavity(record.isel(time=slice(0, 12)), cyclic=True,
+                                           where="given"))
+    assert given.cavity.source == "given [days 1..2]" and given.cavity.flow.times.size == 4
+    assert given.model.source == "given [days 0..0.875]" and given.model.flow.times.size == 8
+    with pytest.raises(MissionError, match=r"data.window_days = \[1.0, 2.0\]: given: no "
+                                           r"snapshot"):
+        resolve(mission, cavity=Cavity(record.isel(time=slice(0, 4)), where="given"))
 
 
 def test_a_planning_model_other_than_the_truth_is_refused_on_a_cluster(tmp_path):

@@ -218,15 +218,17 @@ def _same_grid(a: Cavity, b: Cavity) -> bool:
         for name in ("xc", "yc", "xg", "yg", "zf", "hfac_c"))
 
 
-def _model(mission: Mission, cavity: Cavity, source: str
+def _model(mission: Mission, cavity: Cavity, record: Cavity | None, source: str
            ) -> tuple[Cavity, tuple[Cavity, ...], list[str]]:
     """The planning model of the mission (see ``PlanConfig``), every record pooled into it (the
-    model first), and the problems of their pairing with the truth ``cavity``."""
+    model first), and the problems of their pairing with the truth ``cavity`` (a window of
+    ``record`` when ``data.window_days`` is set; None: open it from ``mission.data``)."""
     plan = mission.plan
     if plan.separate:
         pool = tuple(_open(data, "plan", source) for data in plan.sources(mission.data))
     elif mission.data.window_days is not None:  # the truth is a window of the record
-        pool = (_open(mission.data.model_copy(update={"window_days": None}), "data", source),)
+        pool = (record or _open(mission.data.model_copy(update={"window_days": None}), "data",
+                                source),)
     else:
         pool = (cavity,)
     problems: list[str] = []
@@ -322,11 +324,18 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         MissionError: listing every problem found (data errors under ``data.path``).
     """
     cavity_given = cavity is not None
+    record = cavity  # the truth's whole record, where known
     if cavity is None:
         cavity = _open(mission.data, "data", source)
+    elif mission.data.window_days is not None:
+        try:
+            cavity = record.time_window(*mission.data.window_days, cyclic=record.flow.cyclic)
+        except CavityDataError as error:
+            raise MissionError([f"data.window_days = {list(mission.data.window_days)}: "
+                                f"{error}"], source) from None
     if purpose == "data":
         return ResolvedMission(mission, cavity, cavity_given=cavity_given)
-    model, pool, problems = _model(mission, cavity, source)
+    model, pool, problems = _model(mission, cavity, record, source)
     planning = purpose in ("solve", "run")
     found = None
     if planning:

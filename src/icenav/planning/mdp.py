@@ -458,7 +458,8 @@ class GuidanceMDP:
         """(P_π, c_π) with V_π = r_π + γ · (P_π @ V_π + c_π) for the policy ``action``.
 
         P_π (n_states × n_states) holds the transition probabilities between states, c_π the
-        expected terminal reward collected on the step (failure and end regions).
+        expected terminal reward collected on the step (failure and end regions): the policy's
+        expected return, whatever the model's ``risk_level``.
         """
         action = np.asarray(action, dtype=np.int64)
         if not self.feasible[np.arange(self.n_states), action].all():
