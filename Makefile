@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_solver.py --scales default
 	$(BIN)/python benchmarks/bench_rollouts.py
 	$(BIN)/python benchmarks/bench_scale.py --gigabytes 1
+	$(BIN)/python benchmarks/bench_risk.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -99,6 +99,9 @@ class PlannerConfig(_Strict):
             risk measure), so the plan shuns actions that fail under a minority of the
             sampled currents. 1: the expectation (the paper's); 0.25: the worst quarter.
             Below 1 each sample has a kernel row of its own (more memory and planning time).
+        risk_weight: with risk_level below 1, the weight λ of CVaR_α against the mean,
+            ρ = (1 − λ)·mean + λ·CVaR_α: 1 the CVaR alone; smaller values temper the nested
+            measure's pessimism, which compounds over the many steps of a long mission.
     """
 
     decision_period_s: float = Field(4 * 3600.0, gt=0)
@@ -116,6 +119,7 @@ class PlannerConfig(_Strict):
     pool_radius_strides: int = Field(0, ge=0, le=3)
     flow_spread_factor: float = Field(1.0, ge=0, le=10)
     risk_level: float = Field(1.0, gt=0, le=1)
+    risk_weight: float = Field(1.0, ge=0, le=1)
 
 
 class LocalisationConfig(_Strict):

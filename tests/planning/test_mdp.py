@@ -107,11 +107,36 @@ def lower_tail_mean(values: list[float], alpha: float) -> float:
     return total / taken
 
 
-@pytest.mark.parametrize("alpha", [1.0, 0.6, 0.2, 1e-6])
-def test_risk_averse_backup_equals_a_loop_reference(alpha):
-    """Q(s, a) = r + γ·CVaR_α over the samples of each sample's vertex-weighted next value,
-    by loops; α = 1 is the expectation, α below one sample's weight the worst sample."""
-    problem = random_problem(3, risk_level=alpha)
+def test_the_lower_tail_mean_equals_a_sorted_reference():
+    """The weighted quickselect against sorting, on draws with ties and unequal masses, short
+    (sorted outright) and long (partitioned)."""
+    from icenav.planning.mdp import _lower_tail_mean
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 16, 17, 40, 333):
+        for ties in (False, True):
+            values = rng.normal(0.0, 10.0, n)
+            if ties:
+                values = np.round(values / 5.0) * 5.0
+            masses = rng.uniform(0.1, 1.0, n)
+            masses /= masses.sum()
+            order = np.argsort(values, kind="stable")
+            below = np.cumsum(masses[order]) - masses[order]
+            for alpha in (1.0, 0.5, 0.1, 1e-9):
+                take = np.clip(alpha - below, 0.0, masses[order])
+                expected = (take * values[order]).sum() / take.sum()
+                got = _lower_tail_mean(values.copy(), masses.copy(), n, alpha)
+                assert got == pytest.approx(expected, rel=1e-12, abs=1e-12), (n, ties, alpha)
+
+
+@pytest.mark.parametrize(("alpha", "weight", "n_samples"), [
+    (1.0, 1.0, 5), (0.6, 1.0, 5), (0.2, 1.0, 5), (1e-6, 1.0, 5), (0.3, 1.0, 40), (0.2, 0.4, 5),
+    (0.2, 0.0, 5)])
+def test_risk_averse_backup_equals_a_loop_reference(alpha, weight, n_samples):
+    """Q(s, a) = r + γ·((1 − λ)·mean + λ·CVaR_α) over the samples of each sample's
+    vertex-weighted next value, by loops; α = 1 (or λ = 0) is the expectation, α below one
+    sample's weight the worst sample."""
+    problem = random_problem(3, risk_level=alpha, risk_weight=weight, n_samples=n_samples)
     outcomes, feasible = sample_outcomes(problem)
     lat, planner = problem.lattice, problem.planner
     value = np.random.default_rng(0).normal(0.0, 10.0, lat.n_states)
@@ -123,13 +148,15 @@ def test_risk_averse_backup_equals_a_loop_reference(alpha):
         for a, samples in outcomes[s].items():
             next_values = [sum(w * worth[kind](i) for kind, i, w in vertices)
                            for vertices in samples]
-            expected = step_reward(problem, s, a) + planner.discount * lower_tail_mean(
+            risk = (1.0 - weight) * np.mean(next_values) + weight * lower_tail_mean(
                 next_values, alpha)
+            expected = step_reward(problem, s, a) + planner.discount * risk
             assert q[s, a] == pytest.approx(expected, abs=1e-9), (s, a)
             worst_case_differs += min(next_values) < np.mean(next_values) - 1e-6
     assert worst_case_differs > 0  # the samples disagree somewhere: the test can tell α apart
     assert np.all(np.isneginf(q[~feasible]))
     assert problem.mdp.summary()["risk_level"] == alpha
+    assert problem.mdp.summary()["risk_weight"] == weight
 
 
 def test_a_risk_averse_plan_values_no_more_than_the_expectation():

@@ -36,10 +36,11 @@ Risk-averse backup (``PlannerConfig.risk_level`` α < 1): every flow sample k of
 row of its own, with mass p_k (its weight), and the expectation above becomes the lower-tail
 CVaR of the next-step offset value,
 
-    Q(s, a) = r(s, a) + γ · (penalty + CVaR_α[W_k(a)]),   W_k(a) = (K @ W)[row k, a] / p_k,
+    Q(s, a) = r(s, a) + γ · (penalty + ρ[W_k(a)]),   W_k(a) = (K @ W)[row k, a] / p_k,
+    ρ = (1 − λ) · mean + λ · CVaR_α                      (λ: ``PlannerConfig.risk_weight``),
 
 W_k(a) = 0 (failure) where the sample's band misses a, and the mass of samples outside the
-domain at 0 too; CVaR_α is the mean of the lowest α of probability. CVaR is monotone and
+domain at 0 too; CVaR_α is the mean of the lowest α of probability. ρ is monotone and
 translation-equivariant, so this Bellman operator is a γ-contraction and every solver but the
 exact, linear policy iteration applies unchanged; α = 1 is the expectation.
 """
@@ -90,37 +91,85 @@ def _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, l
                 target[t] += w * source[t]
 
 
+#: Ranges of at most this many samples are finished by insertion sort in ``_lower_tail_mean``.
+TAIL_SORT_SIZE = 16
+
+
 @njit(cache=True, inline="always")
+def _swap(values, masses, i, j):
+    values[i], values[j] = values[j], values[i]
+    masses[i], masses[j] = masses[j], masses[i]
+
+
+@njit(cache=True)
 def _lower_tail_mean(values, masses, n, alpha):
     """CVaR_α of the lower tail: the mean of the lowest ``alpha`` of probability of the
-    distribution with ``values[:n]`` and probabilities ``masses[:n]`` (summing to 1); sorts
-    both in place (insertion sort: a state has few samples)."""
-    for i in range(1, n):
-        v, p = values[i], masses[i]
-        j = i - 1
-        while j >= 0 and values[j] > v:
-            values[j + 1] = values[j]
-            masses[j + 1] = masses[j]
-            j -= 1
-        values[j + 1] = v
-        masses[j + 1] = p
+    distribution with ``values[:n]`` and probabilities ``masses[:n]`` (summing to 1).
+
+    A weighted quickselect (expected O(n)): a three-way partition around a median-of-three
+    pivot keeps whichever part holds the α-quantile, adding the mass and mass-weighted sum of
+    every part that lies wholly below it; short ranges are sorted. Reorders both arrays.
+    """
+    lo, hi = 0, n
     taken = 0.0
     total = 0.0
-    for i in range(n):
-        take = min(masses[i], alpha - taken)
-        if take <= 0.0:
+    while hi > lo:
+        if hi - lo <= TAIL_SORT_SIZE:
+            for i in range(lo + 1, hi):
+                j = i
+                while j > lo and values[j - 1] > values[j]:
+                    _swap(values, masses, j - 1, j)
+                    j -= 1
+            for i in range(lo, hi):
+                take = min(masses[i], alpha - taken)
+                if take <= 0.0:
+                    break
+                total += take * values[i]
+                taken += take
             break
-        total += take * values[i]
+        a, b, c = values[lo], values[(lo + hi) // 2], values[hi - 1]
+        pivot = max(min(a, b), min(max(a, b), c))
+        below, i, above = lo, lo, hi
+        while i < above:
+            if values[i] < pivot:
+                _swap(values, masses, i, below)
+                below += 1
+                i += 1
+            elif values[i] > pivot:
+                above -= 1
+                _swap(values, masses, i, above)
+            else:
+                i += 1
+        low_mass = 0.0
+        low_sum = 0.0
+        for k in range(lo, below):
+            low_mass += masses[k]
+            low_sum += masses[k] * values[k]
+        if taken + low_mass >= alpha:  # the quantile lies below the pivot
+            hi = below
+            continue
+        taken += low_mass
+        total += low_sum
+        equal_mass = 0.0
+        for k in range(below, above):
+            equal_mass += masses[k]
+        take = min(equal_mass, alpha - taken)
+        total += take * pivot
         taken += take
+        if taken >= alpha:
+            break
+        lo = above
     return total / taken if taken > 0.0 else 0.0
 
 
 @njit(cache=True, inline="always")
 def _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
-                     lo_a, hi_a, alpha, acc, sample_values, tail_values, tail_masses):
-    """acc[a] = CVaR_α over the flow samples of s (one kernel row each) of the next-step offset
-    value: a sample whose band holds a is worth its vertex-weighted W, any other sample (and the
-    mass of samples outside the domain) failure, W = 0; for a in lo_a..hi_a."""
+                     lo_a, hi_a, alpha, risk_weight, acc, sample_values, tail_values,
+                     tail_masses):
+    """acc[a] = (1 − λ)·mean + λ·CVaR_α (λ = ``risk_weight``) over the flow samples of s (one
+    kernel row each) of the next-step offset value: a sample whose band holds a is worth its
+    vertex-weighted W, any other sample (and the mass of samples outside the domain) failure,
+    W = 0; for a in lo_a..hi_a."""
     first, last = state_rows[s], state_rows[s + 1]
     m = last - first
     total = 0.0
@@ -141,25 +190,30 @@ def _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_m
                 target[t] += w * source[t]
     rest = 1.0 - total
     for a in range(lo_a, hi_a + 1):
+        mean = 0.0
         for q in range(m):
             tail_values[q] = sample_values[q, a]
             tail_masses[q] = row_mass[first + q]
+            mean += tail_masses[q] * tail_values[q]
         n = m
         if rest > 1e-12:
             tail_values[n] = 0.0
             tail_masses[n] = rest
             n += 1
-        acc[a] = _lower_tail_mean(tail_values, tail_masses, n, alpha)
+        tail = _lower_tail_mean(tail_values, tail_masses, n, alpha)
+        acc[a] = tail if risk_weight == 1.0 else \
+            (1.0 - risk_weight) * mean + risk_weight * tail
 
 
 @njit(cache=True, inline="always")
 def _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
-                   lo_a, hi_a, alpha, acc, sample_values, tail_values, tail_masses):
-    """acc[a] for a in lo_a..hi_a: the expectation (α = 1) or CVaR_α of the next-step W."""
+                   lo_a, hi_a, alpha, risk_weight, acc, sample_values, tail_values, tail_masses):
+    """acc[a] for a in lo_a..hi_a: the expectation (α = 1) or the risk-averse mix of the mean
+    and CVaR_α of the next-step W (``_accumulate_risk``)."""
     if alpha < 1.0:
         _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
-                         w_field, lo_a, hi_a, alpha, acc, sample_values, tail_values,
-                         tail_masses)
+                         w_field, lo_a, hi_a, alpha, risk_weight, acc, sample_values,
+                         tail_values, tail_masses)
     else:
         _accumulate(s, state_rows, row_lo, row_hi, indptr, indices, data, w_field, lo_a, hi_a,
                     acc)
@@ -182,7 +236,7 @@ def _q_value(a, level, acc, gamma, penalty, hotel, ascent_cost, stride_z):
 @njit(parallel=True, cache=True)
 def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
                   w_field, act_lo, act_hi, feasible, state_level, gamma, penalty, hotel,
-                  ascent_cost, stride_z, alpha, value_out, action_out):
+                  ascent_cost, stride_z, alpha, risk_weight, value_out, action_out):
     """One Bellman backup of every state from the offset field W (parallel over states)."""
     n = act_lo.size
     n_levels = w_field.shape[1]
@@ -193,8 +247,8 @@ def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, m
         for s in range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK)):
             lo_a, hi_a = act_lo[s], act_hi[s]
             _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
-                           w_field, lo_a, hi_a, alpha, acc, sample_values, tail_values,
-                           tail_masses)
+                           w_field, lo_a, hi_a, alpha, risk_weight, acc, sample_values,
+                           tail_values, tail_masses)
             best = -np.inf
             best_a = -1
             for a in range(lo_a, hi_a + 1):
@@ -211,7 +265,7 @@ def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, m
 @njit(cache=True)
 def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
                        w_field, act_lo, act_hi, feasible, state_column, state_level, gamma,
-                       penalty, hotel, ascent_cost, stride_z, alpha, value):
+                       penalty, hotel, ascent_cost, stride_z, alpha, risk_weight, value):
     """One in-place Gauss–Seidel Bellman sweep over the states in order; returns ‖ΔV‖∞.
 
     ``value`` and the state entries of ``w_field`` are updated as each state is backed up, so
@@ -224,7 +278,8 @@ def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_ma
     for s in range(act_lo.size):
         lo_a, hi_a = act_lo[s], act_hi[s]
         _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
-                       lo_a, hi_a, alpha, acc, sample_values, tail_values, tail_masses)
+                       lo_a, hi_a, alpha, risk_weight, acc, sample_values, tail_values,
+                       tail_masses)
         best = -np.inf
         for a in range(lo_a, hi_a + 1):
             if feasible[s, a]:
@@ -241,7 +296,7 @@ def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_ma
 @njit(cache=True)
 def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
                  w_field, action, state_column, state_level, gamma, penalty, hotel,
-                 ascent_cost, stride_z, alpha, value):
+                 ascent_cost, stride_z, alpha, risk_weight, value):
     """One in-place Gauss–Seidel sweep of V ← r_π + γ·P_π·V (with α < 1: r_π + γ·CVaR_α) for
     the fixed policy ``action`` (a policy-evaluation sweep: one action per state, so far
     cheaper than a Bellman sweep); returns ‖ΔV‖∞."""
@@ -254,8 +309,8 @@ def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, ma
         acc = 0.0
         if alpha < 1.0:
             _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
-                             w_field, a, a, alpha, risk_acc, sample_values, tail_values,
-                             tail_masses)
+                             w_field, a, a, alpha, risk_weight, risk_acc, sample_values,
+                             tail_values, tail_masses)
             acc = risk_acc[a]
         else:
             for r in range(state_rows[s], state_rows[s + 1]):
@@ -273,7 +328,7 @@ def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, ma
 @njit(parallel=True, cache=True)
 def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows, w_field,
             act_lo, act_hi, feasible, state_level, gamma, penalty, hotel, ascent_cost,
-            stride_z, alpha, q_out):
+            stride_z, alpha, risk_weight, q_out):
     """Q(s, a) for every state and level from the offset field W; −inf where infeasible."""
     n = act_lo.size
     n_levels = w_field.shape[1]
@@ -284,8 +339,8 @@ def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_row
         for s in range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK)):
             lo_a, hi_a = act_lo[s], act_hi[s]
             _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
-                           w_field, lo_a, hi_a, alpha, acc, sample_values, tail_values,
-                           tail_masses)
+                           w_field, lo_a, hi_a, alpha, risk_weight, acc, sample_values,
+                           tail_values, tail_masses)
             for a in range(n_levels):
                 q_out[s, a] = -np.inf
             for a in range(lo_a, hi_a + 1):
@@ -318,6 +373,7 @@ class GuidanceMDP:
         n_samples: flow samples per state.
         risk_level: α of the backup: 1 the expectation over the flow samples (the paper's);
             below 1 the CVaR_α of the next-step value (each sample then has a row of its own).
+        risk_weight: λ, the weight of CVaR_α against the mean in the risk-averse backup.
     """
 
     lattice: Lattice
@@ -336,6 +392,7 @@ class GuidanceMDP:
     decision_period_s: float
     n_samples: int
     risk_level: float = 1.0
+    risk_weight: float = 1.0
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -361,7 +418,8 @@ class GuidanceMDP:
                    action_hi=action_hi, discount=planner.discount,
                    failure_penalty=planner.failure_penalty, hotel_cost=hotel,
                    ascent_cost_per_m=ascent, decision_period_s=delta,
-                   n_samples=statistics.n_samples, risk_level=risk_level)
+                   n_samples=statistics.n_samples, risk_level=risk_level,
+                   risk_weight=float(planner.risk_weight))
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -387,6 +445,7 @@ class GuidanceMDP:
             "kernel_nonzeros": int(self.kernel.nnz),
             "samples_per_state": self.n_samples,
             "risk_level": self.risk_level,
+            "risk_weight": self.risk_weight,
             "kernel_bytes": int(self.kernel.data.nbytes + self.kernel.indices.nbytes
                                 + self.kernel.indptr.nbytes),
             "hotel_cost_per_step": self.hotel_cost,
@@ -429,7 +488,7 @@ class GuidanceMDP:
     def scalar_arguments(self) -> tuple:
         return (float(self.discount), float(self.failure_penalty), float(self.hotel_cost),
                 float(self.ascent_cost_per_m), float(self.lattice.stride_z_m),
-                float(self.risk_level))
+                float(self.risk_level), float(self.risk_weight))
 
     def q_values(self, value: np.ndarray) -> np.ndarray:
         """Q(s, a) (n_states, n_levels) for state values ``value``; −inf where infeasible."""
