@@ -4,7 +4,8 @@ iteration against mdptoolbox-hiive's on the same MDP.
 Scales (both on the built-in synthetic Pine-Island-like cavity, 80 km x 48 km, 37 levels,
 480 snapshots; 20 % of them sampled, i.e. 96 samples per state):
 
-- ``default``: ``PlannerConfig()`` as shipped (1000 m x 25 m stride);
+- ``default``: ``PlannerConfig()`` as shipped on this scenario (its grid-fitted 1000 m x 25 m
+  stride);
 - ``pig``: a 500 m x 25 m stride, ≥ 150 000 states (the paper's Pine Island problem size).
 
 For each scale it builds lattice → flow statistics → MDP, solves with every method, writes and
@@ -56,7 +57,7 @@ from icenav.ocean.regions import grounding_zone
 from icenav.ocean.synthetic import synthetic_cavity
 from icenav.planning import METHODS, FlowStatistics, GuidanceMDP, Lattice, PolicyStore, solve
 
-SCALES = {"default": {}, "pig": {"stride_xy_m": 500.0}}
+SCALES = {"default": {"stride_xy_m": 1000.0}, "pig": {"stride_xy_m": 500.0}}
 
 
 class _ToolboxValueIteration(ValueIteration):

@@ -15,7 +15,7 @@ place.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -68,7 +68,14 @@ class PlannerConfig(_Strict):
         discount: γ per decision step, in (0, 1). 0.998 gives an effective horizon
             1/(1 − γ) = 500 steps ≈ 83 days at δ = 4 h, about the paper's 3-month limit; a
             much smaller γ makes a distant grounding zone worth less than the hotel load.
-        stride_xy_m: horizontal lattice spacing, m (paper: 840 m).
+        stride_xy_m: horizontal lattice spacing, m (paper: 840 m, three of its 280 m cells), or
+            "grid": fitted to the planning model's grid, half the median width of its water
+            columns (so the lattice resolves every cell; on the built-in scenario and piglike,
+            2 km cells, 1000 m), coarsened to two significant digits until the lattice holds
+            at most max_grid_states states. A run records the stride it used.
+        max_grid_states: with stride_xy_m = "grid", the most lattice states (navigable nodes)
+            the fitted stride may give. Planning memory and time grow with states x flow
+            samples: 250 000 states of 96 samples (the built-in record) need about 2 GB.
         stride_z_m: vertical lattice spacing, m (paper: 25 m).
         sample_fraction: fraction of the record's snapshots, evenly spaced, whose velocities
             form each state's empirical flow distribution (paper: 0.2).
@@ -106,7 +113,8 @@ class PlannerConfig(_Strict):
 
     decision_period_s: float = Field(4 * 3600.0, gt=0)
     discount: float = Field(0.998, gt=0, lt=1)
-    stride_xy_m: float = Field(1000.0, gt=0)
+    stride_xy_m: Annotated[float, Field(gt=0)] | Literal["grid"] = "grid"
+    max_grid_states: int = Field(250_000, gt=0)
     stride_z_m: float = Field(25.0, gt=0)
     sample_fraction: float = Field(0.2, gt=0, le=1)
     end_reward: float = Field(100.0, ge=-REWARD_BOUND, le=REWARD_BOUND)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import types
 import typing
+from typing import Literal
 
 import pytest
 from pydantic import BaseModel
@@ -24,7 +25,7 @@ from icenav.mission.preflight import memory_limit_bytes
 def numeric_keys(model: type[BaseModel] = Mission, prefix: str = "",
                  kinds_wanted: frozenset = frozenset({int, float})) -> list[str]:
     """Key paths of every setting of a kind in ``kinds_wanted`` (sub-tables followed, arrays
-    not)."""
+    not; a number with a keyword alternative, such as ``float | "grid"``, counts as a number)."""
     keys = []
     for name, field in model.model_fields.items():
         annotation = field.annotation
@@ -32,8 +33,11 @@ def numeric_keys(model: type[BaseModel] = Mission, prefix: str = "",
         if nested is not None and not is_array:
             keys += numeric_keys(nested, f"{prefix}{name}.", kinds_wanted)
             continue
-        args = typing.get_args(annotation) if isinstance(annotation, types.UnionType) else ()
-        kinds = set(args) - {type(None)} if args else {annotation}
+        union = typing.get_origin(annotation) in (typing.Union, types.UnionType)
+        args = typing.get_args(annotation) if union else ()
+        kinds = {typing.get_args(a)[0] if typing.get_origin(a) is typing.Annotated else a
+                 for a in args if a is not type(None) and typing.get_origin(a) is not Literal
+                 } if args else {annotation}
         if kinds and kinds <= kinds_wanted and bool not in kinds:
             keys.append(f"{prefix}{name}")
     return keys

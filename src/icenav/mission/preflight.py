@@ -1,11 +1,16 @@
 """The pre-flight estimate of a mission: how large its lattice, flow statistics, MDP and rollouts
-will be, and the memory they need, computed from the data's geometry before anything is built,
-so that a mission this machine cannot hold stops at once with the keys to change, not after
-hours of planning with a traceback.
+will be, the memory they need and the time each stage takes, computed from the data's geometry
+before anything is built, so that a mission this machine cannot hold stops at once with the
+stride that would fit, not after hours of planning with a traceback.
 
-The estimate is an upper bound of the peak of the largest stage, not a measurement: states are
-the navigable volume over the lattice cell, every state is sampled at every sampled snapshot,
-each sample keeps its four lattice neighbours, and each state a Q value per lattice level.
+Sizes are counted, not guessed: the lattice's navigable nodes column by column
+(``planning.lattice.count_nodes``), the flow samples from the sampled snapshots and the pooling
+stencil, the target depths from the lattice levels. Memory is the largest part (each sample
+keeping two float32 velocities and four CSR neighbours, each state a Q value per level) on top
+of what every run holds (``BASELINE_BYTES``). Times are the sizes times per-unit costs measured
+on the reference machine (2 cores): a machine as fast gets about these times, a faster one
+less. The rollouts' time assumes vehicles fly half the horizon on average (``FLOWN_FRACTION``).
+``benchmarks/bench_preflight.py`` measures the costs and compares the estimate with whole runs.
 ``$ICENAV_MEMORY_GB`` sets the memory a run may use (default: this machine's physical memory).
 """
 
@@ -20,6 +25,8 @@ import numpy as np
 from icenav.config import Mission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import sample_indices
+from icenav.planning.lattice import count_nodes
+from icenav.planning.solve import EVALUATION_SWEEPS
 
 #: Bytes per lattice box node (kind, region, value, policy), per state and flow sample (two
 #: float32 velocities and four CSR neighbours of int64 index and float64 weight; with a risk
@@ -31,32 +38,96 @@ SAMPLE_BYTES = 8 + 4 * 16
 SAMPLE_ROW_BYTES = 5 * 8
 LEVEL_BYTES = 8
 VEHICLE_DECISION_BYTES = 10 * 8
+#: Resident memory every run holds (the interpreter, icenav's libraries and compiled code, the
+#: report's figures), bytes: the smallest measured runs peak at 0.68-0.8 GB.
+BASELINE_BYTES = 0.6e9
+
+#: Per-unit costs on the reference machine (2 cores), seconds, as
+#: ``benchmarks/bench_preflight.py`` measured them on the built-in scenario, piglike and isomip
+#: (500 rollouts each): start-up (imports, compiled code from numba's cache) and the report
+#: (measured 9.4-13 s); the record scan, once and per byte of U, V and W; the flow statistics
+#: per state and sampled snapshot (3.3e-7 to 9e-7) and per byte of the sampled snapshots; the
+#: MDP's kernel per state and per state and flow sample; the solve per state and evaluation
+#: sweep of modified policy iteration (2.8e-8 to 4.8e-8).
+STARTUP_S = 10.5
+SCAN_S = 0.4
+SCAN_S_PER_BYTE = 1.0e-9
+STATISTICS_S_PER_STATE_SNAPSHOT = 5.0e-7
+READ_S_PER_BYTE = 2.0e-9
+MDP_S_PER_STATE = 1.6e-6
+MDP_S_PER_STATE_SAMPLE = 1.85e-7
+SOLVE_S_PER_STATE_SWEEP = 3.5e-8
+#: Evaluation sweeps per effective horizon 1/(1 - γ): measured 1.5 (piglike), 2.5 (built-in)
+#: and 11 (isomip's closed basin, whose slow recirculations take longest to evaluate); the
+#: solve's estimate is within a factor 3 of those.
+SWEEPS_PER_HORIZON = 4.0
+#: The rollouts per vehicle and decision flown, by policy, at the default belief sizes (QMDP:
+#: the quadrature points cubed, 27; qmdp_pf: 300 particles), scaled by the mission's (assumed
+#: proportional) (measured 6e-5 to 1.7e-4 for the first three, 1.1e-4 to 1.3e-4 for
+#: QMDP, 1.3e-3 for qmdp_pf); below ``VECTOR_VEHICLES`` vehicles a decision costs as much as
+#: for that many (the per-step work is vectorised over vehicles). Vehicles fly
+#: ``FLOWN_FRACTION`` of the horizon on average (measured 0.23-1.0: most land or fail sooner,
+#: isomip's time out).
+ROLLOUT_S_PER_VEHICLE_DECISION = {"uncontrolled": 8e-5, "depth_fraction": 8e-5, "mdp": 8e-5,
+                                  "qmdp": 1.2e-4, "qmdp_pf": 1.3e-3}
+DEFAULT_BELIEF_SIZE = {"qmdp": 27, "qmdp_pf": 300}
+VECTOR_VEHICLES = 150
+FLOWN_FRACTION = 0.5
+#: Box columns and levels up to which the lattice's nodes are counted exactly; beyond, bounded
+#: from the navigable volume (strides so fine that they are refused anyway).
+EXACT_COLUMNS = 2e7
+EXACT_LEVELS = 1e6
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """Sizes a mission will have, and the memory they need (bytes).
+    """Sizes a mission will have, the memory they need (bytes) and the time they take (s).
 
     Attributes:
+        stride_text: the lattice stride and how it was chosen.
         box_nodes: lattice nodes of the box over the navigable domain.
-        states: lattice nodes in navigable water (estimated from the navigable volume).
+        states: navigable lattice nodes (the MDP's states and its end-region nodes).
+        levels: lattice levels (the most target depths of a state).
         samples: flow samples per state (the sampled snapshots, times the pooling stencil).
         decisions: decisions per rollout (horizon / decision period), 0 when not flown.
+        decision_period_s, horizon_days: the decision period (s) and the horizon (days).
         memory: bytes per part: ``lattice``, ``planning`` (flow statistics and MDP) and
-            ``rollouts`` (of one policy).
+            ``rollouts`` (of one policy); the run's peak is about the largest of them on top of
+            ``BASELINE_BYTES``.
+        seconds: time per stage on the reference machine: ``record scan``, ``flow
+            statistics``, ``MDP``, ``solve``, then ``rollouts <policy>`` (a bound) when flown.
     """
 
+    stride_text: str
     box_nodes: float
     states: float
+    levels: int
     samples: int
     decisions: float
+    decision_period_s: float
+    horizon_days: float
     memory: dict[str, float]
+    seconds: dict[str, float]
+
+    @property
+    def peak_bytes(self) -> float:
+        """The run's estimated peak resident memory."""
+        return BASELINE_BYTES + max(self.memory.values())
 
     def text(self) -> str:
-        """One line for the log."""
+        """Lines for the log: sizes, memory, and the time of each stage."""
         parts = ", ".join(f"{name} {_bytes(size)}" for name, size in self.memory.items())
-        return (f"pre-flight estimate: about {self.states:.3g} lattice states x {self.samples} "
-                f"flow samples, {self.decisions:.3g} decisions per rollout; memory {parts}")
+        stages = ", ".join(f"{name} {_seconds(s)}" for name, s in self.seconds.items())
+        flown = (f"; a decision every {self.decision_period_s / 3600:.3g} h over the "
+                 f"{self.horizon_days:g}-day horizon: {self.decisions:.4g} decisions per rollout"
+                 if self.decisions else "")
+        assumed = ("; the rollouts' if vehicles fly half the horizon on average"
+                   if self.decisions else "")
+        return (f"pre-flight estimate: {self.stride_text}: {self.states:,.0f} lattice states x "
+                f"{self.levels} target depths x {self.samples} flow samples{flown}\n"
+                f"  memory: peak about {_bytes(self.peak_bytes)} ({parts})\n"
+                f"  time on a 2-core machine: about {_seconds(sum(self.seconds.values()))} "
+                f"({stages}{assumed})")
 
 
 def _bytes(size: float) -> str:
@@ -64,6 +135,14 @@ def _bytes(size: float) -> str:
         if size >= scale:
             return f"{size / scale:.3g} {unit}"
     return f"{size / 1e3:.3g} kB"
+
+
+def _seconds(seconds: float) -> str:
+    if seconds >= 5400:
+        return f"{seconds / 3600:.3g} h"
+    if seconds >= 90:
+        return f"{seconds / 60:.3g} min"
+    return f"{seconds:.2g} s"
 
 
 def memory_limit_bytes() -> float:
@@ -80,29 +159,59 @@ def memory_limit_bytes() -> float:
     return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
 
 
-def estimate(mission: Mission, model: Cavity, flown: bool) -> Estimate:
-    """The pre-flight estimate of ``mission`` planned on ``model`` (and flown, when ``flown``)."""
+def _nodes(mission: Mission, model: Cavity, stride_xy_m: float) -> tuple[float, float, int]:
+    """(box nodes, navigable nodes, levels) of the lattice at ``stride_xy_m``."""
     planner, vehicle, g, geo = mission.planner, mission.vehicle, model.grid, model.geometry
-    extent_x = float(g.x_east - g.xg[0])
-    extent_y = float(g.y_north - g.yg[0])
-    depth = min(float(-geo.floor[geo.wet].min()), vehicle.depth_rating_m)
-    levels = depth / planner.stride_z_m + 1
-    box_nodes = (extent_x / planner.stride_xy_m + 1) * (extent_y / planner.stride_xy_m + 1) * levels
-    areas = np.outer(np.diff(np.append(g.yg, g.y_north)), np.diff(np.append(g.xg, g.x_east)))
+    z_top = float(geo.ceiling[geo.wet].max())
+    z_bottom = max(float(geo.floor[geo.wet].min()), -vehicle.depth_rating_m)
+    levels = int(math.floor(max(z_top - z_bottom, 0.0) / planner.stride_z_m + 1e-9)) + 1
+    columns = (float(g.xc[-1] - g.xc[0]) / stride_xy_m + 2) * (
+        float(g.yc[-1] - g.yc[0]) / stride_xy_m + 2)
+    if columns <= EXACT_COLUMNS and levels <= EXACT_LEVELS:
+        box, navigable = count_nodes(geo, stride_xy_m, planner.stride_z_m,
+                                     vehicle.depth_rating_m, planner.sea_margin_km * 1000.0)
+        return float(box), float(navigable), levels
+    areas = np.outer(g.cell_dy, g.cell_dx)
     volume = float((areas * np.minimum(geo.thickness, vehicle.depth_rating_m)).sum())
-    states = min(box_nodes, volume / planner.stride_xy_m / planner.stride_xy_m
-                 / planner.stride_z_m + float(np.count_nonzero(geo.wet)))
-    samples = int(sample_indices(model.flow.times.size, planner.sample_fraction).size) * (
-        2 * planner.pool_radius_strides + 1) ** 2
+    return columns * levels, volume / stride_xy_m / stride_xy_m / planner.stride_z_m, levels
+
+
+def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = "") -> Estimate:
+    """The pre-flight estimate of ``mission`` (its stride given, not ``"grid"``) planned on
+    ``model`` (and flown, when ``flown``); ``stride_text`` says how the stride was chosen."""
+    planner, experiment, localisation = mission.planner, mission.experiment, mission.localisation
+    box_nodes, states, levels = _nodes(mission, model, planner.stride_xy_m)
+    snapshots = int(sample_indices(model.flow.times.size, planner.sample_fraction).size)
+    samples = snapshots * (2 * planner.pool_radius_strides + 1) ** 2
     sample_bytes = SAMPLE_BYTES + (SAMPLE_ROW_BYTES if planner.risk_level < 1 else 0)
-    decisions = (mission.experiment.horizon_days * 86400.0 / planner.decision_period_s
-                 if flown else 0.0)
+    decisions = experiment.horizon_days * 86400.0 / planner.decision_period_s if flown else 0.0
     memory = {"lattice": box_nodes * BOX_NODE_BYTES,
               "planning": states * (samples * sample_bytes + levels * LEVEL_BYTES)}
+    record_bytes = float(sum(model.dataset[name].nbytes for name in ("U", "V", "W")
+                             if name in model.dataset))
+    snapshot_bytes = record_bytes / model.flow.times.size
+    seconds = {
+        "start-up and report": STARTUP_S,
+        "record scan": SCAN_S + record_bytes * SCAN_S_PER_BYTE,
+        "flow statistics": snapshots * (states * STATISTICS_S_PER_STATE_SNAPSHOT
+                                        + snapshot_bytes * READ_S_PER_BYTE),
+        "MDP": states * (MDP_S_PER_STATE + samples * MDP_S_PER_STATE_SAMPLE),
+        "solve": states * SOLVE_S_PER_STATE_SWEEP * min(
+            SWEEPS_PER_HORIZON / (1.0 - planner.discount),
+            planner.max_iterations * EVALUATION_SWEEPS),
+    }
     if flown:
-        memory["rollouts"] = (mission.experiment.rollouts * (decisions + 1)
-                              * VEHICLE_DECISION_BYTES)
-    return Estimate(box_nodes, states, samples, decisions, memory)
+        memory["rollouts"] = experiment.rollouts * (decisions + 1) * VEHICLE_DECISION_BYTES
+        belief = {"qmdp": localisation.quadrature_points ** 3,
+                  "qmdp_pf": localisation.particles}
+        vehicles = max(experiment.rollouts, VECTOR_VEHICLES)
+        for policy in experiment.policies:
+            scale = belief.get(policy, 1) / DEFAULT_BELIEF_SIZE.get(policy, 1)
+            seconds[f"rollouts {policy}"] = (FLOWN_FRACTION * vehicles * decisions * scale
+                                             * ROLLOUT_S_PER_VEHICLE_DECISION[policy])
+    return Estimate(stride_text or f"lattice stride {planner.stride_xy_m:g} m", box_nodes,
+                    states, levels, samples, decisions, planner.decision_period_s,
+                    experiment.horizon_days, memory, seconds)
 
 
 _KEYS = {
@@ -112,10 +221,44 @@ _KEYS = {
 }
 
 
-def preflight_problems(found: Estimate) -> list[str]:
-    """The parts of ``found`` that exceed the memory limit, each naming the keys that set it."""
+def _fitting_stride(mission: Mission, model: Cavity, limit: float) -> float | None:
+    """The finest two-digit horizontal stride, no finer than the mission's, whose lattice and
+    planning fit in ``limit`` bytes (None: none up to the domain's size)."""
+    planner, g = mission.planner, model.grid
+    extent = float(min(g.xc[-1] - g.xc[0], g.yc[-1] - g.yc[0]))
+
+    def need(stride: float) -> float:
+        trial = mission.model_copy(update={"planner": planner.model_copy(
+            update={"stride_xy_m": stride})})
+        return BASELINE_BYTES + max(estimate(trial, model, flown=False).memory.values())
+
+    stride = float(planner.stride_xy_m)
+    # memory ~ 1/stride^2 above the baseline: start just below the stride that would fit
+    over = (need(stride) - BASELINE_BYTES) / max(limit - BASELINE_BYTES, 1.0)
+    stride = max(stride, 0.8 * stride * math.sqrt(max(over, 0.0)))
+    while stride <= extent:
+        stride = float(f"{stride * 1.1:.2g}")
+        if need(stride) <= limit:
+            return stride
+    return None
+
+
+def preflight_problems(found: Estimate, mission: Mission, model: Cavity) -> list[str]:
+    """The parts of ``found`` (the estimate of ``mission`` on ``model``) that exceed the memory
+    limit, each naming the keys that set it; for the lattice and planning also the
+    ``--set planner.stride_xy_m=...`` that would fit."""
     limit = memory_limit_bytes()
-    return [f"{_KEYS[part]}: the {part} would need about {_bytes(size)} of memory "
-            f"({found.text().removeprefix('pre-flight estimate: ')}); this run may use "
-            f"{_bytes(limit)} ($ICENAV_MEMORY_GB): coarsen or shorten it"
-            for part, size in found.memory.items() if size > limit]
+    problems = []
+    for part, size in found.memory.items():
+        if BASELINE_BYTES + size <= limit:
+            continue
+        advice = "coarsen or shorten it"
+        if part in ("lattice", "planning"):
+            stride = _fitting_stride(mission, model, limit)
+            if stride is not None:
+                advice = f"--set planner.stride_xy_m={stride:g} would fit"
+        sizes = found.text().splitlines()[0].removeprefix("pre-flight estimate: ")
+        problems.append(f"{_KEYS[part]}: the {part} would need about {_bytes(size)} of memory "
+                        f"({sizes}); this run may use {_bytes(limit)} ($ICENAV_MEMORY_GB; set "
+                        f"higher, it forces the run): {advice}")
+    return problems

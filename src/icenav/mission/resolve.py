@@ -9,7 +9,9 @@ each naming its key path.
 
 The :class:`ResolvedMission` it returns carries what these checks established (the truth and
 the planning model, the end regions in each one's local metres, the lattice, the start), and
-the experiment trusts it rather than establishing any of it again.
+the experiment trusts it rather than establishing any of it again. Its mission has the lattice
+stride planning uses: a ``"grid"`` stride is fitted to the planning model's grid here
+(``planning.lattice.fit_planner``), so a run's ``mission.toml`` holds the stride it used.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.inflow import choose_start
 from icenav.ocean.regions import Region, build_region, region_water, start_problem
 from icenav.ocean.sources import open_source
-from icenav.planning.lattice import Lattice
+from icenav.planning.lattice import Lattice, fit_planner
 
 Purpose = Literal["data", "regions", "solve", "run"]
 
@@ -37,7 +39,8 @@ class ResolvedMission:
     """A mission checked against its data (see the module docstring).
 
     Attributes:
-        mission: the mission.
+        mission: the mission (for purposes ``"solve"`` and ``"run"`` with its stride fitted
+            to the planning model's grid where it was ``"grid"``).
         cavity: the truth the vehicles fly in (``[data]``).
         regions: the end regions in the truth's local metres (empty for purpose ``"data"``).
         lattice: the planning lattice, on the model (purposes ``"solve"`` and ``"run"``).
@@ -51,7 +54,7 @@ class ResolvedMission:
         model_regions: the end regions in the model's local metres (the lattice's).
         model_pool: every planning record whose samples are pooled (``plan.path`` lists
             several), the model first; weighted by ``mission.plan.source_weights``.
-        estimate: the pre-flight estimate of sizes and memory (purposes ``"solve"`` and
+        estimate: the pre-flight estimate of sizes, memory and time (purposes ``"solve"`` and
             ``"run"``; ``mission.preflight``).
     """
 
@@ -369,12 +372,19 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
     model, pool, problems = _model(mission, cavity, record, source)
     planning = purpose in ("solve", "run")
     found = None
+    stride_text = ""
     if planning:
-        problems += _stride_problems(mission, model)
-        if not problems:
-            found = estimate(mission, model, flown=purpose == "run")
+        try:
+            planner, stride_text = fit_planner(mission.planner, mission.vehicle, model.geometry)
+        except ValueError:  # no water above the depth rating: _region_problems says so
+            planning = False
+        else:
+            mission = mission.model_copy(update={"planner": planner})
+            problems += _stride_problems(mission, model)
+        if planning and not problems:
+            found = estimate(mission, model, purpose == "run", stride_text)
             try:
-                problems += preflight_problems(found)
+                problems += preflight_problems(found, mission, model)
             except ValueError as error:
                 problems.append(str(error))
     separate = model is not cavity
@@ -392,7 +402,8 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
             lattice = Lattice.for_planner(model.geometry, model_regions, mission.planner,
                                           mission.vehicle)
         except ValueError as error:
-            problems.append(f"end_regions / planner.stride_xy_m, stride_z_m: {error}")
+            problems.append(f"end_regions / planner.stride_xy_m, stride_z_m ({stride_text}): "
+                            f"{error}")
     start, start_text = None, ""
     if purpose == "run":
         if not (separate and region_problems):

@@ -25,6 +25,7 @@ top level first within a column.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -89,6 +90,126 @@ def _bracket_uniform(nodes: np.ndarray, values: np.ndarray):
     fraction = np.clip(position - index, 0.0, 1.0)
     inside = (values >= nodes[0]) & (values <= nodes[-1])
     return index, fraction, inside
+
+
+def lattice_axes(geometry: Geometry, stride_xy_m: float, stride_z_m: float,
+                 depth_rating_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The node coordinates (x, y, z) of the lattice over ``geometry`` (module docstring): x
+    and y from the south-west outer cell centre by whole strides until they cover the last
+    one, z down from the highest ceiling to the deepest usable depth; local metres.
+
+    Raises:
+        ValueError: a non-positive stride or depth rating, or no water above the rating.
+    """
+    if not (stride_xy_m > 0 and stride_z_m > 0):
+        raise ValueError(f"Lattice strides must be positive, got stride_xy_m={stride_xy_m}, "
+                         f"stride_z_m={stride_z_m}")
+    if not depth_rating_m > 0:
+        raise ValueError(f"depth_rating_m must be positive, got {depth_rating_m}")
+    g = geometry.grid
+
+    def axis(first: float, last: float) -> np.ndarray:
+        n = int(np.ceil((last - first) / stride_xy_m - 1e-9)) + 1
+        return first + stride_xy_m * np.arange(max(n, 2))
+
+    wet = geometry.wet
+    z_top = float(geometry.ceiling[wet].max())
+    z_bottom = max(float(geometry.floor[wet].min()), -float(depth_rating_m))
+    if z_bottom > z_top:
+        raise ValueError(f"Lattice: no navigable water above the depth rating "
+                         f"({depth_rating_m} m); the highest ceiling is at {z_top} m")
+    nz = int(np.floor((z_top - z_bottom) / stride_z_m + 1e-9)) + 1
+    return axis(g.xc[0], g.xc[-1]), axis(g.yc[0], g.yc[-1]), z_top - stride_z_m * np.arange(nz)
+
+
+def count_nodes(geometry: Geometry, stride_xy_m: float, stride_z_m: float,
+                depth_rating_m: float, sea_margin_m: float | None = None) -> tuple[int, int]:
+    """(nodes of the lattice box, navigable nodes within the depth rating and off the open
+    sea) of the lattice ``Lattice.build`` lays with these arguments, counted column by column
+    without building it (the memory of one horizontal layer). The navigable nodes are its
+    states and its end-region nodes.
+
+    Raises:
+        ValueError: as :func:`lattice_axes`.
+    """
+    x, y, z = lattice_axes(geometry, stride_xy_m, stride_z_m, depth_rating_m)
+    yy, xx = np.meshgrid(y, x, indexing="ij")
+    ok, ceiling, floor = geometry.bounds_at(xx, yy)
+    if sea_margin_m is not None:
+        ok &= ~geometry.sea(sea_margin_m)[geometry.column_of(xx, yy)]
+    lower = np.maximum(floor, -float(depth_rating_m))
+    depth = -z  # increasing: level k is navigable where ceiling >= z_k >= lower
+    levels = (np.searchsorted(depth, -lower, side="right")
+              - np.searchsorted(depth, -ceiling, side="left"))
+    return int(x.size * y.size * z.size), int(np.clip(levels, 0, None)[ok].sum())
+
+
+def _two_digits(value: float, up: bool) -> float:
+    """``value`` > 0 to two significant digits, rounded up or to the nearest."""
+    unit = 10.0 ** (math.floor(math.log10(value)) - 1)
+    return float((math.ceil(value / unit - 1e-9) if up else round(value / unit)) * unit)
+
+
+def fit_planner(planner: PlannerConfig, vehicle: VehicleConfig, geometry: Geometry
+                ) -> tuple[PlannerConfig, str]:
+    """``planner`` with a ``"grid"`` horizontal stride fitted to ``geometry`` (a given stride is
+    kept), and how the stride was chosen, for the log.
+
+    The fitted stride is half the median width of the model's water columns (the narrower of
+    each column's two sides, local metres), to two significant digits; where that lattice would
+    hold more than ``planner.max_grid_states`` navigable nodes, the finest two-digit stride that
+    holds no more. It depends on the grid and the mission only, never on the machine.
+
+    Raises:
+        ValueError: as :func:`lattice_axes`.
+    """
+    if planner.stride_xy_m != "grid":
+        return planner, f"lattice stride {planner.stride_xy_m:g} m (planner.stride_xy_m)"
+    g = geometry.grid
+    j, i = np.nonzero(geometry.wet)
+    cell = float(np.median(np.minimum(g.cell_dx[i], g.cell_dy[j])))
+    budget = planner.max_grid_states
+    finest = _two_digits(cell / 2, up=False)
+    text = f"fitted to the grid: half the median {cell:.4g} m water-column width"
+    span = float(geometry.ceiling[geometry.wet].max()) - max(
+        float(geometry.floor[geometry.wet].min()), -vehicle.depth_rating_m)
+    if span / planner.stride_z_m >= budget:  # no horizontal stride helps: the estimate says so
+        return (planner.model_copy(update={"stride_xy_m": finest}),
+                f"lattice stride {finest:g} m {text} (planner.stride_z_m alone gives more "
+                f"than {budget} levels)")
+
+    def fits(stride: float) -> bool:
+        return count_nodes(geometry, stride, planner.stride_z_m, vehicle.depth_rating_m,
+                           planner.sea_margin_km * 1000.0)[1] <= budget
+
+    # nodes ~ volume / stride^2: start the search near the stride that fits the budget, so a
+    # fine grid over a large domain never counts a lattice far beyond the budget
+    area = np.outer(g.cell_dy, g.cell_dx)
+    volume = float((area * np.minimum(geometry.thickness, vehicle.depth_rating_m)).sum())
+    fine = max(finest, _two_digits(math.sqrt(volume / planner.stride_z_m / budget) / 2, up=False))
+    if fits(fine):
+        if fine == finest:
+            return (planner.model_copy(update={"stride_xy_m": finest}),
+                    f"lattice stride {finest:g} m {text}")
+        fine, coarse = finest, fine
+    else:
+        coarse = _two_digits(fine * 1.5, up=True)
+        while not fits(coarse):
+            fine, coarse = coarse, _two_digits(coarse * 1.5, up=True)
+    while True:  # bisect between a stride too fine for the budget and one that fits it
+        middle = _two_digits(math.sqrt(fine * coarse), up=True)
+        if not fine < middle < coarse:
+            break
+        if fits(middle):
+            coarse = middle
+        else:
+            fine = middle
+    if fine == finest and fits(finest):  # the first guess was too coarse after all
+        return (planner.model_copy(update={"stride_xy_m": finest}),
+                f"lattice stride {finest:g} m {text}")
+    return (planner.model_copy(update={"stride_xy_m": coarse}),
+            f"lattice stride {coarse:g} m {text} ({finest:g} m), coarsened to hold at most "
+            f"{budget} states (planner.max_grid_states)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,8 +300,10 @@ class Lattice:
     @classmethod
     def for_planner(cls, geometry: Geometry, regions: Sequence[Region], planner: PlannerConfig,
                     vehicle: VehicleConfig) -> Lattice:
-        """The lattice of a planning problem: ``build`` with the planner's strides and sea
-        margin and the vehicle's depth rating."""
+        """The lattice of a planning problem: ``build`` with the planner's strides (a ``"grid"``
+        stride fitted to ``geometry``: :func:`fit_planner`) and sea margin and the vehicle's
+        depth rating."""
+        planner, _ = fit_planner(planner, vehicle, geometry)
         return cls.build(geometry, regions, planner.stride_xy_m, planner.stride_z_m,
                          vehicle.depth_rating_m, sea_margin_m=planner.sea_margin_km * 1000.0)
 
@@ -203,31 +326,11 @@ class Lattice:
             ValueError: a non-positive stride, no state at all, or an end region that holds no
                 lattice node (it is finer than the stride or lies outside navigable water).
         """
-        if not (stride_xy_m > 0 and stride_z_m > 0):
-            raise ValueError(f"Lattice strides must be positive, got stride_xy_m={stride_xy_m}, "
-                             f"stride_z_m={stride_z_m}")
-        if not depth_rating_m > 0:
-            raise ValueError(f"depth_rating_m must be positive, got {depth_rating_m}")
         regions = list(regions)
         for r in regions:
             if not isinstance(r, Region):
                 raise TypeError(f"end regions must be icenav.ocean.regions.Region, got {type(r)}")
-        g = geometry.grid
-
-        def axis(first: float, last: float) -> np.ndarray:
-            n = int(np.ceil((last - first) / stride_xy_m - 1e-9)) + 1
-            return first + stride_xy_m * np.arange(max(n, 2))
-
-        x = axis(g.xc[0], g.xc[-1])
-        y = axis(g.yc[0], g.yc[-1])
-        wet = geometry.wet
-        z_top = float(geometry.ceiling[wet].max())
-        z_bottom = max(float(geometry.floor[wet].min()), -float(depth_rating_m))
-        if z_bottom > z_top:
-            raise ValueError(f"Lattice: no navigable water above the depth rating "
-                             f"({depth_rating_m} m); the highest ceiling is at {z_top} m")
-        nz = int(np.floor((z_top - z_bottom) / stride_z_m + 1e-9)) + 1
-        z = z_top - stride_z_m * np.arange(nz)
+        x, y, z = lattice_axes(geometry, stride_xy_m, stride_z_m, depth_rating_m)
         zz, yy, xx = np.meshgrid(z, y, x, indexing="ij")
         usable = geometry.navigable(xx, yy, zz) & (zz >= -depth_rating_m)
         if sea_margin_m is not None:
