@@ -104,7 +104,7 @@ def test_the_estimate_prints_every_stage_and_the_stride():
 
 @pytest.mark.parametrize(("name", "delta_t", "start", "stride"), [
     ("piglike", 300.0, None, 1000.0),  # 2 km cells: half of one
-    # 6-11 km cells: half the median (4300 m) would give about 600 000 states
+    # 6-11 km cells: half the median (4300 m) would give 604 939 states
     ("isomip", 1800.0, (7.5, -72.0, -400.0), 6800.0),
 ])
 def test_real_grids_get_a_stride_that_fits_them(request, name, delta_t, start, stride):
