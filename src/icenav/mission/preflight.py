@@ -61,13 +61,12 @@ SOLVE_S_PER_STATE_SWEEP = 3.5e-8
 #: and 11 (isomip's closed basin, whose slow recirculations take longest to evaluate); the
 #: solve's estimate is within a factor 3 of those.
 SWEEPS_PER_HORIZON = 4.0
-#: The rollouts per vehicle and decision flown, by policy, at the default belief sizes (QMDP:
-#: the quadrature points cubed, 27; qmdp_pf: 300 particles), scaled by the mission's (assumed
-#: proportional) (measured 6e-5 to 1.7e-4 for the first three, 1.1e-4 to 1.3e-4 for
-#: QMDP, 1.3e-3 for qmdp_pf); below ``VECTOR_VEHICLES`` vehicles a decision costs as much as
-#: for that many (the per-step work is vectorised over vehicles). Vehicles fly
-#: ``FLOWN_FRACTION`` of the horizon on average (measured 0.23-1.0: most land or fail sooner,
-#: isomip's time out).
+#: The rollouts per vehicle and decision flown, by policy (measured 6e-5 to 1.7e-4 for the
+#: first three, 1.1e-4 to 1.3e-4 for QMDP, 1.3e-3 for qmdp_pf), at the default belief sizes
+#: (QMDP: the quadrature points cubed, 27; qmdp_pf: 300 particles) and assumed proportional to
+#: the mission's; below ``VECTOR_VEHICLES`` vehicles a decision costs as much as for that many
+#: (the per-step work is vectorised over vehicles). Vehicles fly ``FLOWN_FRACTION`` of the
+#: horizon on average (measured 0.23-1.0: most land or fail sooner, isomip's time out).
 ROLLOUT_S_PER_VEHICLE_DECISION = {"uncontrolled": 8e-5, "depth_fraction": 8e-5, "mdp": 8e-5,
                                   "qmdp": 1.2e-4, "qmdp_pf": 1.3e-3}
 DEFAULT_BELIEF_SIZE = {"qmdp": 27, "qmdp_pf": 300}
@@ -94,8 +93,9 @@ class Estimate:
         memory: bytes per part: ``lattice``, ``planning`` (flow statistics and MDP) and
             ``rollouts`` (of one policy); the run's peak is about the largest of them on top of
             ``BASELINE_BYTES``.
-        seconds: time per stage on the reference machine: ``record scan``, ``flow
-            statistics``, ``MDP``, ``solve``, then ``rollouts <policy>`` (a bound) when flown.
+        seconds: time per stage on the reference machine: ``start-up and report``, ``record
+            scan``, ``flow statistics``, ``MDP``, ``solve``, then ``rollouts <policy>`` when
+            flown (vehicles flying ``FLOWN_FRACTION`` of the horizon).
     """
 
     stride_text: str
