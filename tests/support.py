@@ -149,7 +149,13 @@ def environment() -> dict:
     return {**os.environ, "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
 
 
-def icenav(*args: str, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
+#: Seconds after which a child process counts as hung: a guard against hangs, not a speed limit
+#: (a loaded 2-core machine runs a tiny mission many times slower than an idle one, and once
+#: missed a 180 s limit).
+HANG_GUARD_S = 900.0
+
+
+def icenav(*args: str, cwd: Path, timeout: float = HANG_GUARD_S) -> subprocess.CompletedProcess:
     """Run ``icenav ARGS`` in ``cwd`` as a user would, capturing its output."""
     return subprocess.run(icenav_command(*args), cwd=cwd, capture_output=True, text=True,
                           timeout=timeout, env=environment())

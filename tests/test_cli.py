@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from support import (
+    HANG_GUARD_S,
     RULES,
     TINY_DOCUMENT,
     assert_complete,
@@ -262,7 +263,7 @@ def test_an_internal_error_exits_1_with_its_traceback(tmp_path, bug):
             "cli.cmd_inspect = broken\n"
             "sys.exit(cli.main(['inspect']))\n")
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                            text=True, timeout=60, env=environment())
+                            text=True, timeout=HANG_GUARD_S, env=environment())
     assert result.returncode == 1, result.stderr
     assert "icenav: internal error" in result.stderr and "Traceback" in result.stderr
 
@@ -278,7 +279,7 @@ def run_as_inspect(tmp_path: Path, script: str) -> subprocess.CompletedProcess:
     code = ("import gc, os, signal, sys, time, types, icenav.cli as cli\n" + script
             + "cli.cmd_inspect = command\nsys.exit(cli.main(['inspect']))\n")
     return subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=60, env=environment())
+                          text=True, timeout=HANG_GUARD_S, env=environment())
 
 
 @pytest.mark.fault("kills at each stage")
@@ -355,7 +356,7 @@ def start_and_wait_for_flow_statistics(workspace: Path, out: Path) -> subprocess
     process = subprocess.Popen(icenav_command(*run_args(workspace, out)), cwd=workspace,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env=environment())
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + HANG_GUARD_S
     while not list((out / "cache").glob("flowstats-*.nc")):
         assert process.poll() is None, process.communicate()
         assert time.monotonic() < deadline, "the flow statistics were never written"
@@ -369,7 +370,7 @@ def test_a_killed_run_leaves_no_truncated_output_and_resumes_to_the_same_results
     out = workspace / "killed"
     process = start_and_wait_for_flow_statistics(workspace, out)
     process.send_signal(signal.SIGKILL)
-    process.communicate(timeout=60)
+    process.communicate(timeout=HANG_GUARD_S)
     assert process.returncode == -signal.SIGKILL
     assert not (out / "results.json").exists(), "the run finished before it was killed"
     for path in final_files(out):  # whatever has its final name is whole
@@ -424,6 +425,30 @@ def assert_whole_or_marked(out: Path, workspace: Path) -> str:
     return "complete"
 
 
+def renewed_since(folder: Path, pattern: str, started: float) -> bool:
+    """Whether a file matching ``pattern`` in ``folder`` was written at or after ``started``
+    (epoch s). A file that is listed but gone before its stat (an earlier run's output, which
+    the run removes as it starts writing over the folder) is not renewed."""
+    for path in folder.glob(pattern):
+        try:
+            if path.stat().st_mtime >= started:
+                return True
+        except FileNotFoundError:
+            continue
+    return False
+
+
+def test_a_file_gone_between_listing_and_stat_is_not_renewed(tmp_path):
+    """The kill test's poll once died with FileNotFoundError when an earlier run's figure was
+    removed between the glob and the stat (a dangling link is listed and cannot be stat-ed)."""
+    (tmp_path / "gone.png").symlink_to(tmp_path / "removed.png")
+    started = time.time()
+    assert not renewed_since(tmp_path, "*.png", started)
+    (tmp_path / "new.png").write_bytes(b"png")
+    os.utime(tmp_path / "new.png", (started + 1, started + 1))
+    assert renewed_since(tmp_path, "*.png", started)
+
+
 KILL_POINTS = {  # the file whose appearance (or renewal) is the moment to kill
     "record scanned": "cache/record-ok-*.json",
     "flow statistics": "cache/flowstats-*.nc",
@@ -451,13 +476,13 @@ def test_a_kill_at_any_stage_leaves_a_folder_whole_or_marked_incomplete(
     process = subprocess.Popen(icenav_command(*run_args(workspace, out, *extra)),
                                cwd=workspace, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, env=environment())
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + HANG_GUARD_S
     while process.poll() is None and time.monotonic() < deadline:
-        if any(p.stat().st_mtime >= started for p in out.glob(KILL_POINTS[stage])):
+        if renewed_since(out, KILL_POINTS[stage], started):
             process.send_signal(signal.SIGKILL)
             break
         time.sleep(0.005)
-    process.communicate(timeout=60)
+    process.communicate(timeout=HANG_GUARD_S)
     state = assert_whole_or_marked(out, workspace)
     # killed as results.json (the last output) appears, the run may have finished already
     assert process.returncode == -signal.SIGKILL or stage == "results written"
@@ -474,7 +499,7 @@ def test_ctrl_c_exits_130_with_a_message_and_releases_the_lock(workspace):
     out = workspace / "interrupted"
     process = start_and_wait_for_flow_statistics(workspace, out)
     process.send_signal(signal.SIGINT)
-    _, stderr = process.communicate(timeout=60)
+    _, stderr = process.communicate(timeout=HANG_GUARD_S)
     assert process.returncode == 130, stderr
     assert "icenav: interrupted; finished stages are cached, rerun" in stderr
     assert "Traceback" not in stderr

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from support import TINY_DOCUMENT
+from support import HANG_GUARD_S, TINY_DOCUMENT
 
 from icenav.app import run as run_mission
 from icenav.app import solve as solve_mission
@@ -212,7 +212,7 @@ except InputError as error:
     print("refused:", error)
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300)
+                          timeout=HANG_GUARD_S)
     assert done.returncode == 0, done.stderr
     assert "refused: running on a dask cluster (--workers, --scheduler) needs the " \
            "'distributed' package: pip install 'icenav[cluster]'" in done.stdout

@@ -9,6 +9,7 @@ import sys
 
 import pytest
 from conftest import REPO_ROOT, REQUIRE_SHARED_DATA
+from support import HANG_GUARD_S
 
 NEEDS_DATA = "tests/ocean/test_readers.py::test_piglike_dimensions_times_and_grid"
 
@@ -18,7 +19,7 @@ def pytest_on_missing_data(tmp_path, required: str) -> subprocess.CompletedProce
            REQUIRE_SHARED_DATA: required}
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                            "-p", "no:xdist", "-rs", NEEDS_DATA], cwd=REPO_ROOT, env=env,
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
 @pytest.mark.slow

@@ -92,6 +92,6 @@ def test_settings_that_once_failed_after_planning_are_refused_up_front(tmp_path,
                                                                        fragments):
     write_tiny_mission(tmp_path)
     result = icenav("run", "--config", "tiny.toml", "--set", setting, "--out",
-                    str(tmp_path / "out"), "--quiet", cwd=tmp_path, timeout=60)
+                    str(tmp_path / "out"), "--quiet", cwd=tmp_path)
     assert_user_error(result, *fragments)
     assert not (tmp_path / "out" / "cache").exists(), "work started before the refusal"
