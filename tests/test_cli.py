@@ -31,6 +31,7 @@ from support import (
     write_tiny_mission,
 )
 
+from icenav.cli import DEFERRED_PACKAGES
 from icenav.config import Mission
 from icenav.mission import load_mission
 from icenav.ocean.files import open_cavity, save_dataset
@@ -328,27 +329,40 @@ def test_ctrl_c_cutting_a_constructor_short_leaves_no_traceback(tmp_path):
 
 
 @pytest.mark.fault("kills at each stage")
-def test_ctrl_c_inside_numba_waits_until_it_has_returned(tmp_path):
-    """Regression (a run killed by SIGSEGV after Ctrl-C, once in 30 suite runs; an llvmlite
-    traceback once in 25): a Ctrl-C landing inside numba or llvmlite (compiling, loading its
-    cache) is delivered when that code has returned, so nothing of LLVM is left half built.
-    The "compiler" here is a function of a module named numba.*: it finishes its work; the run
-    then stops, exit 130."""
-    result = run_as_inspect(tmp_path, "compiler = types.ModuleType('numba.fake_compiler')\n"
-                                      "exec('def compile():\\n'\n"
+@pytest.mark.parametrize("package", DEFERRED_PACKAGES)
+def test_ctrl_c_inside_a_package_that_holds_locks_waits_until_it_has_returned(tmp_path,
+                                                                              package):
+    """Regressions: a run killed by SIGSEGV after Ctrl-C (once in 30 suite runs) and an
+    llvmlite traceback (once in 25), from a Ctrl-C landing inside numba or llvmlite; and a run
+    that never ended (once in about 30 Ctrl-C tests), from one landing in xarray's
+    ``CombinedLock.acquire`` between its two locks while ``to_netcdf`` wrote the flow
+    statistics: the first lock stayed taken and the ``close()`` of its ``finally`` waited on it.
+    The interrupt is delivered once that code has returned. The "library" here is a function
+    of a module named after the package that takes a lock, is interrupted, then releases it;
+    the run then stops, exit 130, with the lock free."""
+    result = run_as_inspect(tmp_path, "import threading\n"
+                                      "lock = threading.Lock()\n"
+                                      f"library = types.ModuleType('{package}.fake_library')\n"
+                                      "exec('def work(lock):\\n'\n"
                                       "     '    import os, signal, time\\n'\n"
+                                      "     '    lock.acquire()\\n'\n"
                                       "     '    os.kill(os.getpid(), signal.SIGINT)\\n'\n"
                                       "     '    time.sleep(0.3)\\n'\n"
-                                      "     '    print(\"built\", flush=True)\\n',\n"
-                                      "     compiler.__dict__)\n"
+                                      "     '    lock.release()\\n'\n"
+                                      "     '    print(\"released\", flush=True)\\n',\n"
+                                      "     library.__dict__)\n"
                                       "def command(args):\n"
-                                      "    compiler.compile()\n"
-                                      "    for _ in range(500):\n"
-                                      "        time.sleep(0.01)\n"
-                                      "    print('finished')\n"
+                                      "    try:\n"
+                                      "        library.work(lock)\n"
+                                      "        for _ in range(500):\n"
+                                      "            time.sleep(0.01)\n"
+                                      "        print('finished')\n"
+                                      "    finally:\n"
+                                      "        free = lock.acquire(timeout=5)\n"
+                                      "        print('free' if free else 'held')\n"
                                       "    return 0\n")
     assert result.returncode == 130, result.stderr
-    assert result.stdout.split() == ["built"]
+    assert result.stdout.split() == ["released", "free"]
     assert result.stderr.strip() == INTERRUPTED_MESSAGE
 
 

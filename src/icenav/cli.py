@@ -36,8 +36,15 @@ EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 #: After a Ctrl-C swallowed by a finalizer or deferred, how long before it is delivered again, s.
 REDELIVERY_DELAY_S = 0.05
 #: A Ctrl-C landing in code of these packages waits until it has returned (see
-#: ``_InterruptRecorder``).
-DEFERRED_PACKAGES = ("numba", "llvmlite")
+#: ``_InterruptRecorder``): they hold locks or native state across Python statements, which an
+#: exception raised in between leaves taken or half built (numba, llvmlite: LLVM objects; the
+#: I/O stack: e.g. xarray's ``CombinedLock`` takes its locks one by one, so an interrupt between
+#: two left the first held and the ``close()`` that followed waited on it forever; the standard
+#: library's threads, queues, futures and logging; tqdm's write locks; matplotlib's lock file on
+#: its font cache).
+DEFERRED_PACKAGES = ("numba", "llvmlite", "xarray", "dask", "xmitgcm", "netCDF4", "h5netcdf",
+                     "h5py", "zarr", "numcodecs", "fsspec", "threading", "queue", "concurrent",
+                     "logging", "tqdm", "matplotlib")
 
 #: Dedicated options and the mission key each one sets.
 OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
@@ -331,12 +338,13 @@ class _InterruptRecorder:
 
     A Ctrl-C landing inside numba or llvmlite (compiling, or loading compiled code from its
     cache) would leave LLVM objects half built: their finalizers fail, or worse, when they are
-    collected. It is therefore delivered once the interrupted code has returned from those
-    packages (``DEFERRED_PACKAGES``: looked up in the interrupted frames, redelivered every
-    ``REDELIVERY_DELAY_S``). Should a half-built object arise anyway (a constructor cut short
-    elsewhere), ``unraisable`` drops every finalizer's report once interrupted; ``main``
-    collects the garbage at once and leaves the hook installed for the rest of the (ending)
-    process.
+    collected; one landing inside the I/O stack or the threading machinery can leave a lock
+    taken that the cleanup then waits on forever. It is therefore delivered once the
+    interrupted code has returned from those packages (``DEFERRED_PACKAGES``: looked up in the
+    interrupted frames, redelivered every ``REDELIVERY_DELAY_S``). Should a half-built object
+    arise anyway (a constructor cut short elsewhere), ``unraisable`` drops every finalizer's
+    report once interrupted; ``main`` collects the garbage at once and leaves the hook
+    installed for the rest of the (ending) process.
     """
 
     def __init__(self):
@@ -344,10 +352,7 @@ class _InterruptRecorder:
 
     def __call__(self, signum, frame):
         self.interrupted = True
-        if _inside(frame, DEFERRED_PACKAGES):
-            _redeliver()
-            return
-        raise KeyboardInterrupt
+        self.again(signum, frame)
 
     def again(self, signum, frame):
         """SIGALRM: the interrupt redelivered (``_redeliver``), unless still deferred."""
