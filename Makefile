@@ -25,7 +25,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_interpolation.py
 	$(BIN)/python benchmarks/bench_solver.py --scales default
 	$(BIN)/python benchmarks/bench_rollouts.py
-	$(BIN)/python benchmarks/bench_scale.py --gigabytes 1
+	$(BIN)/python benchmarks/bench_scale.py --cells 2000 1000 --days 15 --rollouts 100
 	$(BIN)/python benchmarks/bench_risk.py
 
 lint: $(STAMP)

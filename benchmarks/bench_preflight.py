@@ -17,17 +17,11 @@ so their ratio is printed apart, with the measured vehicle-decisions.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import re
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
-import numpy as np
-import xarray as xr
+from runs import PLANNING, flown_decisions, measure
 
 from icenav.config import DataConfig, ExperimentConfig, Mission
 from icenav.mission import resolve
@@ -44,49 +38,6 @@ CASES = {
                 ",".join(map(str, ISOMIP_START))],
                DataConfig(path=str(SHARED / "isomip"), delta_t_s=1800.0, cyclic=True)),
 }
-PLANNING = ("record scan", "flow statistics", "MDP", "solve")
-
-
-def measure(arguments: list[str], out: Path) -> tuple[dict[str, float], float, int, str]:
-    """Run ``icenav run`` in a child: (seconds per stage, the rest of its wall time as
-    ``start-up and report``; peak RSS bytes; evaluation sweeps of the solve; log)."""
-    command = [sys.executable, "-m", "icenav.cli", "run", "--out", str(out), *arguments]
-    clock = time.perf_counter()
-    with tempfile.TemporaryFile("w+") as log:
-        child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                 env={**os.environ, "MPLBACKEND": "Agg"})
-        _, status, usage = os.wait4(child.pid, 0)
-        wall = time.perf_counter() - clock
-        log.seek(0)
-        text = log.read()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"icenav run {' '.join(arguments)} failed:\n{text[-3000:]}")
-    seconds = {}
-    scan = re.search(r"record scanned .*?, ([\d.]+) s\)", text)
-    seconds["record scan"] = float(scan.group(1)) if scan else 0.0
-    stages = re.search(r"stages: (.*)", text)
-    logged = {"flow_statistics": "flow statistics", "mdp": "MDP", "solve": "solve"}
-    for part in stages.group(1).split(", "):
-        name, value, _ = part.rsplit(" ", 2)
-        if name in logged:
-            seconds[logged[name]] = float(value)
-    results = json.loads((out / "results.json").read_text())
-    for key, value in results["timings_s"].items():
-        if key.startswith("rollouts_"):
-            seconds["rollouts " + key.removeprefix("rollouts_")] = value
-    seconds["start-up and report"] = wall - sum(
-        value for name, value in seconds.items() if name in PLANNING or name.startswith("roll"))
-    sweeps = results["parameters"]["policy_store"]["solver"]["evaluation_sweeps"]
-    return seconds, usage.ru_maxrss * 1024.0, sweeps, text
-
-
-def flown_decisions(out: Path) -> dict[str, int]:
-    """Vehicle-decisions the rollouts actually flew, by policy (tracks' recorded decisions)."""
-    with xr.open_dataset(out / "trajectories.nc") as ds:
-        names = list(json.loads(ds.attrs["icenav_obs_per_policy"]))
-        flown = np.isfinite(ds["time_since_release"].values).sum(axis=1) - 1
-        return {name: int(flown[ds["policy"].values == k].sum())
-                for k, name in enumerate(names)}
 
 
 def main() -> None:
@@ -107,9 +58,9 @@ def main() -> None:
         found = resolve(mission, "run").estimate
         with tempfile.TemporaryDirectory() as folder:
             out = Path(folder) / case
-            seconds, peak, sweeps, _ = measure([*arguments, "--rollouts", str(args.rollouts)],
-                                               out)
+            run = measure([*arguments, "--rollouts", str(args.rollouts)], out)
             flown = flown_decisions(out)
+        seconds, peak, sweeps = run.seconds, run.child_peak_bytes, run.sweeps
         print(f"{case}: {found.stride_text}; {found.states:.0f} states x {found.levels} levels "
               f"x {found.samples} samples")
         snapshots = found.samples // (2 * mission.planner.pool_radius_strides + 1) ** 2

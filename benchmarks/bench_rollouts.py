@@ -2,11 +2,17 @@
 OceanParcels on the same gridded field.
 
     .venv/bin/python benchmarks/bench_rollouts.py [--n 500] [--days 10] [--advection-days 2]
+        [--cache-fraction 0.1] [--cache-days 1]
 
 Scenario: the built-in synthetic cavity (``icenav.ocean.synthetic``; an analytic cavity when it
 is not available), the automatic grounding-zone target and ice-front start of the experiment,
 a policy planned with the default ``PlannerConfig``. A vehicle-step is one internal step of one
 running vehicle (all four RK4 stages, the control law, boundary and outcome checks, records).
+
+Small cache: the same record read as one larger than memory (dask-backed, one snapshot a
+chunk, behind a snapshot cache of ``--cache-fraction`` of the record), MDP rollouts of N vehicles
+over ``--cache-days``, flown in release groups (``release_batches``, the default) and as one
+group (the baseline): seconds, snapshots read, and their ratios; the rows are checked equal.
 
 Plain advection: N neutrally buoyant particles released at the same interior points and time,
 advected for ``--advection-days`` with RK4 at icenav's internal step, by ``simulate`` with the
@@ -133,6 +139,46 @@ def run_parcels(cavity, points: np.ndarray, t0: float, dt: float, duration: floa
     return seconds, len(pset), final
 
 
+def small_cache(cavity, controller, n: int, days: float, fraction: float, common: dict,
+                experiment: ExperimentConfig) -> None:
+    """MDP rollouts through a cache of ``fraction`` of the record: release groups against one
+    group (printed)."""
+    from unittest import mock
+
+    from icenav.ocean.cavity import Cavity
+    from icenav.ocean.flow import FlowField
+    from icenav.simulation import montecarlo
+
+    record_bytes = 3 * cavity.grid.hfac_c.size * 4 * cavity.flow.times.size
+    short = experiment.model_copy(update={"horizon_days": days})
+    print(f"\nsmall cache: MDP, N = {n}, {days:g} days, cache {fraction:g} of the "
+          f"{record_bytes / 1e6:.0f} MB record")
+    results = {}
+    for label, grouped in (("release groups", True), ("one group", False)):
+        view = Cavity(cavity.dataset.chunk({"time": 1}), cyclic=cavity.flow.cyclic)
+        view.flow = FlowField(view.dataset, view.grid, cyclic=view.flow.cyclic,
+                              cache_bytes=int(fraction * record_bytes))
+        one = mock.patch.object(montecarlo, "release_batches",
+                                lambda flow, t0: [montecarlo.release_order(flow, t0)])
+        clock = time.perf_counter()
+        if grouped:
+            r = simulate(view, controller, n=n, experiment=short, **common)
+        else:
+            with one:
+                r = simulate(view, controller, n=n, experiment=short, **common)
+        seconds = time.perf_counter() - clock
+        groups = len(montecarlo.release_batches(view.flow, r.start_time_s)) if grouped else 1
+        loads = view.flow.cache_info().loads
+        results[label] = (seconds, loads, r)
+        print(f"{label:>15} {seconds:9.2f} s {loads:8d} snapshots read ({groups} groups, cache "
+              f"of {view.flow.cache_info().capacity} snapshots)")
+    (t_a, l_a, a), (t_b, l_b, b) = results.values()
+    same = all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
+               for f in ("status", "track_x", "track_y", "track_z"))
+    print(f"one group / release groups: {t_b / t_a:.1f}x the time, {l_b / max(l_a, 1):.1f}x the "
+          f"reads; rows identical: {same}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--n", type=int, default=500, help="vehicles per policy (default 500)")
@@ -141,6 +187,10 @@ def main() -> None:
     parser.add_argument("--advection-days", type=float, default=2.0,
                         help="duration of the plain-advection comparison, days (default 2)")
     parser.add_argument("--no-parcels", action="store_true", help="skip the Parcels ratio")
+    parser.add_argument("--cache-fraction", type=float, default=0.1,
+                        help="snapshot cache of the small-cache section, fraction of the record")
+    parser.add_argument("--cache-days", type=float, default=1.0,
+                        help="rollout horizon of the small-cache section, days (default 1)")
     args = parser.parse_args()
 
     clock = time.perf_counter()
@@ -193,6 +243,9 @@ def main() -> None:
         print(f"{name:>15} {seconds:9.2f} {steps:14d} {steps / seconds:10.0f}  reached "
               f"{outcomes[0]}, swept {outcomes[1]}, grounded {outcomes[2]}, timeout "
               f"{outcomes[3]}{extra}")
+
+    small_cache(cavity, controllers["mdp"], args.n, args.cache_days, args.cache_fraction,
+                common, experiment)
 
     print(f"\nplain advection (RK4 with w, dt = {step.dt_s:.1f} s, N = {args.n}, "
           f"{args.advection_days:g} days, same release points and time)")

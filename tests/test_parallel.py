@@ -21,9 +21,10 @@ from icenav.guidance.registry import build_controller
 from icenav.mission import resolve, validate
 from icenav.ocean.files import open_cavity
 from icenav.ocean.flow import FlowField, sample_indices
-from icenav.parallel import CavityRecipe, Cluster, concatenate_rollouts, connect, sweep
+from icenav.parallel import CavityRecipe, Cluster, connect, sweep
 from icenav.planning import FlowStatistics, PolicyStore, plan
 from icenav.simulation.montecarlo import simulate
+from icenav.simulation.outcomes import ROW_FIELDS, Rollouts
 from icenav.simulation.sensing import sensor_for
 
 distributed = pytest.importorskip("distributed")
@@ -107,12 +108,20 @@ def test_distributed_flow_statistics_equal_in_process(tiny, reference, zarr_reco
             assert got.positions_digest == want.positions_digest and got.input_hash == "h"
 
 
-def test_distributed_rollouts_equal_single_process(tiny, client):
+@pytest.mark.parametrize("source", ["synthetic", "zarr"])
+def test_distributed_rollouts_equal_single_process(tiny, client, zarr_record, source):
+    """Also from a Zarr record through a 4-snapshot worker cache: the workers fly release
+    groups that read the record as they go (a dask read inside a worker task once let the
+    next task use a half-updated cache)."""
     cavity, regions, lattice, start = tiny
     m = MISSION
     store = plan(cavity, lattice, m.planner, m.vehicle, progress=False).store
     experiment = m.experiment
-    cluster = Cluster(client, CavityRecipe(data=m.data), vehicles_per_task=2)
+    snapshot_bytes = 3 * cavity.grid.hfac_c.size * 4
+    recipe = CavityRecipe(data=m.data) if source == "synthetic" else CavityRecipe(
+        data=DataConfig(path=str(zarr_record), cyclic=m.data.cyclic),
+        cache_bytes=4 * snapshot_bytes)
+    cluster = Cluster(client, recipe, vehicles_per_task=2)
     n = 5  # slices of 2, 2, 1 vehicles
     for name in experiment.policies:
         controller = build_controller(name, store, cavity.geometry, experiment, m.vehicle,
@@ -121,16 +130,14 @@ def test_distributed_rollouts_equal_single_process(tiny, client):
                       planner=m.planner, experiment=experiment)
         want = simulate(cavity, controller, sensor=sensor_for(name, m.localisation),
                         progress=False, **common)
-        got = cluster.simulate(name, store, localisation=m.localisation, progress=False,
-                               **common)
-        for field in ("status", "start_time_s", "end_time_s", "arrival_time_s", "region_index",
-                      "energy_j", "track_time_s", "track_x", "track_y", "track_z",
-                      "track_target_z"):
+        got = cluster.simulate(name, store, cavity=cavity, localisation=m.localisation,
+                               progress=False, **common)
+        for field in ROW_FIELDS:
             assert bitwise_equal(getattr(got, field), getattr(want, field)), (name, field)
         assert got.diagnostics == want.diagnostics, name
 
 
-def test_concatenate_rollouts_adds_counters_and_rejects_mismatch(tiny):
+def test_rollouts_concatenate_adds_counters_and_rejects_mismatch(tiny):
     cavity, regions, _, start = tiny
     m = MISSION
     experiment = ExperimentConfig(rollouts=3, horizon_days=0.25)
@@ -143,11 +150,11 @@ def test_concatenate_rollouts_adds_counters_and_rejects_mismatch(tiny):
     whole = simulate(cavity, controller, start_xyz=start, n=3, regions=regions,
                      vehicle=m.vehicle, planner=m.planner, experiment=experiment,
                      progress=False)
-    merged = concatenate_rollouts(parts)
+    merged = Rollouts.concatenate(parts)
     assert bitwise_equal(merged.track_x, whole.track_x) and merged.diagnostics == whole.diagnostics
     parts[1].diagnostics["integrator"] = "euler-other"
     with pytest.raises(ValueError, match="'integrator' differs"):
-        concatenate_rollouts(parts)
+        Rollouts.concatenate(parts)
 
 
 def test_sweep_keeps_order(client):

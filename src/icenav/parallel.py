@@ -13,8 +13,10 @@ memory limit each), :class:`Cluster` splits the work so each task is small and i
   those of ``FlowStatistics.compute``.
 - Rollouts: vehicles are split into slices of ids (``simulate(..., vehicle_ids=...)``, whose
   counter-based random streams make a vehicle's result independent of its batch); each task
-  builds its controller on the worker from the shipped ``PolicyStore`` and the slices are
-  concatenated in order: the rows are those of one ``simulate`` call with the same seed.
+  builds its controller on the worker from the shipped ``PolicyStore``. Release times are drawn
+  on the client and the slices cut in release order, so a task flies a stretch of the record
+  and its snapshot cache slides along it; the rows are put back in id order: those of one
+  ``simulate`` call with the same seed.
 
 Memory (per worker): the cavity's grid and masks, the snapshot cache (``CavityRecipe.
 cache_bytes``, the ``FlowField`` budget, at least two snapshots of U, V, W), and one task's
@@ -47,14 +49,11 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import FlowField, sample_indices
 from icenav.ocean.sources import open_source
 from icenav.planning.flowstats import FlowStatistics, sample_snapshots
-from icenav.simulation.montecarlo import simulate
+from icenav.simulation.integrate import max_horizontal_speed, share_max_horizontal_speed
+from icenav.simulation.montecarlo import release_order, release_times, simulate
 from icenav.simulation.outcomes import Rollouts
 from icenav.simulation.sensing import sensor_for
-
-#: Controller diagnostics that count events over a batch (``controller_`` prefix in
-#: ``Rollouts.diagnostics``): merged batches add them; every other entry must agree.
-ADDITIVE_DIAGNOSTICS = ("controller_decisions", "controller_fallback_decisions",
-                        "controller_no_probability_decisions")
+from icenav.streams import VehicleStreams
 
 #: Default bound on the bytes one flow-statistics task returns (its u and v blocks).
 DEFAULT_TASK_BYTES = 64 * 1024**2
@@ -184,8 +183,9 @@ def _flow_block(recipe: CavityRecipe, x, y, z, indices) -> tuple[np.ndarray, np.
 
 
 def _rollout_block(recipe: CavityRecipe, store, statistics, policy: str, ids: np.ndarray,
-                   kwargs: dict) -> Rollouts:
+                   max_speed_m_s: float, kwargs: dict) -> Rollouts:
     cavity = recipe.open()
+    share_max_horizontal_speed(cavity, max_speed_m_s)
     localisation: LocalisationConfig = kwargs["localisation"]
     sources = kwargs["sources_xy"]
     controller = build_controller(policy, store, cavity.geometry, kwargs["experiment"],
@@ -196,34 +196,6 @@ def _rollout_block(recipe: CavityRecipe, store, statistics, policy: str, ids: np
     sensor = sensor_for(policy, localisation, geometry=cavity.geometry, sources_xy=sources)
     return simulate(cavity, controller, sensor=sensor, n=int(ids.size), vehicle_ids=ids,
                     progress=False, **rest)
-
-
-def concatenate_rollouts(parts: Sequence[Rollouts]) -> Rollouts:
-    """One ``Rollouts`` from batches of the same policy, rows in the given order.
-
-    Diagnostics: the counters of ``ADDITIVE_DIAGNOSTICS`` are added, the other entries (the
-    integrator, the step, ...) must be the same in every batch.
-    """
-    if not parts:
-        raise ValueError("concatenate_rollouts: no batches")
-    first = parts[0]
-    if any(p.policy != first.policy for p in parts):
-        raise ValueError(f"concatenate_rollouts: mixed policies {[p.policy for p in parts]}")
-    diagnostics = dict(first.diagnostics)
-    for part in parts[1:]:
-        if part.diagnostics.keys() != diagnostics.keys():
-            raise ValueError("concatenate_rollouts: batches report different diagnostics")
-        for key, value in part.diagnostics.items():
-            if key in ADDITIVE_DIAGNOSTICS:
-                diagnostics[key] += value
-            elif value != diagnostics[key]:
-                raise ValueError(f"concatenate_rollouts: diagnostic {key!r} differs between "
-                                 f"batches ({diagnostics[key]!r} and {value!r})")
-    arrays = {name: np.concatenate([getattr(p, name) for p in parts], axis=0)
-              for name in ("status", "start_time_s", "end_time_s", "arrival_time_s",
-                           "region_index", "energy_j", "track_time_s", "track_x", "track_y",
-                           "track_z", "track_target_z", "track_estimate_x", "track_estimate_y")}
-    return Rollouts(policy=first.policy, diagnostics=diagnostics, **arrays)
 
 
 def _gather_in_order(client, futures: Sequence, on_result: Callable[[int, object], None],
@@ -305,40 +277,47 @@ class Cluster:
                               state_x=x, state_y=y, state_z=z,
                               sample_fraction=float(sample_fraction), input_hash=input_hash)
 
-    def simulate(self, policy: str, store, *, start_xyz, n: int, regions, vehicle: VehicleConfig,
-                 planner: PlannerConfig, experiment: ExperimentConfig,
+    def simulate(self, policy: str, store, *, cavity, start_xyz, n: int, regions,
+                 vehicle: VehicleConfig, planner: PlannerConfig, experiment: ExperimentConfig,
                  localisation: LocalisationConfig, statistics: FlowStatistics | None = None,
                  sources_xy: np.ndarray | None = None, start_times=None,
                  progress: bool = True) -> Rollouts:
         """``simulate`` of ``n`` vehicles under ``policy`` (an ``ExperimentConfig.policies``
         name; its controller is built on the workers from ``store`` and, for a particle
         belief, the flow ``statistics`` and acoustic ``sources_xy``), split across the
-        workers; the rows are those of one in-process run with the same seed."""
-        per_task = self.vehicles_per_task or math.ceil(n / (2 * n_workers(self.client)))
+        workers; the rows are those of one in-process run with the same seed.
+
+        ``cavity`` is the client's view of the record the workers fly in: the release times
+        are drawn here and the vehicles cut into slices in release order, so each task flies
+        a stretch of the record (``release_batches``) rather than all of it; the record's
+        fastest current (which sizes the internal step) is scanned once here and shipped.
+        """
         ids = np.arange(n)
-        slices = [ids[k:k + per_task] for k in range(0, n, per_task)]
+        streams = VehicleStreams.from_seed(experiment.seed, ids)
+        t0 = release_times(cavity.flow, experiment, streams, start_times)
+        ordered = release_order(cavity.flow, t0)
+        per_task = self.vehicles_per_task or math.ceil(n / (2 * n_workers(self.client)))
+        slices = [ordered[k:k + per_task] for k in range(0, n, per_task)]
         start = np.asarray(start_xyz, dtype=np.float64)
-        t0 = None if start_times is None else np.broadcast_to(
-            np.asarray(start_times, dtype=np.float64), (n,))
         recipe = self._shared("recipe", self.recipe)
         shipped = self._shared("store", store)
         flow_model = None if statistics is None else self._shared("statistics", statistics)
+        speed = max_horizontal_speed(cavity)
         futures = []
         for part in slices:
             kwargs = {"start_xyz": start if start.shape == (3,) else start[part],
                       "regions": list(regions), "vehicle": vehicle, "planner": planner,
                       "experiment": experiment, "localisation": localisation,
-                      "sources_xy": sources_xy,
-                      "start_times": None if t0 is None else t0[part]}
+                      "sources_xy": sources_xy, "start_times": t0[part]}
             futures.append(self.client.submit(_rollout_block, recipe, shipped, flow_model,
-                                              policy, part, kwargs, pure=False))
+                                              policy, part, speed, kwargs, pure=False))
         parts: list[Rollouts | None] = [None] * len(futures)
 
         def keep(k: int, result) -> None:
             parts[k] = result
 
         _gather_in_order(self.client, futures, keep, progress, policy)
-        return concatenate_rollouts(parts)
+        return Rollouts.concatenate(parts).take(np.argsort(np.concatenate(slices)))
 
 
 # ----------------------------------------------------------------------------- sweeps
@@ -357,5 +336,4 @@ def sweep(function: Callable, settings: Sequence[Mapping], *, client=None,
     return client.gather(futures)
 
 
-__all__ = ["ADDITIVE_DIAGNOSTICS", "CavityRecipe", "Cluster", "concatenate_rollouts", "connect",
-           "n_workers", "sweep", "worker_cache_bytes"]
+__all__ = ["CavityRecipe", "Cluster", "connect", "n_workers", "sweep", "worker_cache_bytes"]

@@ -329,6 +329,23 @@ def test_small_cache_evicts_and_still_answers_every_time(linear_dataset):
         np.testing.assert_array_equal(a, b)
 
 
+def test_a_dask_record_graph_is_optimised_once_not_per_read(linear_dataset, monkeypatch):
+    """Reading a snapshot slices a graph optimised once per component: re-optimising the whole
+    record's graph for every snapshot read (dask culls and fuses every chunk's tasks) made
+    reading a 720-snapshot Zarr record ~9x slower than the read itself."""
+    import dask
+
+    calls = []
+    optimise = dask.optimize
+    monkeypatch.setattr(dask, "optimize", lambda *a, **k: calls.append(1) or optimise(*a, **k))
+    snapshot_bytes = 3 * int(np.prod(SHAPE)) * 8
+    lazy = flow_of(lazy_copy(linear_dataset, set()), cache_bytes=2 * snapshot_bytes)
+    x, y, z = interior_points(lazy.grid, 50, seed=15)
+    for t in (50.0, 250.0, 450.0, 50.0, 550.0):  # reads, evictions and rereads
+        lazy.velocity(x, y, z, t)
+    assert lazy.cache_info().loads >= 5 and len(calls) == 3  # U, V and W, once each
+
+
 def test_float32_record_is_kept_in_float32_and_interpolated_in_float64(linear_dataset):
     single = linear_dataset.copy()
     for name in ("U", "V", "W"):

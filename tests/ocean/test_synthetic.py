@@ -592,3 +592,55 @@ def test_a_geometry_perturbation_moves_ice_base_and_sea_bed_by_its_amplitude():
     assert (plain.wet != moved.wet).any()  # navigable water differs
     again = synthetic_cavity(SHORT.model_copy(update={"geometry_perturbation_m": 40.0})).geometry
     np.testing.assert_array_equal(again.ceiling, moved.ceiling)  # seeded
+
+
+def test_zarr_writer_gives_the_same_record_block_by_block(tmp_path):
+    """Written a few snapshots at a time (a 3-snapshot block bound), the Zarr store holds
+    bitwise the velocities, geometry and attributes of the in-memory dataset, one snapshot a
+    chunk, and opens as a cavity."""
+    from icenav.ocean.files import open_cavity
+    from icenav.ocean.synthetic import write_synthetic_zarr
+
+    want = make_synthetic_dataset(SHORT)
+    snapshot_bytes = 3 * want["U"][0].nbytes
+    path = write_synthetic_zarr(tmp_path / "short.zarr", SHORT, block_bytes=3 * snapshot_bytes)
+    got = xr.open_zarr(path, consolidated=False)
+    assert got["U"].chunks[0] == (1,) * want.sizes["time"]
+    for name in ("U", "V", "W", "hFacC", "hFacW", "hFacS", "rSurfC", "drF", "time"):
+        assert got[name].dtype == want[name].dtype, name
+        assert got[name].values.tobytes() == want[name].values.tobytes(), name
+    assert got.attrs == want.attrs
+    assert open_cavity(path).flow.times.size == want.sizes["time"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.zarr"]
+    with pytest.raises(FileExistsError, match="short.zarr"):
+        write_synthetic_zarr(path, SHORT)
+
+
+def test_a_failed_zarr_write_leaves_nothing(tmp_path, monkeypatch):
+    from icenav.ocean import synthetic
+
+    snapshot_bytes = 3 * make_synthetic_dataset(SHORT)["U"][0].nbytes
+    original = synthetic._SyntheticRecord.blocks
+
+    def failing(self, snapshots):
+        for k, block in enumerate(original(self, snapshots)):
+            if k == 1:
+                raise OSError("disk full")
+            yield block
+
+    monkeypatch.setattr(synthetic._SyntheticRecord, "blocks", failing)
+    with pytest.raises(OSError, match="disk full"):
+        synthetic.write_synthetic_zarr(tmp_path / "short.zarr", SHORT,
+                                       block_bytes=2 * snapshot_bytes)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_column_centred_on_the_ice_front_is_open_water():
+    """With 1600 m cells a column centre falls on the ice front (x = 20 km): it is open shelf,
+    not a dry gap between the shelf and the ice (which left the cavity without an ice front)."""
+    cavity = synthetic_cavity(SyntheticConfig(cell_size_m=1600.0, duration_days=1.0))
+    column = int(np.flatnonzero(cavity.grid.xc == 20_000.0)[0])
+    rows = slice(1, -1)
+    assert cavity.geometry.wet[rows, column].any()
+    assert not cavity.geometry.ice[:, column].any()
+    assert cavity.geometry.ice_front.any()

@@ -13,9 +13,12 @@ from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.guidance import DepthFraction, Drift
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
+from icenav.ocean.flow import FlowField
 from icenav.ocean.regions import Region
-from icenav.simulation import Outcome, internal_step, simulate, start_time_window
+from icenav.simulation import Outcome, internal_step, montecarlo, simulate, start_time_window
 from icenav.simulation.integrate import max_horizontal_speed, rk4_step
+from icenav.simulation.montecarlo import release_batches, release_order
+from icenav.simulation.outcomes import ROW_FIELDS
 from icenav.simulation.vehicle import relative_vertical_speed
 
 DAY = 86400.0
@@ -460,6 +463,68 @@ def test_a_split_batch_gives_identical_per_vehicle_results():
                  "track_z", "track_target_z", "track_time_s"):
         np.testing.assert_array_equal(getattr(whole, name),
                                       np.concatenate([getattr(p, name) for p in parts]))
+
+
+def with_snapshot_cache(cavity: Cavity, snapshots: int) -> Cavity:
+    """The same record read as one larger than memory: dask-backed, one snapshot a chunk,
+    behind a cache of ``snapshots`` snapshots."""
+    chunked = Cavity(cavity.dataset.chunk({"time": 1}), cyclic=cavity.flow.cyclic)
+    itemsize = chunked.dataset["U"].dtype.itemsize
+    chunked.flow = FlowField(chunked.dataset, chunked.grid, cyclic=chunked.flow.cyclic,
+                             cache_bytes=snapshots * 3 * chunked.grid.hfac_c.size * itemsize)
+    return chunked
+
+
+@pytest.mark.parametrize("cyclic", [False, True])
+def test_release_batches_span_what_the_cache_holds(cyclic):
+    """A 6-snapshot cache of a 6-hourly record: a group spans 4 intervals (24 h) of release
+    times, counted from its first; cyclic times count modulo the 12-day period."""
+    cavity = time_varying_cavity(cyclic=cyclic)
+    t0 = np.array([0, 30, 10, 24, 25, 100, 49, 12 * 24 + 5]) * HOUR
+    if not cyclic:
+        t0 = t0[:-1]
+    small = with_snapshot_cache(cavity, 6)
+    assert small.flow.cache_info().capacity == 6
+    got = [b.tolist() for b in release_batches(small.flow, t0)]
+    assert got == ([[0, 7, 2, 3], [4, 1, 6], [5]] if cyclic else [[0, 2, 3], [4, 1, 6], [5]])
+    whole = release_batches(cavity.flow, t0)  # the record is in memory: one group, as given
+    assert len(whole) == 1 and whole[0].tolist() == list(range(t0.size))
+
+
+def test_release_groups_fly_as_the_whole_record_and_read_it_once_each(monkeypatch):
+    """Rollouts through a 6-snapshot cache equal those on the record in memory, bitwise; each
+    release group reads at most its horizon plus a cache of snapshots, and flying all 40
+    vehicles as one group (their times spread over 11 days) reads many times more."""
+    cavity = time_varying_cavity()
+    starts = np.column_stack([np.linspace(12000, 18000, 40), np.full(40, 15000.0),
+                              np.linspace(-60, -150, 40)])
+    kw = dict(start=starts, n=40, horizon_days=1.0, seed=5)
+    want = run(cavity, DepthFraction(cavity.geometry), **kw)
+    small = with_snapshot_cache(cavity, 6)
+    got = run(small, DepthFraction(small.geometry), **kw)
+    for name in ROW_FIELDS:
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    assert got.diagnostics == want.diagnostics
+    groups = release_batches(small.flow, want.start_time_s)
+    per_group = DAY / (6 * HOUR) + 6
+    assert 3 <= len(groups) and small.flow.cache_info().loads <= len(groups) * per_group
+
+    one_group = with_snapshot_cache(cavity, 6)
+    monkeypatch.setattr(montecarlo, "release_batches",
+                        lambda flow, t0: [release_order(flow, t0)])
+    alone = run(one_group, DepthFraction(one_group.geometry), **kw)
+    np.testing.assert_array_equal(alone.track_x, want.track_x)
+    assert one_group.flow.cache_info().loads >= 5 * small.flow.cache_info().loads
+
+
+def test_rollouts_take_reorders_rows():
+    cavity = time_varying_cavity()
+    r = run(cavity, start=(15000.0, 15000.0, -90.0), n=4, horizon_days=0.5)
+    rows = np.array([2, 0, 3])
+    picked = r.take(rows)
+    for name in ROW_FIELDS:
+        np.testing.assert_array_equal(getattr(picked, name), getattr(r, name)[rows])
+    assert picked.n == 3 and picked.diagnostics == r.diagnostics
 
 
 def test_nothing_is_swept_to_sea_in_isomip(isomip_dir):

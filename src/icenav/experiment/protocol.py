@@ -233,7 +233,8 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, statistics: FlowStatisti
                                 sources_xy=truth_sources)
             rollouts[name] = simulate(cavity, controller, sensor=sensor, **arguments)
         else:
-            rollouts[name] = cluster.simulate(name, store, localisation=m.localisation,
+            rollouts[name] = cluster.simulate(name, store, cavity=cavity,
+                                              localisation=m.localisation,
                                               statistics=statistics, sources_xy=truth_sources,
                                               **arguments)
         timings[f"{label}rollouts_{name}"] = time.perf_counter() - clock

@@ -312,6 +312,7 @@ class FlowField:
         self._validated = np.zeros(nt, dtype=bool)
         self._identity_map = np.arange(nt, dtype=np.int64)
         self._loads = self._hits = self._evictions = 0
+        self._optimised: dict[str, object] = {}
 
     @property
     def cyclic(self) -> bool:
@@ -433,13 +434,27 @@ class FlowField:
             slot_map[index] = slot
         return slot_map
 
+    def _lazy_record(self, name: str):
+        """The dask array of component ``name`` with its graph optimised once (materialised and
+        fused): slicing one snapshot out of the raw graph makes dask cull and fuse every
+        snapshot's tasks again, which cost ~9x the read itself on a 720-snapshot Zarr record."""
+        if name not in self._optimised:
+            self._optimised[name] = dask.optimize(self._variables[name].data)[0]
+        return self._optimised[name]
+
     def _read_snapshots(self, indices: list[int]) -> list[list[np.ndarray]]:
         """U, V, W of snapshots ``indices`` from the dataset; dask parts in one compute."""
-        parts = [self._variables[name].variable[index] for index in indices
-                 for name in COMPONENTS]
-        lazy = [k for k, part in enumerate(parts) if part.chunks is not None]
-        arrays = [None if part.chunks is not None else np.asarray(part.values) for part in parts]
-        for k, values in zip(lazy, dask.compute(*(parts[k].data for k in lazy)), strict=True):
+        parts = [(name, index) for index in indices for name in COMPONENTS]
+        lazy = [k for k, (name, _) in enumerate(parts)
+                if self._variables[name].chunks is not None]
+        arrays = [None if self._variables[name].chunks is not None
+                  else np.asarray(self._variables[name].variable[index].values)
+                  for name, index in parts]
+        # threads, never the distributed client of a worker task: the cache is half updated
+        # until this returns, so no other task of this process may run meanwhile
+        computed = dask.compute(*(self._lazy_record(parts[k][0])[parts[k][1]] for k in lazy),
+                                scheduler="threads")
+        for k, values in zip(lazy, computed, strict=True):
             arrays[k] = np.asarray(values)
         n = len(COMPONENTS)
         return [arrays[k:k + n] for k in range(0, len(arrays), n)]

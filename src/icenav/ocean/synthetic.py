@@ -45,7 +45,10 @@ random comes from ``numpy.random.default_rng(config.seed)``.
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import xarray as xr
@@ -148,7 +151,7 @@ def _layout(cfg: SyntheticConfig) -> _Layout:
     x, y = xc[None, :], yc[:, None]
     interior = np.zeros((ny, nx), bool)
     interior[1:-1, 1:-1] = True
-    shelf = x < cfg.ice_front_x_m
+    shelf = x <= cfg.ice_front_x_m  # a column centred on the ice front is open water
     under_shelf = (x > cfg.ice_front_x_m) & (x < cfg.grounding_line_x_m)
     main_cavity = under_shelf & (y < cfg.cavity_north_y_m)
     embayment = ((x > cfg.embayment_west_x_m) & (x < cfg.embayment_east_x_m)
@@ -414,6 +417,123 @@ def source_description(config: SyntheticConfig) -> str:
     return "synthetic:" + ",".join(f"{k}={v}" for k, v in changed.items())
 
 
+class _SyntheticRecord:
+    """The synthetic cavity's geometry and flow model, with its velocities made block by block
+    of snapshots (bounded memory); ``make_synthetic_dataset`` describes the result."""
+
+    def __init__(self, config: SyntheticConfig):
+        cfg = self.config = config
+        rng = np.random.default_rng(cfg.seed)
+        grid = self.grid = _layout(cfg)
+        cell = grid.cell
+        n_times = self.n_times = round(cfg.duration_days * SECONDS_PER_DAY
+                                       / cfg.snapshot_interval_s)
+        times = self.times = cfg.snapshot_interval_s * np.arange(n_times, dtype=np.float64)
+        period = self.period = n_times * cfg.snapshot_interval_s
+        west = self.west = _FaceColumns.of(grid.hfac_w, grid.drf, cell)
+        south = self.south = _FaceColumns.of(grid.hfac_s, grid.drf, cell)
+
+        # steering thickness at corners, capped at the thickest ice-covered column so that the
+        # shelf's deeper water does not pile streamlines up along the ice front
+        column_thickness = (grid.hfac_c * grid.drf[:, None, None]).sum(axis=0)
+        if not grid.ice.any():
+            raise CavityDataError(
+                "synthetic cavity: no ice-covered water column is left (geometry_perturbation_m "
+                f"= {cfg.geometry_perturbation_m:g} m against a {cfg.bed_depth_m:g} m deep "
+                "bed?); reduce the perturbation or deepen the bed")
+        cap = float(column_thickness[grid.ice].max())
+        steering = np.minimum(_corner_thickness(west, south), cap)
+        wall_distance = ndimage.distance_transform_edt(steering > 0) * cell
+        taper = 1 - (1 - np.minimum(wall_distance / cfg.boundary_current_width_m, 1)) ** 2
+        self.psi_mean = cfg.mean_flow_scale * _gyre_streamfunction(cfg, grid, steering, taper,
+                                                                   cap)
+
+        modes = cfg.eddy_modes
+        decorrelation_steps = (cfg.eddy_decorrelation_days * SECONDS_PER_DAY
+                               / cfg.snapshot_interval_s)
+        eddy_patterns = _barotropic_patterns(rng, modes, cfg.eddy_length_m, steering, taper,
+                                             west, south, cfg)
+        eddy_series = _red_noise(rng, n_times, modes, decorrelation_steps)
+        self.psi_eddy = cfg.eddy_speed_m_s / np.sqrt(modes) * np.einsum(
+            "tm,mji->tji", eddy_series, eddy_patterns)
+        self.bc_u, self.bc_v = _baroclinic_patterns(rng, modes, west, south, cfg)
+        self.bc_series = cfg.baroclinic_eddy_speed_m_s / np.sqrt(modes) * _red_noise(
+            rng, n_times, modes, decorrelation_steps)
+        self.mode_w, self.mode_s = _first_mode_profile(west), _first_mode_profile(south)
+
+        tide_patterns = _barotropic_patterns(rng, 2, cfg.tide_length_m, steering, taper,
+                                             west, south, cfg)
+        self.tide_period = period / max(1, round(period / (cfg.tide_period_h * 3600.0)))
+        tide_phase = 2 * np.pi * times / self.tide_period + rng.uniform(0, 2 * np.pi)
+        self.psi_tide = cfg.tide_speed_m_s * (
+            np.cos(tide_phase)[:, None, None] * tide_patterns[0]
+            + np.sin(tide_phase)[:, None, None] * tide_patterns[1])
+
+        self.u_overturning = cfg.mean_flow_scale * _overturning(cfg, grid, west)
+        wet = grid.hfac_c > 0
+        self.interior_top = np.zeros_like(wet)
+        self.interior_top[1:] = wet[1:] & wet[:-1]
+        self.dtype = np.dtype(cfg.dtype)
+
+    def blocks(self, snapshots: int = TIME_BLOCK) -> Iterator[tuple[slice, np.ndarray,
+                                                                      np.ndarray, np.ndarray]]:
+        """(time slice, U, V, W) of ``snapshots`` consecutive snapshots at a time, m/s in
+        ``config.dtype``; CavityDataError if a block is not finite."""
+        west, south, cell = self.west, self.south, self.grid.cell
+        for start in range(0, self.n_times, snapshots):
+            block = slice(start, min(start + snapshots, self.n_times))
+            fu, fv = _transports(self.psi_mean + self.psi_eddy[block] + self.psi_tide[block])
+            u_bc = np.einsum("tm,mji->tji", self.bc_series[block], self.bc_u)
+            v_bc = np.einsum("tm,mji->tji", self.bc_series[block], self.bc_v)
+            u = (_per_area(fu, west.area)[:, None] * west.open_levels + self.u_overturning
+                 + u_bc[:, None] * self.mode_w)
+            v = (_per_area(fv, south.area)[:, None] * south.open_levels
+                 + v_bc[:, None] * self.mode_s)
+            w = _vertical_velocity(u, v, west.weights * cell, south.weights * cell,
+                                   cell * cell, self.interior_top)
+            values = tuple(a.astype(self.dtype) for a in (u, v, w))
+            for name, value in zip(("U", "V", "W"), values, strict=True):
+                if not np.isfinite(value).all():
+                    raise CavityDataError(
+                        f"synthetic cavity: these parameters give non-finite {name} velocities "
+                        f"({source_description(self.config)}); bring the extreme ones back to "
+                        "ocean values")
+            yield (block, *values)
+
+    def dataset(self, u, v, w) -> xr.Dataset:
+        """The cavity dataset around velocities (n_times, nz, ny, nx), numpy or dask."""
+        grid, cfg = self.grid, self.config
+        return xr.Dataset(
+            {
+                "U": (("time", "Z", "YC", "XG"), u, {"units": "m/s", "long_name": "x velocity"}),
+                "V": (("time", "Z", "YG", "XC"), v, {"units": "m/s", "long_name": "y velocity"}),
+                "W": (("time", "Zl", "YC", "XC"), w,
+                      {"units": "m/s", "long_name": "vertical velocity, positive upward"}),
+                "hFacC": (("Z", "YC", "XC"), grid.hfac_c),
+                "hFacW": (("Z", "YC", "XG"), grid.hfac_w),
+                "hFacS": (("Z", "YG", "XC"), grid.hfac_s),
+                "rSurfC": (("YC", "XC"), grid.ice_base,
+                           {"units": "m", "long_name": "z of ice base"}),
+                "drF": (("Z",), grid.drf, {"units": "m"}),
+            },
+            coords={
+                "XC": ("XC", grid.xc, {"units": "m"}), "YC": ("YC", grid.yc, {"units": "m"}),
+                "XG": ("XG", grid.xg, {"units": "m"}), "YG": ("YG", grid.yg, {"units": "m"}),
+                "Z": ("Z", grid.zc, {"units": "m"}), "Zl": ("Zl", grid.zf[:-1], {"units": "m"}),
+                "Zp1": ("Zp1", grid.zf, {"units": "m"}),
+                "time": ("time", self.times, {"units": "s"}),
+            },
+            attrs={
+                "icenav_geometry": "cartesian",
+                "icenav_cyclic": 1,
+                "icenav_source": source_description(cfg),
+                "synthetic_config": cfg.model_dump_json(),
+                "synthetic_record_period_s": self.period,
+                "synthetic_tide_period_s": self.tide_period,
+            },
+        )
+
+
 def make_synthetic_dataset(config: SyntheticConfig | None = None) -> xr.Dataset:
     """The synthetic Pine-Island-like cavity as a cavity dataset (``docs/data-model.md``).
 
@@ -426,101 +546,54 @@ def make_synthetic_dataset(config: SyntheticConfig | None = None) -> xr.Dataset:
     Args:
         config: the cavity's parameters (default: ``SyntheticConfig()``).
     """
-    cfg = config if config is not None else SyntheticConfig()
-    rng = np.random.default_rng(cfg.seed)
-    grid = _layout(cfg)
-    cell = grid.cell
-    nz, ny, nx = grid.hfac_c.shape
-    n_times = round(cfg.duration_days * SECONDS_PER_DAY / cfg.snapshot_interval_s)
-    times = cfg.snapshot_interval_s * np.arange(n_times, dtype=np.float64)
-    period = n_times * cfg.snapshot_interval_s
-    west = _FaceColumns.of(grid.hfac_w, grid.drf, cell)
-    south = _FaceColumns.of(grid.hfac_s, grid.drf, cell)
-
-    # steering thickness at corners, capped at the thickest ice-covered column so that the
-    # shelf's deeper water does not pile streamlines up along the ice front
-    column_thickness = (grid.hfac_c * grid.drf[:, None, None]).sum(axis=0)
-    if not grid.ice.any():
-        raise CavityDataError(
-            "synthetic cavity: no ice-covered water column is left (geometry_perturbation_m = "
-            f"{cfg.geometry_perturbation_m:g} m against a {cfg.bed_depth_m:g} m deep bed?); "
-            "reduce the perturbation or deepen the bed")
-    cap = float(column_thickness[grid.ice].max())
-    steering = np.minimum(_corner_thickness(west, south), cap)
-    wall_distance = ndimage.distance_transform_edt(steering > 0) * cell
-    taper = 1 - (1 - np.minimum(wall_distance / cfg.boundary_current_width_m, 1)) ** 2
-    psi_mean = cfg.mean_flow_scale * _gyre_streamfunction(cfg, grid, steering, taper, cap)
-
-    modes = cfg.eddy_modes
-    decorrelation_steps = cfg.eddy_decorrelation_days * SECONDS_PER_DAY / cfg.snapshot_interval_s
-    eddy_patterns = _barotropic_patterns(rng, modes, cfg.eddy_length_m, steering, taper,
-                                         west, south, cfg)
-    eddy_series = _red_noise(rng, n_times, modes, decorrelation_steps)
-    psi_eddy = cfg.eddy_speed_m_s / np.sqrt(modes) * np.einsum(
-        "tm,mji->tji", eddy_series, eddy_patterns)
-    bc_u, bc_v = _baroclinic_patterns(rng, modes, west, south, cfg)
-    bc_series = cfg.baroclinic_eddy_speed_m_s / np.sqrt(modes) * _red_noise(
-        rng, n_times, modes, decorrelation_steps)
-    mode_w, mode_s = _first_mode_profile(west), _first_mode_profile(south)
-
-    tide_patterns = _barotropic_patterns(rng, 2, cfg.tide_length_m, steering, taper,
-                                         west, south, cfg)
-    tide_period = period / max(1, round(period / (cfg.tide_period_h * 3600.0)))
-    tide_phase = 2 * np.pi * times / tide_period + rng.uniform(0, 2 * np.pi)
-    psi_tide = cfg.tide_speed_m_s * (np.cos(tide_phase)[:, None, None] * tide_patterns[0]
-                                     + np.sin(tide_phase)[:, None, None] * tide_patterns[1])
-
-    u_overturning = cfg.mean_flow_scale * _overturning(cfg, grid, west)
-    wet = grid.hfac_c > 0
-    interior_top = np.zeros_like(wet)
-    interior_top[1:] = wet[1:] & wet[:-1]
-    dtype = np.dtype(cfg.dtype)
-    shape = (n_times, nz, ny, nx)
-    u_all, v_all, w_all = (np.empty(shape, dtype) for _ in range(3))
-    for start in range(0, n_times, TIME_BLOCK):
-        block = slice(start, min(start + TIME_BLOCK, n_times))
-        fu, fv = _transports(psi_mean + psi_eddy[block] + psi_tide[block])
-        u_bc = np.einsum("tm,mji->tji", bc_series[block], bc_u)
-        v_bc = np.einsum("tm,mji->tji", bc_series[block], bc_v)
-        u = (_per_area(fu, west.area)[:, None] * west.open_levels + u_overturning
-             + u_bc[:, None] * mode_w)
-        v = _per_area(fv, south.area)[:, None] * south.open_levels + v_bc[:, None] * mode_s
-        w = _vertical_velocity(u, v, west.weights * cell, south.weights * cell, cell * cell,
-                               interior_top)
+    record = _SyntheticRecord(config if config is not None else SyntheticConfig())
+    shape = (record.n_times, *record.grid.hfac_c.shape)
+    u_all, v_all, w_all = (np.empty(shape, record.dtype) for _ in range(3))
+    for block, u, v, w in record.blocks():
         u_all[block], v_all[block], w_all[block] = u, v, w
-    for name, values in (("U", u_all), ("V", v_all), ("W", w_all)):
-        if not np.isfinite(values).all():
-            raise CavityDataError(
-                f"synthetic cavity: these parameters give non-finite {name} velocities "
-                f"({source_description(cfg)}); bring the extreme ones back to ocean values")
+    return record.dataset(u_all, v_all, w_all)
 
-    return xr.Dataset(
-        {
-            "U": (("time", "Z", "YC", "XG"), u_all, {"units": "m/s", "long_name": "x velocity"}),
-            "V": (("time", "Z", "YG", "XC"), v_all, {"units": "m/s", "long_name": "y velocity"}),
-            "W": (("time", "Zl", "YC", "XC"), w_all,
-                  {"units": "m/s", "long_name": "vertical velocity, positive upward"}),
-            "hFacC": (("Z", "YC", "XC"), grid.hfac_c),
-            "hFacW": (("Z", "YC", "XG"), grid.hfac_w),
-            "hFacS": (("Z", "YG", "XC"), grid.hfac_s),
-            "rSurfC": (("YC", "XC"), grid.ice_base, {"units": "m", "long_name": "z of ice base"}),
-            "drF": (("Z",), grid.drf, {"units": "m"}),
-        },
-        coords={
-            "XC": ("XC", grid.xc, {"units": "m"}), "YC": ("YC", grid.yc, {"units": "m"}),
-            "XG": ("XG", grid.xg, {"units": "m"}), "YG": ("YG", grid.yg, {"units": "m"}),
-            "Z": ("Z", grid.zc, {"units": "m"}), "Zl": ("Zl", grid.zf[:-1], {"units": "m"}),
-            "Zp1": ("Zp1", grid.zf, {"units": "m"}), "time": ("time", times, {"units": "s"}),
-        },
-        attrs={
-            "icenav_geometry": "cartesian",
-            "icenav_cyclic": 1,
-            "icenav_source": source_description(cfg),
-            "synthetic_config": cfg.model_dump_json(),
-            "synthetic_record_period_s": period,
-            "synthetic_tide_period_s": tide_period,
-        },
-    )
+
+def write_synthetic_zarr(path: str | Path, config: SyntheticConfig | None = None, *,
+                         block_bytes: int = 512 * 1024**2) -> Path:
+    """Write the synthetic cavity (``make_synthetic_dataset``, the same values) as a Zarr
+    store, block by block of snapshots, so a record far larger than memory can be made.
+
+    U, V, W are stored uncompressed, one snapshot per chunk (as ``FlowField`` reads them). The
+    store is written beside ``path`` under a temporary name and renamed when complete: a
+    failed or interrupted write leaves nothing at ``path``.
+
+    Args:
+        path: the ``.zarr`` folder to create (FileExistsError if it exists).
+        config: the cavity's parameters (default: ``SyntheticConfig()``).
+        block_bytes: bound on the U, V, W bytes computed and written at a time.
+    """
+    import dask.array as da
+
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path}: already exists; remove it or choose another path")
+    record = _SyntheticRecord(config if config is not None else SyntheticConfig())
+    shape = record.grid.hfac_c.shape
+    snapshot_bytes = 3 * int(np.prod(shape)) * record.dtype.itemsize
+    lazy = [da.zeros((record.n_times, *shape), dtype=record.dtype, chunks=(1, *shape))
+            for _ in range(3)]
+    template = record.dataset(*lazy)
+    encoding = {name: {"chunks": (1, *shape), "compressors": None} for name in ("U", "V", "W")}
+    partial = path.with_name(f".{path.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        template.to_zarr(partial, mode="w", compute=False, consolidated=False,
+                         encoding=encoding)
+        for block, u, v, w in record.blocks(max(1, block_bytes // snapshot_bytes)):
+            values = {name: (template[name].dims, value)
+                      for name, value in zip(("U", "V", "W"), (u, v, w), strict=True)}
+            xr.Dataset(values).to_zarr(partial, region={"time": block}, consolidated=False)
+        partial.rename(path)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return path
 
 
 def synthetic_cavity(config: SyntheticConfig | None = None) -> Cavity:

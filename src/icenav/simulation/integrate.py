@@ -96,6 +96,14 @@ def max_horizontal_speed(cavity) -> float:
     return speed
 
 
+def share_max_horizontal_speed(cavity, speed_m_s: float) -> None:
+    """Record ``max_horizontal_speed`` of ``cavity`` as computed elsewhere (a cluster worker
+    flying the record its client scanned), so it is not scanned again."""
+    if not (math.isfinite(speed_m_s) and speed_m_s >= 0):
+        raise ValueError(f"max horizontal speed must be finite and >= 0, got {speed_m_s}")
+    _SPEED_CACHE[cavity] = float(speed_m_s)
+
+
 class InternalStep(NamedTuple):
     """The simulator's step.
 

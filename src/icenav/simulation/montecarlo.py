@@ -2,7 +2,9 @@
 
 The simulator evaluates a policy on the *record* (every snapshot, interpolated in time), not on
 the planning statistics. All vehicles of a batch share the elapsed time since their release;
-their model times differ by their start times. The Python loop runs over decisions and internal
+their model times differ by their start times. Where the record does not fit the snapshot
+cache, a batch is flown as groups of nearby release times (``release_batches``) so that each
+step needs only a cache of snapshots. The Python loop runs over groups, decisions and internal
 steps only; every operation inside is vectorised over the vehicles still under way.
 
 Per internal step (``integrate.internal_step``) each running vehicle is advanced by the chosen
@@ -119,16 +121,26 @@ def start_time_window(flow, horizon_s: float) -> tuple[float, float]:
     return flow.t_start, flow.t_end - horizon_s
 
 
-def _start_times(flow, horizon_s: float, n: int, streams: VehicleStreams,
-                 start_times, release_window_days) -> np.ndarray:
+def release_times(flow, experiment: ExperimentConfig, streams: VehicleStreams,
+                  start_times=None) -> np.ndarray:
+    """Release model time (s) of each vehicle of ``streams``.
+
+    ``start_times`` (one time for all or one per vehicle, s) are checked against the record;
+    without them each vehicle draws its own, uniform over ``experiment.release_window_days``
+    (days after the record's first snapshot) or, when that is not set, over
+    ``start_time_window``.
+    """
+    n = streams.n
+    horizon_s = experiment.horizon_days * SECONDS_PER_DAY
     first, last = start_time_window(flow, horizon_s)
     if start_times is None:
-        if release_window_days is not None:
-            lo = flow.t_start + release_window_days[0] * SECONDS_PER_DAY
-            hi = flow.t_start + release_window_days[1] * SECONDS_PER_DAY
+        window = experiment.release_window_days
+        if window is not None:
+            lo = flow.t_start + window[0] * SECONDS_PER_DAY
+            hi = flow.t_start + window[1] * SECONDS_PER_DAY
             if not flow.cyclic and flow.times.size > 1 and not (first <= lo and hi <= last):
                 raise ValueError(
-                    f"release_window_days {list(release_window_days)}: rollouts of "
+                    f"release_window_days {list(window)}: rollouts of "
                     f"{horizon_s / SECONDS_PER_DAY:.6g} days must start within "
                     f"[{first:.10g}, {last:.10g}] s to stay in the record")
             first, last = lo, hi
@@ -147,6 +159,43 @@ def _start_times(flow, horizon_s: float, n: int, streams: VehicleStreams,
                 f"{horizon_s / SECONDS_PER_DAY:.6g} days must start within [{first:.10g}, "
                 f"{last:.10g}] s to stay in the record (or use a cyclic record)")
     return t0
+
+
+def _record_phase(flow, t0: np.ndarray) -> np.ndarray:
+    """Release times as time since the record's first snapshot, s (modulo the period when
+    cyclic): where in the record each rollout starts."""
+    phase = np.asarray(t0, dtype=np.float64) - flow.t_start
+    return np.mod(phase, flow.period) if flow.cyclic and flow.times.size > 1 else phase
+
+
+def release_order(flow, t0: np.ndarray) -> np.ndarray:
+    """Vehicle indices sorted by where in the record they start (stable)."""
+    return np.argsort(_record_phase(flow, t0), kind="stable")
+
+
+def release_batches(flow, t0: np.ndarray) -> list[np.ndarray]:
+    """Vehicles grouped by release time so that one group's flow fits the snapshot cache.
+
+    All vehicles of a group advance together at the same elapsed time; their model times
+    span at most ``capacity − 2`` of the record's shortest snapshot intervals, so every step
+    needs at most ``capacity`` snapshots and the cache slides along the record once per group
+    instead of holding the whole record. Indices within a group are in release order; one
+    group of every vehicle in the given order when the cache holds the whole record (or the
+    record is steady).
+    """
+    n = int(np.asarray(t0).size)
+    info = flow.cache_info()
+    if info.whole_record or flow.times.size == 1:
+        return [np.arange(n)]
+    order = release_order(flow, t0)
+    span = (info.capacity - 2) * float(np.min(np.diff(flow.times)))
+    phase = _record_phase(flow, t0)[order]
+    batches, begin = [], 0
+    while begin < n:
+        end = int(np.searchsorted(phase, phase[begin] + span, side="right"))
+        batches.append(order[begin:end])
+        begin = end
+    return batches
 
 
 def _steered_by(controller: Controller, observation: Observation
@@ -178,6 +227,11 @@ def simulate(
 ) -> Rollouts:
     """Roll out ``n`` vehicles under ``controller`` through the cavity's record.
 
+    Vehicles are flown in groups of nearby release times (``release_batches``) when the
+    record does not fit the flow's snapshot cache, so memory stays bounded and each group
+    reads the record once along its way; the rows are in the order given and the results
+    those of one group (a vehicle's draws depend on its id only).
+
     Args:
         cavity: an ``icenav.ocean.Cavity``.
         controller: the policy (``guidance.base.Controller``).
@@ -189,9 +243,8 @@ def simulate(
         experiment: horizon, integrator, step resolution, sea margin, seed.
         sensor: what the vehicles know (``simulation.sensing``); None: a perfect sensor.
         rng: if given, the experiment key is drawn from it instead of ``experiment.seed``.
-        start_times: release model times (n,) or one for all, s; default: uniform per vehicle
-            over ``experiment.release_window_days`` (days after the record's first snapshot)
-            or, when not set, over ``start_time_window``.
+        start_times: release model times (n,) or one for all, s; default: drawn per vehicle
+            (``release_times``).
         progress: show a progress bar over decisions.
         vehicle_ids: (n,) global ids of these vehicles in the experiment (default 0..n−1);
             give the ids of a slice of a larger run to reproduce its rows exactly.
@@ -201,158 +254,185 @@ def simulate(
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n must be a positive number of vehicles, got {n!r}")
-    regions = list(regions)
-    geometry, flow = cavity.geometry, cavity.flow
-    horizon = experiment.horizon_days * SECONDS_PER_DAY
-    period = planner.decision_period_s
     ids = np.arange(n) if vehicle_ids is None else np.asarray(vehicle_ids)
     if ids.shape != (n,):
         raise ValueError(f"vehicle_ids must hold {n} ids, got shape {ids.shape}")
     streams = VehicleStreams.from_seed(experiment.seed if rng is None else rng, ids)
-    start = _start_positions(start_xyz, n, geometry)
-    t0 = _start_times(flow, horizon, n, streams, start_times,
-                      experiment.release_window_days)
-    domain = Domain(geometry, planner.sea_margin_km)
-    step = internal_step(cavity, period, experiment.max_cell_fraction,
-                         vehicle.depth_time_constant_s)
-    advance = stepper(experiment.integrator)
-    dynamics = VehicleDynamics(flow, vehicle)
-    t_limit = flow.t_end  # absorbs rounding of t0 + elapsed at the very end of the record
-    sensor = PerfectSensor() if sensor is None else sensor
-    controller.reset(n, streams)
-    sensor.reset(streams)
+    start = _start_positions(start_xyz, n, cavity.geometry)
+    t0 = release_times(cavity.flow, experiment, streams, start_times)
+    flight = _Flight(cavity, controller, PerfectSensor() if sensor is None else sensor,
+                     list(regions), vehicle, planner, experiment)
+    batches = release_batches(cavity.flow, t0)
+    with tqdm(total=flight.n_decisions * len(batches), desc=controller.name, unit="decision",
+              disable=not progress, leave=False) as bar:
+        parts = [flight.fly(start[rows], t0[rows], streams.subset(rows), bar)
+                 for rows in batches]
+    if len(parts) == 1 and np.array_equal(batches[0], np.arange(n)):
+        return parts[0]
+    return Rollouts.concatenate(parts).take(np.argsort(np.concatenate(batches)))
 
-    n_decisions = max(1, math.ceil(horizon / period * (1 - 1e-12)))
-    n_obs = n_decisions + 1
-    obs = {name: np.full((n, n_obs), np.nan)
-           for name in ("time", "x", "y", "z", "target", "estimate_x", "estimate_y")}
-    x, y, z = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
-    ascent = np.zeros(n)
-    target = np.full(n, np.nan)
-    status = np.zeros(n, dtype=np.int8)
-    end_time = np.full(n, np.nan)
-    arrival = np.full(n, np.nan)
-    region_index = np.full(n, -1, dtype=np.int64)
-    _, ceiling, _ = geometry.bounds_at(x, y)
 
-    def classify(px, py, pz):
+class _Flight:
+    """What the groups of one ``simulate`` call share: the cavity, the policy and sensors, the
+    end regions, the domain and the internal step."""
+
+    def __init__(self, cavity, controller: Controller, sensor: Sensor, regions: list[Region],
+                 vehicle: VehicleConfig, planner: PlannerConfig, experiment: ExperimentConfig):
+        self.cavity, self.controller, self.sensor = cavity, controller, sensor
+        self.regions, self.vehicle, self.experiment = regions, vehicle, experiment
+        self.horizon = experiment.horizon_days * SECONDS_PER_DAY
+        self.period = planner.decision_period_s
+        self.domain = Domain(cavity.geometry, planner.sea_margin_km)
+        self.step = internal_step(cavity, self.period, experiment.max_cell_fraction,
+                                  vehicle.depth_time_constant_s)
+        self.advance = stepper(experiment.integrator)
+        self.dynamics = VehicleDynamics(cavity.flow, vehicle)
+        self.n_decisions = max(1, math.ceil(self.horizon / self.period * (1 - 1e-12)))
+
+    def classify(self, px, py, pz):
         """(outcome, region index, depth held within the column, ceiling) of points."""
+        geometry = self.cavity.geometry
         ok, top, bottom = geometry.bounds_at(px, py)
         pz = np.where(ok, np.clip(pz, bottom, top), pz)
         outcome = np.zeros(px.size, dtype=np.int8)
         index = np.full(px.size, -1, dtype=np.int64)
-        for r, region in enumerate(regions):
+        for r, region in enumerate(self.regions):
             hit = (outcome == Outcome.RUNNING) & ok
             hit[hit] = region.contains(geometry, px[hit], py[hit], pz[hit])
             outcome[hit] = Outcome.REACHED
             index[hit] = r
         free = outcome == Outcome.RUNNING
-        outcome[free & domain.swept(px, py)] = Outcome.SWEPT
+        outcome[free & self.domain.swept(px, py)] = Outcome.SWEPT
         outcome[(outcome == Outcome.RUNNING) & ~ok] = Outcome.GROUNDED
         return outcome, index, pz, top
 
-    def record(rows, slot, elapsed):
-        obs["time"][rows, slot] = elapsed
-        obs["x"][rows, slot] = x[rows]
-        obs["y"][rows, slot] = y[rows]
-        obs["z"][rows, slot] = z[rows]
-        obs["target"][rows, slot] = target[rows]
+    def fly(self, start: np.ndarray, t0: np.ndarray, streams: VehicleStreams,
+            bar: tqdm) -> Rollouts:
+        """Roll out one group of vehicles released at ``start`` (n, 3) at times ``t0`` (n,)."""
+        n = t0.size
+        controller, sensor, vehicle, step = self.controller, self.sensor, self.vehicle, self.step
+        horizon, period, n_decisions = self.horizon, self.period, self.n_decisions
+        dynamics, advance, classify = self.dynamics, self.advance, self.classify
+        t_limit = self.cavity.flow.t_end  # absorbs rounding of t0 + elapsed at the record's end
+        controller.reset(n, streams)
+        sensor.reset(streams)
+        n_obs = n_decisions + 1
+        obs = {name: np.full((n, n_obs), np.nan)
+               for name in ("time", "x", "y", "z", "target", "estimate_x", "estimate_y")}
+        x, y, z = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
+        ascent = np.zeros(n)
+        target = np.full(n, np.nan)
+        status = np.zeros(n, dtype=np.int8)
+        end_time = np.full(n, np.nan)
+        arrival = np.full(n, np.nan)
+        region_index = np.full(n, -1, dtype=np.int64)
+        _, ceiling, _ = self.cavity.geometry.bounds_at(x, y)
 
-    record(np.arange(n), 0, 0.0)
-    outcome, index, _, _ = classify(x, y, z)
-    at_start = outcome == Outcome.REACHED
-    status[at_start] = Outcome.REACHED
-    region_index[at_start] = index[at_start]
-    arrival[at_start] = 0.0
-    end_time[at_start] = t0[at_start]
+        def record(rows, slot, elapsed):
+            obs["time"][rows, slot] = elapsed
+            obs["x"][rows, slot] = x[rows]
+            obs["y"][rows, slot] = y[rows]
+            obs["z"][rows, slot] = z[rows]
+            obs["target"][rows, slot] = target[rows]
 
-    run = np.flatnonzero(status == Outcome.RUNNING)
-    bar = tqdm(total=n_decisions, desc=controller.name, unit="decision", disable=not progress,
-               leave=False)
-    for k in range(n_decisions):
-        if run.size == 0:
-            break
-        elapsed0 = k * period
-        length = min(period, horizon - elapsed0)
-        n_steps = max(1, math.ceil(length / step.dt_s * (1 - 1e-12)))
-        h = length / n_steps
-        if k > 0:
-            record(run, k, elapsed0)
-        truth = np.full((3, n), np.nan)
-        truth[:, run] = x[run], y[run], z[run]
-        observation = sensor.observe(t0 + elapsed0, truth[0], truth[1], truth[2])
-        command = np.asarray(controller.command(observation), dtype=np.float64)
-        if command.shape != (n,):
-            raise ValueError(f"controller {controller.name!r} returned shape {command.shape} "
-                             f"for {n} vehicles")
-        target[run] = clip_to_rating(command[run], vehicle)
-        obs["target"][run, k] = target[run]
-        ex, ey = _steered_by(controller, observation)
-        steered = np.isfinite(command[run])
-        obs["estimate_x"][run, k] = np.where(steered, ex[run], np.nan)
-        obs["estimate_y"][run, k] = np.where(steered, ey[run], np.nan)
+        record(np.arange(n), 0, 0.0)
+        outcome, index, _, _ = classify(x, y, z)
+        at_start = outcome == Outcome.REACHED
+        status[at_start] = Outcome.REACHED
+        region_index[at_start] = index[at_start]
+        arrival[at_start] = 0.0
+        end_time[at_start] = t0[at_start]
 
-        wx, wy, wz, wa = x[run], y[run], z[run], ascent[run]
-        wt0, wtarget, wceiling = t0[run], target[run], ceiling[run]
-        for s in range(n_steps):
-            dynamics.target = np.minimum(wtarget, wceiling)  # NaN (uncontrolled) propagates
-            t = np.minimum(wt0 + (elapsed0 + s * h), t_limit)
-            wx, wy, wz, wa = advance(dynamics, t, (wx, wy, wz, wa), h)
-            elapsed = elapsed0 + (s + 1) * h
-            outcome, index, wz, wceiling = classify(wx, wy, wz)
-            ended = outcome != Outcome.RUNNING
-            if ended.any():
-                rows = run[ended]
-                x[rows], y[rows], z[rows], ascent[rows] = wx[ended], wy[ended], wz[ended], \
-                    wa[ended]
-                status[rows] = outcome[ended]
-                end_time[rows] = t0[rows] + elapsed
-                reached = outcome[ended] == Outcome.REACHED
-                arrival[rows[reached]] = elapsed
-                region_index[rows] = index[ended]
-                record(rows, k + 1, elapsed)
-                keep = ~ended
-                run = run[keep]
-                wx, wy, wz, wa = wx[keep], wy[keep], wz[keep], wa[keep]
-                wt0, wtarget, wceiling = wt0[keep], wtarget[keep], wceiling[keep]
-                if run.size == 0:
-                    break
-        x[run], y[run], z[run], ascent[run], ceiling[run] = wx, wy, wz, wa, wceiling
-        bar.update(1)
-        bar.set_postfix(running=int(run.size), refresh=False)
-    bar.close()
+        run = np.flatnonzero(status == Outcome.RUNNING)
+        for k in range(n_decisions):
+            if run.size == 0:
+                bar.update(n_decisions - k)
+                break
+            elapsed0 = k * period
+            length = min(period, horizon - elapsed0)
+            n_steps = max(1, math.ceil(length / step.dt_s * (1 - 1e-12)))
+            h = length / n_steps
+            if k > 0:
+                record(run, k, elapsed0)
+            truth = np.full((3, n), np.nan)
+            truth[:, run] = x[run], y[run], z[run]
+            observation = sensor.observe(t0 + elapsed0, truth[0], truth[1], truth[2])
+            command = np.asarray(controller.command(observation), dtype=np.float64)
+            if command.shape != (n,):
+                raise ValueError(f"controller {controller.name!r} returned shape "
+                                 f"{command.shape} for {n} vehicles")
+            target[run] = clip_to_rating(command[run], vehicle)
+            obs["target"][run, k] = target[run]
+            ex, ey = _steered_by(controller, observation)
+            steered = np.isfinite(command[run])
+            obs["estimate_x"][run, k] = np.where(steered, ex[run], np.nan)
+            obs["estimate_y"][run, k] = np.where(steered, ey[run], np.nan)
 
-    status[run] = Outcome.TIMEOUT
-    end_time[run] = t0[run] + horizon
-    record(run, n_decisions, horizon)
+            wx, wy, wz, wa = x[run], y[run], z[run], ascent[run]
+            wt0, wtarget, wceiling = t0[run], target[run], ceiling[run]
+            for s in range(n_steps):
+                dynamics.target = np.minimum(wtarget, wceiling)  # NaN (uncontrolled) propagates
+                t = np.minimum(wt0 + (elapsed0 + s * h), t_limit)
+                wx, wy, wz, wa = advance(dynamics, t, (wx, wy, wz, wa), h)
+                elapsed = elapsed0 + (s + 1) * h
+                outcome, index, wz, wceiling = classify(wx, wy, wz)
+                ended = outcome != Outcome.RUNNING
+                if ended.any():
+                    rows = run[ended]
+                    x[rows], y[rows], z[rows], ascent[rows] = wx[ended], wy[ended], \
+                        wz[ended], wa[ended]
+                    status[rows] = outcome[ended]
+                    end_time[rows] = t0[rows] + elapsed
+                    reached = outcome[ended] == Outcome.REACHED
+                    arrival[rows[reached]] = elapsed
+                    region_index[rows] = index[ended]
+                    record(rows, k + 1, elapsed)
+                    keep = ~ended
+                    run = run[keep]
+                    wx, wy, wz, wa = wx[keep], wy[keep], wz[keep], wa[keep]
+                    wt0, wtarget, wceiling = wt0[keep], wtarget[keep], wceiling[keep]
+                    if run.size == 0:
+                        break
+            x[run], y[run], z[run], ascent[run], ceiling[run] = wx, wy, wz, wa, wceiling
+            bar.update(1)
+            bar.set_postfix(running=int(run.size), refresh=False)
 
-    diagnostics: dict[str, float | int | str] = {
-        "integrator": experiment.integrator,
-        "internal_step_s": step.dt_s,
-        "steps_per_decision": step.steps_per_decision,
-        "decision_period_s": period,
-        "max_horizontal_speed_m_s": step.max_speed_m_s,
-        "smallest_cell_m": step.smallest_cell_m,
-        "depth_time_constant_s": vehicle.depth_time_constant_s,
-    }
-    report = getattr(controller, "diagnostics", None)
-    if callable(report):
-        diagnostics.update({f"controller_{key}": value for key, value in report().items()})
-    diagnostics.update({f"sensor_{key}": value for key, value in sensor.diagnostics().items()})
-    return Rollouts(
-        policy=controller.name,
-        status=status,
-        start_time_s=t0,
-        end_time_s=end_time,
-        arrival_time_s=arrival,
-        region_index=region_index,
-        energy_j=energy_used(end_time - t0, ascent, vehicle),
-        track_time_s=obs["time"],
-        track_x=obs["x"],
-        track_y=obs["y"],
-        track_z=obs["z"],
-        track_target_z=obs["target"],
-        track_estimate_x=obs["estimate_x"],
-        track_estimate_y=obs["estimate_y"],
-        diagnostics=diagnostics,
-    )
+        status[run] = Outcome.TIMEOUT
+        end_time[run] = t0[run] + horizon
+        record(run, n_decisions, horizon)
+        return Rollouts(
+            policy=controller.name,
+            status=status,
+            start_time_s=t0,
+            end_time_s=end_time,
+            arrival_time_s=arrival,
+            region_index=region_index,
+            energy_j=energy_used(end_time - t0, ascent, vehicle),
+            track_time_s=obs["time"],
+            track_x=obs["x"],
+            track_y=obs["y"],
+            track_z=obs["z"],
+            track_target_z=obs["target"],
+            track_estimate_x=obs["estimate_x"],
+            track_estimate_y=obs["estimate_y"],
+            diagnostics=self.diagnostics(),
+        )
+
+    def diagnostics(self) -> dict[str, float | int | str]:
+        """How the group was run, with the controller's and the sensor's counters."""
+        step, experiment = self.step, self.experiment
+        diagnostics: dict[str, float | int | str] = {
+            "integrator": experiment.integrator,
+            "internal_step_s": step.dt_s,
+            "steps_per_decision": step.steps_per_decision,
+            "decision_period_s": self.period,
+            "max_horizontal_speed_m_s": step.max_speed_m_s,
+            "smallest_cell_m": step.smallest_cell_m,
+            "depth_time_constant_s": self.vehicle.depth_time_constant_s,
+        }
+        report = getattr(self.controller, "diagnostics", None)
+        if callable(report):
+            diagnostics.update({f"controller_{key}": value for key, value in report().items()})
+        diagnostics.update({f"sensor_{key}": value
+                            for key, value in self.sensor.diagnostics().items()})
+        return diagnostics

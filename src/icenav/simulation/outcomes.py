@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -19,6 +20,18 @@ class Outcome(IntEnum):
 
 
 OUTCOME_MEANINGS = {o: o.name.lower() for o in Outcome}
+
+#: Diagnostics that count events over a batch (``Rollouts.diagnostics``): merged batches add
+#: them; every other entry must agree.
+ADDITIVE_DIAGNOSTICS = ("controller_decisions", "controller_fallback_decisions",
+                        "controller_no_probability_decisions", "controller_filter_restarts",
+                        "sensor_ranges_heard", "sensor_ranges_dropped",
+                        "sensor_ranges_out_of_range", "sensor_contacts")
+
+#: The per-vehicle arrays of ``Rollouts`` (first axis: vehicles).
+ROW_FIELDS = ("status", "start_time_s", "end_time_s", "arrival_time_s", "region_index",
+              "energy_j", "track_time_s", "track_x", "track_y", "track_z", "track_target_z",
+              "track_estimate_x", "track_estimate_y")
 
 
 @dataclass
@@ -67,6 +80,37 @@ class Rollouts:
     @property
     def n(self) -> int:
         return int(self.status.size)
+
+    def take(self, rows) -> Rollouts:
+        """The rollouts of vehicles ``rows`` (indices, in that order); same diagnostics."""
+        return Rollouts(policy=self.policy, diagnostics=dict(self.diagnostics),
+                        **{name: getattr(self, name)[rows] for name in ROW_FIELDS})
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[Rollouts]) -> Rollouts:
+        """One ``Rollouts`` from batches of the same policy, rows in the given order.
+
+        Diagnostics: the counters of ``ADDITIVE_DIAGNOSTICS`` are added, the other entries
+        (the integrator, the step, ...) must be the same in every batch.
+        """
+        if not parts:
+            raise ValueError("Rollouts.concatenate: no batches")
+        first = parts[0]
+        if any(p.policy != first.policy for p in parts):
+            raise ValueError(f"Rollouts.concatenate: mixed policies {[p.policy for p in parts]}")
+        diagnostics = dict(first.diagnostics)
+        for part in parts[1:]:
+            if part.diagnostics.keys() != diagnostics.keys():
+                raise ValueError("Rollouts.concatenate: batches report different diagnostics")
+            for key, value in part.diagnostics.items():
+                if key in ADDITIVE_DIAGNOSTICS:
+                    diagnostics[key] += value
+                elif value != diagnostics[key]:
+                    raise ValueError(f"Rollouts.concatenate: diagnostic {key!r} differs between "
+                                     f"batches ({diagnostics[key]!r} and {value!r})")
+        return cls(policy=first.policy, diagnostics=diagnostics,
+                   **{name: np.concatenate([getattr(p, name) for p in parts], axis=0)
+                      for name in ROW_FIELDS})
 
     def final_positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, z) of each vehicle's last recorded position."""
