@@ -20,8 +20,9 @@ For each horizontal cell size c (m, dividing 80 and 48 km):
 3. Wall time per stage, and peak resident memory: of the whole process tree (sampled sum, an
    upper bound) and of each worker.
 
-Then, from two or more sizes, each stage's time is fitted as t ∝ cells^b and projected to the
-paper's 12.2 M cells with the same record length and lattice.
+Then, from two or more sizes, each stage's time is fitted as t = a + c·cells (a fixed cost and a
+cost per cell) and projected to the paper's 12.2 M cells with the same record length and
+lattice, assuming the workers' caches hold as many snapshots as measured.
 """
 
 from __future__ import annotations
@@ -79,22 +80,23 @@ def print_run(cell_m: float, cells: int, record_bytes: float, write_s: float,
 
 
 def print_projection(rows: list[tuple[int, RunMeasurement]], target_cells: float) -> None:
-    """Each stage's t ∝ cells^b fitted over the measured sizes, projected to ``target_cells``."""
+    """Each stage's time fitted as t = a + c·cells (least squares over the measured sizes: a
+    fixed cost plus a cost per cell), evaluated at ``target_cells``. It assumes the workers'
+    snapshot caches hold as many snapshots as in the runs measured (worker memory growing with
+    the snapshot); with fixed worker memory the rollouts' release groups narrow and reads
+    grow faster than the cells."""
     cells = np.array([c for c, _ in rows], dtype=float)
-    print(f"\nprojection to {target_cells / 1e6:.1f} M cells (t = t_largest x "
-          f"(cells / cells_largest)^b, b fitted by least squares in log-log):")
-    largest = int(np.argmax(cells))
+    print(f"\nprojection to {target_cells / 1e6:.1f} M cells (t = a + c x cells, least squares "
+          f"over {cells.size} sizes):")
     total = 0.0
     for stage in rows[0][1].seconds:
         seconds = np.array([run.seconds[stage] for _, run in rows])
-        if np.any(seconds <= 0):
-            print(f"  {stage:<28} (not measured at every size)")
-            continue
-        b = float(np.polyfit(np.log(cells), np.log(seconds), 1)[0])
-        projected = float(seconds[largest] * (target_cells / cells[largest]) ** max(b, 0.0))
+        per_cell, fixed = np.polyfit(cells, seconds, 1)
+        projected = float(max(fixed + per_cell * target_cells, seconds.max()))
         total += projected
-        print(f"  {stage:<28} b = {b:5.2f}  {projected / 3600:>8.2f} h")
-    print(f"  {'whole run':<28}           {total / 3600:>8.2f} h")
+        print(f"  {stage:<28} a = {fixed:7.1f} s, c = {per_cell * 1e6:8.2f} s per M cells: "
+              f"{projected / 3600:7.2f} h")
+    print(f"  {'whole run':<28} {total / 3600:.2f} h")
 
 
 def main() -> None:
