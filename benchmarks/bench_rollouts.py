@@ -25,6 +25,7 @@ icenav; ``pip install parcels`` into the venv to measure it).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import time
@@ -158,14 +159,11 @@ def small_cache(cavity, controller, n: int, days: float, fraction: float, common
         view = Cavity(cavity.dataset.chunk({"time": 1}), cyclic=cavity.flow.cyclic)
         view.flow = FlowField(view.dataset, view.grid, cyclic=view.flow.cyclic,
                               cache_bytes=int(fraction * record_bytes))
-        one = mock.patch.object(montecarlo, "release_batches",
-                                lambda flow, t0: [montecarlo.release_order(flow, t0)])
+        one_group = mock.patch.object(montecarlo, "release_batches",
+                                      lambda flow, t0: [montecarlo.release_order(flow, t0)])
         clock = time.perf_counter()
-        if grouped:
+        with contextlib.nullcontext() if grouped else one_group:
             r = simulate(view, controller, n=n, experiment=short, **common)
-        else:
-            with one:
-                r = simulate(view, controller, n=n, experiment=short, **common)
         seconds = time.perf_counter() - clock
         groups = len(montecarlo.release_batches(view.flow, r.start_time_s)) if grouped else 1
         loads = view.flow.cache_info().loads
