@@ -11,8 +11,9 @@ running vehicle (all four RK4 stages, the control law, boundary and outcome chec
 
 Small cache: the same record read as one larger than memory (dask-backed, one snapshot a
 chunk, behind a snapshot cache of ``--cache-fraction`` of the record), MDP rollouts of N vehicles
-over ``--cache-days``, flown in release groups (``release_batches``, the default) and as one
-group (the baseline): seconds, snapshots read, and their ratios; the rows are checked equal.
+over ``--cache-days``, in release groups (``release_batches``) flown interleaved in model time
+(the default) and one group after another (the baseline, the engine before interleaving):
+seconds, snapshots read, and their ratios; the rows are checked equal.
 
 Plain advection: N neutrally buoyant particles released at the same interior points and time,
 advected for ``--advection-days`` with RK4 at icenav's internal step, by ``simulate`` with the
@@ -142,8 +143,8 @@ def run_parcels(cavity, points: np.ndarray, t0: float, dt: float, duration: floa
 
 def small_cache(cavity, controller, n: int, days: float, fraction: float, common: dict,
                 experiment: ExperimentConfig) -> None:
-    """MDP rollouts through a cache of ``fraction`` of the record: release groups against one
-    group (printed)."""
+    """MDP rollouts through a cache of ``fraction`` of the record: release groups interleaved
+    in model time (the default) against the same groups flown one after another (printed)."""
     from unittest import mock
 
     from icenav.ocean.cavity import Cavity
@@ -154,27 +155,27 @@ def small_cache(cavity, controller, n: int, days: float, fraction: float, common
     short = experiment.model_copy(update={"horizon_days": days})
     print(f"\nsmall cache: MDP, N = {n}, {days:g} days, cache {fraction:g} of the "
           f"{record_bytes / 1e6:.0f} MB record")
+    together = montecarlo._Flight.interleave
+    in_turn = mock.patch.object(montecarlo._Flight, "interleave", lambda self, flights, offsets: [
+        together(self, [f], [o])[0] for f, o in zip(flights, offsets, strict=True)])
     results = {}
-    for label, grouped in (("release groups", True), ("one group", False)):
+    for label, patch in (("interleaved", contextlib.nullcontext()), ("in turn", in_turn)):
         view = Cavity(cavity.dataset.chunk({"time": 1}), cyclic=cavity.flow.cyclic)
         view.flow = FlowField(view.dataset, view.grid, cyclic=view.flow.cyclic,
                               cache_bytes=int(fraction * record_bytes))
-        one_group = mock.patch.object(montecarlo, "release_batches",
-                                      lambda flow, t0: [montecarlo.release_order(flow, t0)])
         clock = time.perf_counter()
-        with contextlib.nullcontext() if grouped else one_group:
+        with patch:
             r = simulate(view, controller, n=n, experiment=short, **common)
         seconds = time.perf_counter() - clock
-        groups = len(montecarlo.release_batches(view.flow, r.start_time_s)) if grouped else 1
-        loads = view.flow.cache_info().loads
-        results[label] = (seconds, loads, r)
-        print(f"{label:>15} {seconds:9.2f} s {loads:8d} snapshots read ({groups} groups, cache "
-              f"of {view.flow.cache_info().capacity} snapshots)")
+        info = view.flow.cache_info()
+        results[label] = (seconds, info.loads, r)
+        print(f"{label:>12} {seconds:9.2f} s {info.loads:8d} snapshots read (cache of "
+              f"{info.capacity} snapshots)")
     (t_a, l_a, a), (t_b, l_b, b) = results.values()
     same = all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
                for f in ("status", "track_x", "track_y", "track_z"))
-    print(f"one group / release groups: {t_b / t_a:.1f}x the time, {l_b / max(l_a, 1):.1f}x the "
-          f"reads; rows identical: {same}")
+    print(f"release groups in turn / interleaved: {t_b / t_a:.1f}x the time, "
+          f"{l_b / max(l_a, 1):.1f}x the reads; rows identical: {same}")
 
 
 def main() -> None:
@@ -197,8 +198,7 @@ def main() -> None:
           f"{cavity.flow.times.size} snapshots, cyclic={cavity.flow.cyclic} "
           f"(built in {time.perf_counter() - clock:.1f} s)")
     planner, vehicle = PlannerConfig(), VehicleConfig()
-    experiment = ExperimentConfig(rollouts=args.n, horizon_days=args.days,
-                                  cyclic=cavity.flow.cyclic)
+    experiment = ExperimentConfig(rollouts=args.n, horizon_days=args.days)
     step = internal_step(cavity, planner.decision_period_s, experiment.max_cell_fraction,
                          vehicle.depth_time_constant_s)
     print(f"internal step {step.dt_s:.1f} s ({step.steps_per_decision} per "

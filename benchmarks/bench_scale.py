@@ -3,7 +3,7 @@ dask cluster, and its projection to the Pine-Island-scale job.
 
     .venv/bin/python benchmarks/bench_scale.py [--cells 1000 500] [--days 90] [--interval-h 3]
         [--workers 2] [--worker-memory 4GB] [--rollouts 500] [--folder /tmp/icenav-scale]
-        [--keep]
+        [--keep] [--results scale.json]
 
 For each horizontal cell size c (m, dividing 80 and 48 km):
 
@@ -20,17 +20,19 @@ For each horizontal cell size c (m, dividing 80 and 48 km):
 3. Wall time per stage, and peak resident memory: of the whole process tree (sampled sum, an
    upper bound) and of each worker.
 
-Then, from two or more sizes, each stage's time is fitted as t = a + c·cells (a fixed cost and a
-cost per cell) and projected to the paper's 12.2 M cells with the same record length and
-lattice, assuming the workers' caches hold as many snapshots as measured.
+Then, from two or more sizes (those of this invocation and those kept in ``--results`` from
+earlier ones), each stage's time is fitted as t = a + c·cells (a fixed cost and a cost per
+cell) and projected to the paper's 12.2 M cells with the same record length and lattice.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import shutil
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -54,9 +56,9 @@ def scaled_config(cell_m: float, days: float, interval_s: float) -> SyntheticCon
             raise SystemExit(f"--cells {cell_m:g}: must divide the domain "
                              f"({defaults.length_m:g} x {defaults.width_m:g} m)")
     levels = max(4, round(PAPER_LEVELS * PAPER_CELL_M / cell_m))
-    return SyntheticConfig(cell_size_m=cell_m, levels=levels,
-                           level_thickness_m=PAPER_LEVELS * PAPER_LEVEL_M / levels,
-                           duration_days=days, snapshot_interval_s=interval_s)
+    return SyntheticConfig.on_disk(cell_size_m=cell_m, levels=levels,
+                                   level_thickness_m=PAPER_LEVELS * PAPER_LEVEL_M / levels,
+                                   duration_days=days, snapshot_interval_s=interval_s)
 
 
 def cells_of(config: SyntheticConfig) -> int:
@@ -79,12 +81,31 @@ def print_run(cell_m: float, cells: int, record_bytes: float, write_s: float,
           f"largest worker {worker_peak / 1e9:.2f} GB")
 
 
+def load_results(path: Path | None) -> dict[float, tuple[int, RunMeasurement]]:
+    """Sizes measured earlier and kept in ``path`` (JSON: cell size -> cells and measurement)."""
+    if path is None or not path.exists():
+        return {}
+    kept = json.loads(path.read_text())
+    return {float(cell_m): (int(entry["cells"]), RunMeasurement(**entry["run"], log=""))
+            for cell_m, entry in kept.items()}
+
+
+def save_results(path: Path, rows: dict[float, tuple[int, RunMeasurement]]) -> None:
+    """Keep every size's measurement (without its log) in ``path``, written atomically."""
+    kept = {f"{cell_m:g}": {"cells": cells, "run": {k: v for k, v in asdict(run).items()
+                                                      if k != "log"}}
+            for cell_m, (cells, run) in sorted(rows.items(), reverse=True)}
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(kept, indent=1))
+    partial.replace(path)
+
+
 def print_projection(rows: list[tuple[int, RunMeasurement]], target_cells: float) -> None:
     """Each stage's time fitted as t = a + c·cells (least squares over the measured sizes: a
-    fixed cost plus a cost per cell), evaluated at ``target_cells``. It assumes the workers'
-    snapshot caches hold as many snapshots as in the runs measured (worker memory growing with
-    the snapshot); with fixed worker memory the rollouts' release groups narrow and reads
-    grow faster than the cells."""
+    fixed cost plus a cost per cell), evaluated at ``target_cells``. The rollouts fly their
+    release groups interleaved in model time, so they read the record about once per task
+    whatever the workers' cache holds (a few snapshots suffice): the fit needs no assumption
+    on worker memory beyond that."""
     cells = np.array([c for c, _ in rows], dtype=float)
     print(f"\nprojection to {target_cells / 1e6:.1f} M cells (t = a + c x cells, least squares "
           f"over {cells.size} sizes):")
@@ -110,9 +131,13 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=500)
     parser.add_argument("--folder", type=Path, default=Path("/tmp/icenav-scale"))
     parser.add_argument("--keep", action="store_true", help="keep the records afterwards")
+    parser.add_argument("--results", type=Path,
+                        help="JSON file keeping each size's measurements across invocations; "
+                        "the projection fits every size in it (a size measured again replaces "
+                        "its entry)")
     args = parser.parse_args()
     args.folder.mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows = load_results(args.results)
     for cell_m in args.cells:
         config = scaled_config(cell_m, args.days, args.interval_h * 3600.0)
         cells = cells_of(config)
@@ -140,10 +165,13 @@ def main() -> None:
         print_run(cell_m, cells, record_bytes, write_s, run, args.workers, args.worker_memory)
         print(f"  planning {sum(run.seconds[s] for s in PLANNING):.1f} s; outcomes:\n    "
               + (out / "table.txt").read_text().strip().replace("\n", "\n    "))
-        rows.append((cells, run))
+        rows[cell_m] = (cells, run)
+        if args.results is not None:
+            save_results(args.results, rows)
     if len(rows) >= 2:
         domain = SyntheticConfig()
-        print_projection(rows, PAPER_LEVELS * (domain.width_m / PAPER_CELL_M)
+        print_projection([rows[c] for c in sorted(rows, reverse=True)],
+                         PAPER_LEVELS * (domain.width_m / PAPER_CELL_M)
                          * (domain.length_m / PAPER_CELL_M))
 
 

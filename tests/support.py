@@ -6,6 +6,7 @@
   is copied, never linked, so breaking a copy cannot touch the shared data);
 - random planning problems with a slow, obviously correct dense reference model built with
   loops (paper eqs. 2–3 and 6), and a uniform channel flow with hand-computable values;
+- a cavity's record read as one larger than memory, through a small snapshot cache;
 - rollout batches with chosen outcomes for the report layer.
 """
 
@@ -27,6 +28,7 @@ import xarray as xr
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
+from icenav.ocean.flow import FlowField
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
@@ -527,6 +529,16 @@ def dense_model(problem: Problem):
                         lump += p * planner.failure_penalty
             R[s, a] = step_reward(problem, s, a) + gamma * lump
     return P, R, feasible
+
+
+def with_snapshot_cache(cavity: Cavity, snapshots: int) -> Cavity:
+    """The same record read as one larger than memory: dask-backed, one snapshot a chunk,
+    behind a cache of ``snapshots`` snapshots."""
+    chunked = Cavity(cavity.dataset.chunk({"time": 1}), cyclic=cavity.flow.cyclic)
+    itemsize = chunked.dataset["U"].dtype.itemsize
+    chunked.flow = FlowField(chunked.dataset, chunked.grid, cyclic=chunked.flow.cyclic,
+                             cache_bytes=snapshots * 3 * chunked.grid.hfac_c.size * itemsize)
+    return chunked
 
 
 def channel_cavity(stride: float, delta: float) -> Cavity:

@@ -15,9 +15,10 @@ place.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
 #: Largest magnitude of a reward, penalty, energy weight or hotel power: no mission needs more,
 #: and much larger values overflow the value iteration's float64 sums (1e308 did).
@@ -272,8 +273,11 @@ SPEED_BOUND_M_S = 10.0
 #: Longest length scale of the built-in scenario's patterns, m (a quarter of the Earth's
 #: circumference; longer ones only cost time).
 LENGTH_BOUND_M = 1e7
-#: Most velocity values (U, V and W over every cell and snapshot) a built-in record may hold.
+#: Most velocity values (U, V and W over every cell and snapshot) a built-in record may hold
+#: in memory (``SyntheticConfig.on_disk`` lifts it for a record written block by block).
 SYNTHETIC_MAX_VALUES = 2e9
+#: Validation context key of ``SyntheticConfig.on_disk``.
+_ON_DISK = "record_on_disk"
 
 
 class SyntheticConfig(_Strict):
@@ -425,20 +429,29 @@ class SyntheticConfig(_Strict):
     geometry_perturbation_length_m: float = Field(8000.0, gt=0, le=LENGTH_BOUND_M)
     geometry_perturbation_seed: int = Field(1, ge=0, lt=2**64)
 
+    @classmethod
+    def on_disk(cls, **values) -> SyntheticConfig:
+        """The parameters ``values`` for a record written to disk block by block
+        (``ocean.synthetic.write_synthetic_zarr``): no bound on the record's size in memory."""
+        return cls.model_validate(values, context={_ON_DISK: True})
+
     @model_validator(mode="after")
-    def _consistent_layout(self) -> SyntheticConfig:
+    def _consistent_layout(self, info: ValidationInfo) -> SyntheticConfig:
         cell = self.cell_size_m
         counts = {"length_m": self.length_m / cell, "width_m": self.width_m / cell,
                   "duration_days": self.duration_days * 86400.0 / self.snapshot_interval_s}
         values = 3 * counts["length_m"] * counts["width_m"] * self.levels * counts[
             "duration_days"]
-        if not values <= SYNTHETIC_MAX_VALUES:
-            raise ValueError(
-                f"the record would hold {values:.3g} velocity values ({counts['length_m']:.3g} "
+        size = (f"the record would hold {values:.3g} velocity values ({counts['length_m']:.3g} "
                 f"x {counts['width_m']:.3g} cells, {self.levels} levels, "
-                f"{counts['duration_days']:.3g} snapshots); at most {SYNTHETIC_MAX_VALUES:.0e} "
-                "(8 GB as float32): coarsen cell_size_m or snapshot_interval_s, or shorten "
-                "duration_days")
+                f"{counts['duration_days']:.3g} snapshots)")
+        if not values < math.inf:
+            raise ValueError(f"{size}: not a finite record")
+        if not (info.context or {}).get(_ON_DISK) and not values <= SYNTHETIC_MAX_VALUES:
+            raise ValueError(
+                f"{size}; at most {SYNTHETIC_MAX_VALUES:.0e} (8 GB as float32) in memory: "
+                "coarsen cell_size_m or snapshot_interval_s, or shorten duration_days "
+                "(SyntheticConfig.on_disk, for write_synthetic_zarr, has no such bound)")
         for name in ("length_m", "width_m"):
             cells = counts[name]
             if abs(cells - round(cells)) > 1e-6 or round(cells) < 8:

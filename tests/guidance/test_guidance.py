@@ -3,10 +3,12 @@ implementation, and equal to MDP as σ → 0), each fed observations, never the 
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import numpy as np
 import pytest
+from support import with_snapshot_cache
 
 from icenav.config import ExperimentConfig, LocalisationConfig, PlannerConfig, VehicleConfig
 from icenav.guidance import (
@@ -24,6 +26,7 @@ from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
 from icenav.simulation import GaussianFixSensor, PerfectSensor, simulate
+from icenav.simulation.outcomes import ROW_FIELDS
 from icenav.streams import VehicleStreams
 
 DAY = 86400.0
@@ -358,6 +361,55 @@ def test_particle_qmdp_keeps_a_belief_from_noisy_fixes():
     part = rollouts(particle_qmdp(300, process_sigma_m=100.0), n=3, vehicle_ids=[2, 5, 7],
                     sensor=GaussianFixSensor(loc))
     np.testing.assert_array_equal(part.track_x, flown.track_x[[2, 5, 7]])
+
+
+def test_release_groups_fly_stateful_policies_on_their_own_copies():
+    """Through a 6-snapshot cache the vehicles fly in interleaved release groups, each on its
+    own copy of the controller and the sensor: QMDP on correlated fixes and QMDP over
+    particles (carried through a model frame) give the rows and counters of the record in
+    memory, bitwise, and the copies leave the original's batch state alone."""
+    from icenav.guidance.frame import ModelFrameController
+    from icenav.simulation.montecarlo import release_batches
+
+    cavity, region, planner, store = planned()
+    small = with_snapshot_cache(cavity, 6)
+    loc = LocalisationConfig(noise_model="correlated", correlation_time_s=DAY)
+
+    def policies(geometry):
+        qmdp = QMDPController(store, geometry, loc)
+        particles = ModelFrameController(particle_qmdp(100), cavity.grid, cavity.grid)
+        return (qmdp, GaussianFixSensor(loc)), (particles, GaussianFixSensor(loc))
+
+    experiment = ExperimentConfig(horizon_days=2.0, seed=4)
+    kw = dict(start_xyz=(2500.0, 5000.0, -60.0), n=12, regions=[region],
+              vehicle=VehicleConfig(), planner=planner, experiment=experiment, progress=False)
+    for (want_policy, want_sensor), (policy, sensor) in zip(policies(cavity.geometry),
+                                                           policies(small.geometry),
+                                                           strict=True):
+        want = simulate(cavity, want_policy, sensor=want_sensor, **kw)
+        got = simulate(small, policy, sensor=sensor, **kw)
+        assert len(release_batches(small.flow, want.start_time_s)) >= 3
+        for name in ROW_FIELDS:
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name),
+                                          err_msg=f"{policy.name}: {name}")
+        assert got.diagnostics == want.diagnostics
+
+    def exact_fixes(x) -> Observation:
+        sensor = GaussianFixSensor(LocalisationConfig(sigma_x_m=0.0, sigma_y_m=0.0,
+                                                      sigma_z_m=0.0))
+        sensor.reset(VehicleStreams.from_seed(0, np.arange(x.size)))
+        return sensor.observe(np.zeros(x.size), x, np.full(x.size, 5000.0),
+                              np.full(x.size, -60.0))
+
+    original = particle_qmdp(50)
+    original.reset(2, VehicleStreams.from_seed(0, np.arange(2)))
+    original.command(exact_fixes(np.array([2500.0, 3000.0])))
+    kept = original.filter.x.copy()
+    other = copy.copy(original)
+    assert other.filter is not original.filter and other.policy is original.policy
+    other.reset(3, VehicleStreams.from_seed(1, np.arange(3)))
+    other.command(exact_fixes(np.full(3, 4000.0)))
+    np.testing.assert_array_equal(original.filter.x, kept)
 
 
 def test_the_position_steered_by_is_recorded_at_every_decision():

@@ -329,6 +329,28 @@ def test_small_cache_evicts_and_still_answers_every_time(linear_dataset):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("cyclic", [False, True])
+def test_vehicles_spread_over_a_small_cache_read_each_snapshot_once(cyclic):
+    """Three vehicles 2.5 snapshot intervals apart move forward through a 40-snapshot record
+    behind a 7-snapshot cache (their six brackets, with gaps between them, always fit): every
+    snapshot is read once. Least-recently-used eviction dropped snapshots in the gaps,
+    which the vehicles behind reach next, and read a quarter of them twice (50 reads)."""
+    times = 100.0 * np.arange(40)
+    ds = make_dataset(shape=SHAPE, spacing=SPACING, origin=(-500.0, 2000.0), times=times,
+                      u=U_LINEAR, v=V_LINEAR, w=W_LINEAR)
+    snapshot_bytes = 3 * int(np.prod(SHAPE)) * 8
+    lazy = flow_of(lazy_copy(ds, set()), cyclic=cyclic, cache_bytes=7 * snapshot_bytes)
+    eager = flow_of(ds, cyclic=cyclic)
+    x, y, z = interior_points(lazy.grid, 3, seed=16)
+    first = 1800.0 if cyclic else 0.0  # cyclic: from halfway round, once through the wrap
+    for t in first + 25.0 * np.arange(int((times[-1] - 500.0) / 25.0)):
+        at = t + np.array([0.0, 250.0, 500.0])
+        for a, b in zip(lazy.velocity(x, y, z, at), eager.velocity(x, y, z, at), strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert lazy.cache_info().capacity == 7
+    assert lazy.cache_info().loads == times.size
+
+
 def test_a_dask_record_graph_is_optimised_once_not_per_read(linear_dataset, monkeypatch):
     """Reading a snapshot slices a graph optimised once per component: re-optimising the whole
     record's graph for every snapshot read (dask culls and fuses every chunk's tasks) made

@@ -616,6 +616,21 @@ def test_zarr_writer_gives_the_same_record_block_by_block(tmp_path):
         write_synthetic_zarr(path, SHORT)
 
 
+def test_a_record_for_disk_may_exceed_the_in_memory_bound():
+    """400 m cells and 175 levels over 90 days of 3-hourly snapshots: 9.07e9 velocity values
+    (36 GB as float32) is refused in memory, accepted for a record written block by block;
+    every other check still applies to it."""
+    fine = dict(cell_size_m=400.0, levels=175, level_thickness_m=50 / 7, duration_days=90.0,
+                snapshot_interval_s=10800.0)
+    with pytest.raises(pydantic.ValidationError, match="9.07e.09 velocity values.*in memory"):
+        SyntheticConfig(**fine)
+    assert SyntheticConfig.on_disk(**fine).cell_size_m == 400.0
+    with pytest.raises(pydantic.ValidationError, match="whole number"):
+        SyntheticConfig.on_disk(**{**fine, "width_m": 48100.0})
+    with pytest.raises(pydantic.ValidationError, match="not a finite record"):
+        SyntheticConfig.on_disk(**{**fine, "length_m": 1e308, "width_m": 1e308})
+
+
 def test_a_failed_zarr_write_leaves_nothing(tmp_path, monkeypatch):
     from icenav.ocean import synthetic
 

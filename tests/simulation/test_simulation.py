@@ -8,16 +8,16 @@ import math
 
 import numpy as np
 import pytest
+from support import with_snapshot_cache
 
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.guidance import DepthFraction, Drift
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
-from icenav.ocean.flow import FlowField
 from icenav.ocean.regions import Region
 from icenav.simulation import Outcome, internal_step, montecarlo, simulate, start_time_window
 from icenav.simulation.integrate import max_horizontal_speed, rk4_step
-from icenav.simulation.montecarlo import release_batches, release_order
+from icenav.simulation.montecarlo import release_batches
 from icenav.simulation.outcomes import ROW_FIELDS
 from icenav.simulation.vehicle import relative_vertical_speed
 
@@ -465,16 +465,6 @@ def test_a_split_batch_gives_identical_per_vehicle_results():
                                       np.concatenate([getattr(p, name) for p in parts]))
 
 
-def with_snapshot_cache(cavity: Cavity, snapshots: int) -> Cavity:
-    """The same record read as one larger than memory: dask-backed, one snapshot a chunk,
-    behind a cache of ``snapshots`` snapshots."""
-    chunked = Cavity(cavity.dataset.chunk({"time": 1}), cyclic=cavity.flow.cyclic)
-    itemsize = chunked.dataset["U"].dtype.itemsize
-    chunked.flow = FlowField(chunked.dataset, chunked.grid, cyclic=chunked.flow.cyclic,
-                             cache_bytes=snapshots * 3 * chunked.grid.hfac_c.size * itemsize)
-    return chunked
-
-
 @pytest.mark.parametrize("cyclic", [False, True])
 def test_release_batches_span_what_the_cache_holds(cyclic):
     """A 6-snapshot cache of a 6-hourly record: a group spans 4 intervals (24 h) of release
@@ -491,30 +481,36 @@ def test_release_batches_span_what_the_cache_holds(cyclic):
     assert len(whole) == 1 and whole[0].tolist() == list(range(t0.size))
 
 
-def test_release_groups_fly_as_the_whole_record_and_read_it_once_each(monkeypatch):
-    """Rollouts through a 6-snapshot cache equal those on the record in memory, bitwise; each
-    release group reads at most its horizon plus a cache of snapshots, and flying all 40
-    vehicles as one group (their times spread over 11 days) reads many times more."""
-    cavity = time_varying_cavity()
+def test_release_groups_fly_as_the_whole_record_and_read_it_once(monkeypatch):
+    """Rollouts through a 6-snapshot cache equal those on the record in memory, bitwise. The
+    release groups fly interleaved in model time, so the record is read once along their way:
+    at most the stretch from the first release to the last arrival plus a cache of snapshots,
+    however many groups there are. Flown one group after another, each group reads its own
+    stretch (about the 4-day horizon): 171 reads against 64 here (9 groups)."""
+    cavity = time_varying_cavity(cyclic=True)
     starts = np.column_stack([np.linspace(12000, 18000, 40), np.full(40, 15000.0),
                               np.linspace(-60, -150, 40)])
-    kw = dict(start=starts, n=40, horizon_days=1.0, seed=5)
+    kw = dict(start=starts, n=40, horizon_days=4.0, seed=5, max_cell_fraction=1.0,
+              vehicle=VehicleConfig())
     want = run(cavity, DepthFraction(cavity.geometry), **kw)
     small = with_snapshot_cache(cavity, 6)
     got = run(small, DepthFraction(small.geometry), **kw)
     for name in ROW_FIELDS:
         np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
     assert got.diagnostics == want.diagnostics
-    groups = release_batches(small.flow, want.start_time_s)
-    per_group = DAY / (6 * HOUR) + 6
-    assert 3 <= len(groups) and small.flow.cache_info().loads <= len(groups) * per_group
+    step = internal_step(cavity, 4 * HOUR, 1.0, VehicleConfig().depth_time_constant_s).dt_s
+    groups = release_batches(small.flow, want.start_time_s, step)
+    stretch = (np.nanmax(want.end_time_s) - want.start_time_s.min()) / (6 * HOUR)
+    loads = small.flow.cache_info().loads
+    assert len(groups) >= 6 and loads <= stretch + 6 + 1
 
-    one_group = with_snapshot_cache(cavity, 6)
-    monkeypatch.setattr(montecarlo, "release_batches",
-                        lambda flow, t0: [release_order(flow, t0)])
-    alone = run(one_group, DepthFraction(one_group.geometry), **kw)
+    together = montecarlo._Flight.interleave
+    in_turn = with_snapshot_cache(cavity, 6)
+    monkeypatch.setattr(montecarlo._Flight, "interleave", lambda self, flights, offsets: [
+        together(self, [f], [o])[0] for f, o in zip(flights, offsets, strict=True)])
+    alone = run(in_turn, DepthFraction(in_turn.geometry), **kw)
     np.testing.assert_array_equal(alone.track_x, want.track_x)
-    assert one_group.flow.cache_info().loads >= 5 * small.flow.cache_info().loads
+    assert in_turn.flow.cache_info().loads >= 2.5 * loads
 
 
 def test_rollouts_take_reorders_rows():

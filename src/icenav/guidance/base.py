@@ -100,6 +100,11 @@ class Controller(Protocol):
     (n,) arrays, local m, or None: the horizontal position its latest command was taken on
     (the simulator records it; without it, the observation handed over is what was steered by).
 
+    ``copy.copy(controller)`` must give a controller whose ``reset`` and ``command`` leave the
+    original's batch untouched (the simulator flies interleaved release groups on copies):
+    ``reset`` binds new per-batch state, and a controller holding another stateful object
+    copies that in its ``__copy__``; read-only parts (the policy, geometry) are shared.
+
     Attributes:
         name: the policy's name (one of ``icenav.config.POLICY_NAMES`` for the built-in ones).
     """

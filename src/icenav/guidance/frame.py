@@ -12,6 +12,7 @@ no water: ``experiment.protocol``.)
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -35,6 +36,11 @@ class ModelFrameController:
         self.name = controller.name
         self.truth_grid = truth_grid
         self.model_grid = model_grid
+
+    def __copy__(self) -> ModelFrameController:
+        """Another batch's controller: a copy of the wrapped one, the same grids."""
+        return ModelFrameController(copy.copy(self.controller), self.truth_grid,
+                                    self.model_grid)
 
     def reset(self, n: int, streams: VehicleStreams) -> None:
         self.controller.reset(n, streams)

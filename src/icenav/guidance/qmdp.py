@@ -16,6 +16,8 @@ feasible there; ``fallback_decisions`` counts these decisions.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from icenav.config import LocalisationConfig
@@ -154,6 +156,14 @@ class ParticleQMDPController:
         self.start_sigma_m = tuple(float(s) for s in start_sigma_m)
         self.depth_rating_m = float(depth_rating_m)
         self.belief_points = int(belief_points)
+
+    def __copy__(self) -> ParticleQMDPController:
+        """Another batch's controller: its own particle filter state, the same policy,
+        geometry and flow model."""
+        other = object.__new__(type(self))
+        other.__dict__.update(self.__dict__)
+        other.filter = copy.copy(self.filter)
+        return other
 
     def reset(self, n: int, streams: VehicleStreams) -> None:
         if streams.n != n:

@@ -35,7 +35,8 @@ a curvilinear grid the positions are its index frame and U, V are grid-aligned (
 Storage: snapshots are kept in the dataset's float32/float64 and read lazily. Records that are
 not dask-backed and fit ``cache_bytes`` are read whole on first use (no copy when they are numpy
 already); otherwise only the snapshots a query needs are loaded, validated and kept in a cache
-of snapshot slots (least recently used evicted) bounded by ``cache_bytes``. Each loaded
+of snapshot slots bounded by ``cache_bytes``, evicting first the snapshots just behind those
+needed (time moves forward: they are needed again last; ``_eviction_order``). Each loaded
 snapshot is checked: NaN or Inf in a wet cell raises :class:`CavityDataError`. The compiled
 kernel (numba, parallel over ranges of points) computes in float64; the per-point helpers are
 inlined into the serial range loop (inlining them into the parallel loop itself multiplies the
@@ -44,7 +45,6 @@ compile time).
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from typing import NamedTuple
 
 import dask
@@ -307,7 +307,7 @@ class FlowField:
         self._capacity = nt if self._whole_record else min(nt, max(2, cache_bytes //
                                                                    snapshot_bytes))
         self._blocks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._slot_of: OrderedDict[int, int] = OrderedDict()
+        self._slot_of: dict[int, int] = {}
         self._free_slots = list(range(self._capacity))
         self._validated = np.zeros(nt, dtype=bool)
         self._identity_map = np.arange(nt, dtype=np.int64)
@@ -410,10 +410,9 @@ class FlowField:
             self._blocks = tuple(np.empty(shape, dtype=self._dtype) for _ in COMPONENTS)
         needed_set = {int(i) for i in needed}
         missing = [i for i in sorted(needed_set) if i not in self._slot_of]
-        for index in needed_set.difference(missing):
-            self._hits += 1
-            self._slot_of.move_to_end(index)
+        self._hits += len(needed_set) - len(missing)
         batch = max(1, READ_BATCH_BYTES // self._snapshot_bytes)
+        victims = self._eviction_order(needed_set) if missing else []
         for start in range(0, len(missing), batch):
             indices = missing[start:start + batch]
             for index, snapshot in zip(indices, self._read_snapshots(indices), strict=True):
@@ -422,8 +421,7 @@ class FlowField:
                 if self._free_slots:
                     slot = self._free_slots.pop()
                 else:
-                    victim = next(i for i in self._slot_of if i not in needed_set)
-                    slot = self._slot_of.pop(victim)
+                    slot = self._slot_of.pop(victims.pop())
                     self._evictions += 1
                 for block, values in zip(self._blocks, snapshot, strict=True):
                     block[slot] = values
@@ -433,6 +431,21 @@ class FlowField:
         for index, slot in self._slot_of.items():
             slot_map[index] = slot
         return slot_map
+
+    def _eviction_order(self, needed: set[int]) -> list[int]:
+        """Resident snapshots not ``needed``, the next to evict last: those just behind the
+        earliest needed snapshot first (time only moves forward, so they are needed again
+        last), then those farthest ahead. Least-recently-used would evict the snapshots
+        between vehicles spread over the record instead, which the vehicles behind them
+        reach next. For a cyclic record "behind" wraps round the period."""
+        nt = self.times.size
+        ordered = np.sort(np.fromiter(needed, dtype=np.int64, count=len(needed)))
+        earliest = int(ordered[0])
+        if self.cyclic and ordered.size > 1:  # the needed snapshots start after the widest gap
+            gaps = np.diff(np.append(ordered, ordered[0] + nt))
+            earliest = int(ordered[(int(np.argmax(gaps)) + 1) % ordered.size])
+        spare = [i for i in self._slot_of if i not in needed]
+        return sorted(spare, key=lambda i: (i - earliest) % nt)
 
     def _lazy_record(self, name: str):
         """The dask array of component ``name`` with its graph optimised once (materialised and

@@ -4,8 +4,13 @@ The simulator evaluates a policy on the *record* (every snapshot, interpolated i
 the planning statistics. All vehicles of a batch share the elapsed time since their release;
 their model times differ by their start times. Where the record does not fit the snapshot
 cache, a batch is flown as groups of nearby release times (``release_batches``) so that each
-step needs only a cache of snapshots. The Python loop runs over groups, decisions and internal
-steps only; every operation inside is vectorised over the vehicles still under way.
+step needs only a cache of snapshots, and the groups are interleaved in model time
+(``_Flight.interleave``): a group joins when the groups under way reach its release times,
+and from then on every group under way takes each internal step together, in one vectorised
+step, so the cache slides along the record once instead of once per group. Each group has its
+own copy of the controller and sensor state (``copy.copy``) and decides on its own. The Python
+loop runs over decisions and internal steps (and, at a decision, over groups) only; every
+operation inside is vectorised over the vehicles still under way.
 
 Per internal step (``integrate.internal_step``) each running vehicle is advanced by the chosen
 integrator, then classified:
@@ -38,8 +43,10 @@ vehicle's result depends on its id, never on the batch it runs in: split a run w
 
 from __future__ import annotations
 
+import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from tqdm import tqdm
@@ -173,22 +180,24 @@ def release_order(flow, t0: np.ndarray) -> np.ndarray:
     return np.argsort(_record_phase(flow, t0), kind="stable")
 
 
-def release_batches(flow, t0: np.ndarray) -> list[np.ndarray]:
-    """Vehicles grouped by release time so that one group's flow fits the snapshot cache.
+def release_batches(flow, t0: np.ndarray, step_s: float = 0.0) -> list[np.ndarray]:
+    """Vehicles grouped by release time so that the groups' flow fits the snapshot cache.
 
-    All vehicles of a group advance together at the same elapsed time; their model times
-    span at most ``capacity − 2`` of the record's shortest snapshot intervals, so every step
-    needs at most ``capacity`` snapshots and the cache slides along the record once per group
-    instead of holding the whole record. Indices within a group are in release order; one
-    group of every vehicle in the given order when the cache holds the whole record (or the
-    record is steady).
+    All vehicles of a group advance together at the same elapsed time, and the groups are
+    flown interleaved in model time, each within an internal step ``step_s`` of the others'
+    (``simulate``). A group's model times therefore span at most ``capacity − 2`` of the
+    record's shortest snapshot intervals less two steps (never less than one release time),
+    so the groups under way at once need at most ``capacity`` snapshots and the cache slides
+    along the record once. Indices within a group are in release order; one group of every
+    vehicle in the given order when the cache holds the whole record (or the record is
+    steady).
     """
     n = int(np.asarray(t0).size)
     info = flow.cache_info()
     if info.whole_record or flow.times.size == 1:
         return [np.arange(n)]
     order = release_order(flow, t0)
-    span = (info.capacity - 2) * float(np.min(np.diff(flow.times)))
+    span = max(0.0, (info.capacity - 2) * float(np.min(np.diff(flow.times))) - 2 * step_s)
     phase = _record_phase(flow, t0)[order]
     batches, begin = [], 0
     while begin < n:
@@ -227,10 +236,11 @@ def simulate(
 ) -> Rollouts:
     """Roll out ``n`` vehicles under ``controller`` through the cavity's record.
 
-    Vehicles are flown in groups of nearby release times (``release_batches``) when the
-    record does not fit the flow's snapshot cache, so memory stays bounded and each group
-    reads the record once along its way; the rows are in the order given and the results
-    those of one group (a vehicle's draws depend on its id only).
+    Vehicles are flown in groups of nearby release times (``release_batches``), interleaved
+    in model time, when the record does not fit the flow's snapshot cache, so memory stays
+    bounded and the record is read once along the groups' way; the rows are in the order
+    given and the results those of one group (a vehicle's draws depend on its id only).
+    The first group runs on ``controller`` and ``sensor`` themselves, the others on copies.
 
     Args:
         cavity: an ``icenav.ocean.Cavity``.
@@ -260,25 +270,41 @@ def simulate(
     streams = VehicleStreams.from_seed(experiment.seed if rng is None else rng, ids)
     start = _start_positions(start_xyz, n, cavity.geometry)
     t0 = release_times(cavity.flow, experiment, streams, start_times)
-    flight = _Flight(cavity, controller, PerfectSensor() if sensor is None else sensor,
-                     list(regions), vehicle, planner, experiment)
-    batches = release_batches(cavity.flow, t0)
+    sensor = PerfectSensor() if sensor is None else sensor
+    flight = _Flight(cavity, list(regions), vehicle, planner, experiment)
+    batches = release_batches(cavity.flow, t0, flight.step.dt_s)
+    phase = _record_phase(cavity.flow, t0)
     with tqdm(total=flight.n_decisions * len(batches), desc=controller.name, unit="decision",
               disable=not progress, leave=False) as bar:
-        parts = [flight.fly(start[rows], t0[rows], streams.subset(rows), bar)
-                 for rows in batches]
+        flights = [flight.fly(controller if g == 0 else copy.copy(controller),
+                              sensor if g == 0 else copy.copy(sensor),
+                              start[rows], t0[rows], streams.subset(rows), bar)
+                   for g, rows in enumerate(batches)]
+        parts = flight.interleave(flights, [float(phase[rows].min()) for rows in batches])
     if len(parts) == 1 and np.array_equal(batches[0], np.arange(n)):
         return parts[0]
     return Rollouts.concatenate(parts).take(np.argsort(np.concatenate(batches)))
 
 
-class _Flight:
-    """What the groups of one ``simulate`` call share: the cavity, the policy and sensors, the
-    end regions, the domain and the internal step."""
+class _StepRequest(NamedTuple):
+    """One group's next internal step: vehicles at ``state`` (x, y, z, ascent; local m, m)
+    and model times ``t`` (s), steered to ``target`` (m; NaN uncontrolled), for ``h`` s;
+    ``elapsed`` (s) since the group's release when the step begins."""
 
-    def __init__(self, cavity, controller: Controller, sensor: Sensor, regions: list[Region],
-                 vehicle: VehicleConfig, planner: PlannerConfig, experiment: ExperimentConfig):
-        self.cavity, self.controller, self.sensor = cavity, controller, sensor
+    elapsed: float
+    t: np.ndarray
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    h: float
+    target: np.ndarray
+
+
+class _Flight:
+    """What the groups of one ``simulate`` call share: the cavity, the end regions, the
+    domain and the internal step (each group flies with its own controller and sensor)."""
+
+    def __init__(self, cavity, regions: list[Region], vehicle: VehicleConfig,
+                 planner: PlannerConfig, experiment: ExperimentConfig):
+        self.cavity = cavity
         self.regions, self.vehicle, self.experiment = regions, vehicle, experiment
         self.horizon = experiment.horizon_days * SECONDS_PER_DAY
         self.period = planner.decision_period_s
@@ -288,6 +314,62 @@ class _Flight:
         self.advance = stepper(experiment.integrator)
         self.dynamics = VehicleDynamics(cavity.flow, vehicle)
         self.n_decisions = max(1, math.ceil(self.horizon / self.period * (1 - 1e-12)))
+
+    def interleave(self, flights: list[Generator[_StepRequest, tuple, Rollouts]],
+                   offsets: Sequence[float]) -> list[Rollouts]:
+        """Fly groups (``fly`` generators) to their ends together in model time; their results
+        in their order.
+
+        ``offsets`` (s) are the groups' earliest release phases, so offset + elapsed is where in
+        the record a group's earliest vehicle is (its key). The groups under way all take each
+        internal step together (``take_steps``); a group joins when its offset is within one
+        internal step of the smallest key, so the keys under way stay within a step of each
+        other (every group advances by the same step) and the groups need the same snapshots.
+        """
+        results: list[Rollouts | None] = [None] * len(flights)
+        waiting = sorted(range(len(flights)), key=lambda g: offsets[g], reverse=True)
+        running: dict[int, _StepRequest] = {}
+
+        def resume(g: int, result=None) -> None:
+            try:
+                running[g] = next(flights[g]) if result is None else flights[g].send(result)
+            except StopIteration as finished:
+                results[g] = finished.value
+                running.pop(g, None)
+
+        while waiting or running:
+            if not running:
+                resume(waiting.pop())
+                continue
+            lowest = min(offsets[g] + request.elapsed for g, request in running.items())
+            while waiting and offsets[waiting[-1]] <= lowest + self.step.dt_s:
+                resume(waiting.pop())
+            groups = list(running)
+            for g, result in zip(groups, self.take_steps([running[g] for g in groups]),
+                                 strict=True):
+                resume(g, result)
+        return results
+
+    def take_steps(self, requests: list[_StepRequest]) -> list[tuple]:
+        """Take the groups' internal steps in one vectorised step: for each group, its vehicles'
+        new (x, y, held z, ascent, outcome, region index, ceiling) (see ``classify``)."""
+        sizes = [request.t.size for request in requests]
+        if len(requests) == 1:
+            t, state, h, target = requests[0].t, requests[0].state, requests[0].h, \
+                requests[0].target
+        else:
+            t = np.concatenate([request.t for request in requests])
+            state = tuple(np.concatenate(parts) for parts in zip(
+                *(request.state for request in requests), strict=True))
+            steps = np.array([request.h for request in requests])
+            h = steps[0] if np.all(steps == steps[0]) else np.repeat(steps, sizes)
+            target = np.concatenate([request.target for request in requests])
+        self.dynamics.target = target
+        x, y, z, ascent = self.advance(self.dynamics, t, state, h)
+        outcome, index, z, ceiling = self.classify(x, y, z)
+        bounds = np.cumsum(sizes)[:-1]
+        return list(zip(*(np.split(a, bounds) for a in (x, y, z, ascent, outcome, index,
+                                                         ceiling)), strict=True))
 
     def classify(self, px, py, pz):
         """(outcome, region index, depth held within the column, ceiling) of points."""
@@ -306,13 +388,17 @@ class _Flight:
         outcome[(outcome == Outcome.RUNNING) & ~ok] = Outcome.GROUNDED
         return outcome, index, pz, top
 
-    def fly(self, start: np.ndarray, t0: np.ndarray, streams: VehicleStreams,
-            bar: tqdm) -> Rollouts:
-        """Roll out one group of vehicles released at ``start`` (n, 3) at times ``t0`` (n,)."""
+    def fly(self, controller: Controller, sensor: Sensor, start: np.ndarray, t0: np.ndarray,
+            streams: VehicleStreams, bar: tqdm) -> Generator[_StepRequest, tuple, Rollouts]:
+        """Roll out one group of vehicles released at ``start`` (n, 3) at times ``t0`` (n,).
+
+        A generator: it yields a ``_StepRequest`` for each internal step, is sent the step's
+        result (``take_steps``) and returns the group's ``Rollouts`` (``interleave`` runs it).
+        """
         n = t0.size
-        controller, sensor, vehicle, step = self.controller, self.sensor, self.vehicle, self.step
+        vehicle, step = self.vehicle, self.step
         horizon, period, n_decisions = self.horizon, self.period, self.n_decisions
-        dynamics, advance, classify = self.dynamics, self.advance, self.classify
+        classify = self.classify
         t_limit = self.cavity.flow.t_end  # absorbs rounding of t0 + elapsed at the record's end
         controller.reset(n, streams)
         sensor.reset(streams)
@@ -371,11 +457,11 @@ class _Flight:
             wx, wy, wz, wa = x[run], y[run], z[run], ascent[run]
             wt0, wtarget, wceiling = t0[run], target[run], ceiling[run]
             for s in range(n_steps):
-                dynamics.target = np.minimum(wtarget, wceiling)  # NaN (uncontrolled) propagates
                 t = np.minimum(wt0 + (elapsed0 + s * h), t_limit)
-                wx, wy, wz, wa = advance(dynamics, t, (wx, wy, wz, wa), h)
+                wx, wy, wz, wa, outcome, index, wceiling = yield _StepRequest(
+                    elapsed0 + s * h, t, (wx, wy, wz, wa), h,
+                    np.minimum(wtarget, wceiling))  # NaN (uncontrolled) propagates
                 elapsed = elapsed0 + (s + 1) * h
-                outcome, index, wz, wceiling = classify(wx, wy, wz)
                 ended = outcome != Outcome.RUNNING
                 if ended.any():
                     rows = run[ended]
@@ -415,11 +501,12 @@ class _Flight:
             track_target_z=obs["target"],
             track_estimate_x=obs["estimate_x"],
             track_estimate_y=obs["estimate_y"],
-            diagnostics=self.diagnostics(),
+            diagnostics=self.diagnostics(controller, sensor),
         )
 
-    def diagnostics(self) -> dict[str, float | int | str]:
-        """How the group was run, with the controller's and the sensor's counters."""
+    def diagnostics(self, controller: Controller, sensor: Sensor
+                    ) -> dict[str, float | int | str]:
+        """How a group was run, with its controller's and sensor's counters."""
         step, experiment = self.step, self.experiment
         diagnostics: dict[str, float | int | str] = {
             "integrator": experiment.integrator,
@@ -430,9 +517,9 @@ class _Flight:
             "smallest_cell_m": step.smallest_cell_m,
             "depth_time_constant_s": self.vehicle.depth_time_constant_s,
         }
-        report = getattr(self.controller, "diagnostics", None)
+        report = getattr(controller, "diagnostics", None)
         if callable(report):
             diagnostics.update({f"controller_{key}": value for key, value in report().items()})
         diagnostics.update({f"sensor_{key}": value
-                            for key, value in self.sensor.diagnostics().items()})
+                            for key, value in sensor.diagnostics().items()})
         return diagnostics

@@ -48,6 +48,9 @@ from icenav.streams import Stream, VehicleStreams
 class Sensor(Protocol):
     """A sensing model for a batch of vehicles.
 
+    ``copy.copy(sensor)`` must give a sensor whose ``reset`` and ``observe`` leave the
+    original's batch untouched (``reset`` binds new per-batch state), as for controllers.
+
     Attributes:
         name: a short label (recorded in the diagnostics).
     """
