@@ -1,14 +1,16 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename into place.
+"""Atomic writes: write to a temporary name in the same folder, then rename into place.
 
-A reader never sees a truncated file under the final name: either the previous file (or none)
-or the complete new one. The temporary name keeps the final suffix, so writers that pick a
-format from the file name (matplotlib, netCDF4, xarray) behave as for the final path.
+A reader never sees a truncated file (or directory store) under the final name: either the
+previous one (or none) or the complete new one. ``atomic_path``'s temporary name keeps the
+final suffix, so writers that pick a format from the file name (matplotlib, netCDF4, xarray)
+behave as for the final path; ``atomic_store`` also takes directory stores (Zarr).
 """
 
 from __future__ import annotations
 
 import os
 import secrets
+import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -43,6 +45,38 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         os.replace(temporary, final)
     finally:
         temporary.unlink(missing_ok=True)
+
+
+@contextmanager
+def atomic_store(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path`` for a file or a directory store (Zarr); on success
+    rename it to ``path``, replacing what was there (a directory cannot be replaced in one
+    rename: it is moved aside, then removed). When the block raises, whatever was written at
+    the temporary path is removed and ``path`` is left untouched. The folder must exist.
+    """
+    final = Path(path)
+    token = secrets.token_hex(6)
+    temporary = final.with_name(f".{final.name}.{token}.tmp")
+    try:
+        yield temporary
+        if final.is_dir() and not final.is_symlink():
+            old = final.with_name(f".{final.name}.{token}.old")
+            final.rename(old)
+            os.replace(temporary, final)
+            shutil.rmtree(old)
+        else:
+            os.replace(temporary, final)
+    except BaseException:
+        _remove(temporary)
+        raise
+
+
+def _remove(path: Path) -> None:
+    """Remove a file, link or directory tree at ``path`` if there is one."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
 
 
 def write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:

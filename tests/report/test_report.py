@@ -223,6 +223,27 @@ def test_csv_and_text_table(tmp_path, four_policies):
 
 
 # ---------------------------------------------------------------------- atomic writes
+def test_atomic_store_replaces_a_directory_store_whole_or_not_at_all(tmp_path):
+    """A directory store (as Zarr writes one) replaces the old one only when complete; a
+    failed write leaves the old store and no temporary behind."""
+    from icenav.atomic import atomic_store
+
+    target = tmp_path / "record.zarr"
+    target.mkdir()
+    (target / "old").write_text("old")
+    with pytest.raises(RuntimeError, match="boom"):
+        with atomic_store(target) as temporary:
+            temporary.mkdir()
+            (temporary / "half").write_text("half")
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == [target] and (target / "old").read_text() == "old"
+    with atomic_store(target) as temporary:
+        temporary.mkdir()
+        (temporary / "new").write_text("new")
+    assert list(tmp_path.iterdir()) == [target]
+    assert [p.name for p in target.iterdir()] == ["new"]
+
+
 def test_atomic_write_leaves_nothing_when_the_writer_raises(tmp_path):
     target = tmp_path / "results.json"
     with pytest.raises(RuntimeError, match="boom"):

@@ -7,15 +7,13 @@ to a temporary name in the target's folder and are renamed into place only when 
 
 from __future__ import annotations
 
-import os
-import shutil
-import uuid
 from pathlib import Path
 
 import dask.array as da
 import numpy as np
 import xarray as xr
 
+from icenav.atomic import atomic_store
 from icenav.errors import CavityDataError
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import zero_closed_faces
@@ -32,13 +30,6 @@ def _format_of(path: Path) -> str:
     return suffix
 
 
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
-
-
 # ----------------------------------------------------------------------------- writing
 def save_dataset(ds: xr.Dataset, path: str | Path) -> Path:
     """Write a cavity dataset to ``path`` (``.nc`` or ``.zarr``); returns the path.
@@ -50,25 +41,12 @@ def save_dataset(ds: xr.Dataset, path: str | Path) -> Path:
     path = Path(path)
     suffix = _format_of(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    token = uuid.uuid4().hex[:12]
-    temporary = path.with_name(f".{path.name}.{token}.tmp")
     clean = ds.drop_encoding()
-    try:
+    with atomic_store(path) as temporary:
         if suffix == ".nc":
             clean.to_netcdf(temporary, engine="netcdf4", format="NETCDF4")
         else:
             clean.to_zarr(temporary, mode="w-", consolidated=False)
-        if path.is_dir() and not path.is_symlink():
-            # a directory cannot be replaced in one rename: move it aside, then drop it
-            old = path.with_name(f".{path.name}.{token}.old")
-            path.rename(old)
-            os.replace(temporary, path)
-            shutil.rmtree(old)
-        else:
-            os.replace(temporary, path)
-    except BaseException:
-        _remove(temporary)
-        raise
     return path
 
 

@@ -45,7 +45,6 @@ random comes from ``numpy.random.default_rng(config.seed)``.
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +53,7 @@ import numpy as np
 import xarray as xr
 from scipy import ndimage
 
+from icenav.atomic import atomic_store
 from icenav.config import SyntheticConfig
 from icenav.errors import CavityDataError
 from icenav.ocean.analytic import face_open_fractions
@@ -580,19 +580,13 @@ def write_synthetic_zarr(path: str | Path, config: SyntheticConfig | None = None
             for _ in range(3)]
     template = record.dataset(*lazy)
     encoding = {name: {"chunks": (1, *shape), "compressors": None} for name in ("U", "V", "W")}
-    partial = path.with_name(f".{path.name}.partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    try:
+    with atomic_store(path) as partial:
         template.to_zarr(partial, mode="w", compute=False, consolidated=False,
                          encoding=encoding)
         for block, u, v, w in record.blocks(max(1, block_bytes // snapshot_bytes)):
             values = {name: (template[name].dims, value)
                       for name, value in zip(("U", "V", "W"), (u, v, w), strict=True)}
             xr.Dataset(values).to_zarr(partial, region={"time": block}, consolidated=False)
-        partial.rename(path)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
     return path
 
 
