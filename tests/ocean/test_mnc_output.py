@@ -6,7 +6,9 @@ and damaged sets are named. The copy is written here from ../shared/data/piglike
 from __future__ import annotations
 
 import shutil
+import time
 
+import dask
 import numpy as np
 import pytest
 from support import copy_run, write_mnc_copy
@@ -116,3 +118,27 @@ def test_state_files_without_velocities_are_named(mnc_run, tmp_path):
     with pytest.raises(CavityDataError, match=r"state\.0000078336\.t001\.nc: mnc state "
                                               r"variable\(s\) W missing"):
         read_mitgcm_dataset(mnc_run)
+
+
+def test_tile_sets_are_opened_one_thread_at_a_time(mnc_template, monkeypatch):
+    """dask reads the snapshots on a thread pool; opening a tile set parses numpy dtype strings
+    with ``ast``, which CPython 3.11 cannot do in two threads at once (python/cpython#106905)."""
+    import icenav.ocean.mitgcm as mitgcm
+
+    inside, most = [0], [0]
+    opener = mitgcm.mnc_files
+
+    def counting_opener(pattern):
+        inside[0] += 1
+        most[0] = max(most[0], inside[0])
+        try:
+            time.sleep(0.02)  # long enough for the other threads to arrive
+            return opener(pattern)
+        finally:
+            inside[0] -= 1
+
+    monkeypatch.setattr(mitgcm, "mnc_files", counting_opener)
+    record = read_mitgcm_dataset(mnc_template)
+    with dask.config.set(scheduler="threads", num_workers=4):
+        u = record["U"].values
+    assert most[0] == 1 and u.shape[0] == 4

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import glob
 import re
+import threading
 import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -949,13 +950,20 @@ _MNC_REQUIRED = ("XC", "YC", "XG", "YG", "RC", "RF", "drF", "HFacC", "HFacW", "H
 #: canonical name -> (mnc state variable, the part of one snapshot the MDS file holds).
 _MNC_STATE = {"U": ("U", np.s_[..., :-1]), "V": ("V", np.s_[..., :-1, :]), "W": ("W", np.s_[...]),
               "THETA": ("Temp", np.s_[...]), "SALT": ("S", np.s_[...])}
+#: Held while a tile set is opened or closed. Opening builds numpy record dtypes from
+#: strings such as ``"(36, 5, 25)>f4"``, which numpy parses with ``ast.literal_eval``; on
+#: CPython 3.11 two threads building ASTs at once (dask reads snapshots on a thread pool) can
+#: fail with "SystemError: AST constructor recursion depth mismatch" (python/cpython#106905);
+#: and ``warnings.catch_warnings`` around both is not thread-safe either.
+_MNC_LOCK = threading.Lock()
 
 
 def _mnc(pattern: str, files: Sequence[Path]) -> MNC:
     """The tile files ``files`` (glob ``pattern``) opened as one global set by MITgcmutils'
-    ``mnc_files``, checked: every tile of the model's nSx·nPx × nSy·nPy is there once."""
+    ``mnc_files`` (one thread at a time: ``_MNC_LOCK``), checked: every tile of the
+    model's nSx·nPx × nSy·nPy is there once."""
     try:
-        with warnings.catch_warnings():
+        with _MNC_LOCK, warnings.catch_warnings():
             warnings.simplefilter("ignore", ResourceWarning)
             opened = mnc_files(pattern)
     except Exception as exc:
@@ -985,7 +993,7 @@ def _read_mnc(pattern: str, files: Sequence[Path], name: str, record: int | None
         variable = opened.variables[name]
         values = np.array(variable[:] if record is None else variable[record])[part]
     finally:
-        with warnings.catch_warnings():
+        with _MNC_LOCK, warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             opened.close()
     return np.ascontiguousarray(values, dtype=values.dtype.newbyteorder("="))
