@@ -500,6 +500,15 @@ def step_reward(problem: Problem, s: int, a: int) -> float:
     return -hotel - ascent * max(lat.z[a] - lat.state_positions()[2][s], 0.0)
 
 
+def failure_worth(planner: PlannerConfig, vehicle: VehicleConfig) -> float:
+    """The lump reward of failure: the penalty, less the hotel cost of an infinite discounted
+    horizon, e_h / (1 − γ), where the planner charges it (``failure_pays_hotel``)."""
+    hotel = vehicle.hotel_power_w * planner.decision_period_s / 1000.0 * \
+        planner.energy_weight_per_kj
+    return planner.failure_penalty - (hotel / (1.0 - planner.discount)
+                                      if planner.failure_pays_hotel else 0.0)
+
+
 def dense_model(problem: Problem):
     """(P, R, feasible) from ``sample_outcomes``, each sample weighing 1 / n_samples.
 
@@ -526,7 +535,7 @@ def dense_model(problem: Problem):
                         lump += p * lat.region_rewards[index]
                     else:
                         P[a, s, fail] += p
-                        lump += p * planner.failure_penalty
+                        lump += p * failure_worth(planner, problem.vehicle)
             R[s, a] = step_reward(problem, s, a) + gamma * lump
     return P, R, feasible
 

@@ -82,6 +82,12 @@ class PlannerConfig(_Strict):
             form each state's empirical flow distribution (paper: 0.2).
         end_reward: lump reward for reaching an end region (reward units).
         failure_penalty: lump reward (negative) for leaving navigable water.
+        failure_pays_hotel: a lost vehicle is also charged the hotel cost of the rest of the
+            (discounted) horizon, e_h/(1 − γ), so its failure is worth
+            failure_penalty − e_h/(1 − γ): being lost is then never better than surviving
+            without ascending, whatever the decision period. false: failure_penalty alone
+            (the paper's), which makes deliberate loss the optimum once failure_penalty >
+            −e_h/(1 − γ), e.g. with 5-day decisions (validation warns).
         energy_weight_per_kj: reward units lost per kJ of energy used; with the vehicle's hotel
             power this gives e_h, with its ascent energy α_b (per metre).
         tolerance: value iteration stops when the Bellman residual ‖V_{k+1} − V_k‖∞ is below
@@ -120,6 +126,7 @@ class PlannerConfig(_Strict):
     sample_fraction: float = Field(0.2, gt=0, le=1)
     end_reward: float = Field(100.0, ge=-REWARD_BOUND, le=REWARD_BOUND)
     failure_penalty: float = Field(-100.0, ge=-REWARD_BOUND, le=0)
+    failure_pays_hotel: bool = True
     energy_weight_per_kj: float = Field(0.01, ge=0, le=REWARD_BOUND)
     tolerance: float = Field(1e-4, gt=0)
     max_iterations: int = Field(20_000, gt=0)

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from support import random_problem
+from support import failure_worth, random_problem
 
 from icenav.config import DataConfig, ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.errors import MissionError
@@ -396,7 +396,7 @@ def sample_returns(problem, action: np.ndarray, starts: np.ndarray, n: int,
     a flow sample k is drawn (each 1/K); s' = (x + u_k d, y + v_k d, z_a); outside the lattice
     or not navigable -> failure; else one of the 4 vertices of its lattice cell is drawn with
     the inverse-distance weights; a STATE vertex continues, an END vertex pays its reward and an
-    OUTSIDE vertex the failure penalty, both discounted like a next-step value."""
+    OUTSIDE vertex the failure's worth, both discounted like a next-step value."""
     lat, geometry, stats = problem.lattice, problem.geometry, problem.statistics
     planner, vehicle = problem.planner, problem.vehicle
     delta, gamma = planner.decision_period_s, planner.discount
@@ -436,7 +436,7 @@ def sample_returns(problem, action: np.ndarray, starts: np.ndarray, n: int,
         kind = np.where(ok, lat.kind[a, tj, ti], NodeKind.OUTSIDE)
         lump = np.where(kind == NodeKind.END,
                         lat.region_rewards[np.maximum(lat.region[a, tj, ti], 0)],
-                        planner.failure_penalty)
+                        failure_worth(planner, vehicle))
         ends = kind != NodeKind.STATE
         total[live[ends]] += factor[live[ends]] * lump[ends]
         alive[live[ends]] = False

@@ -6,7 +6,14 @@ from __future__ import annotations
 import dask.array as da
 import numpy as np
 import pytest
-from support import Problem, dense_model, random_problem, sample_outcomes, step_reward
+from support import (
+    Problem,
+    dense_model,
+    failure_worth,
+    random_problem,
+    sample_outcomes,
+    step_reward,
+)
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
@@ -141,7 +148,7 @@ def test_risk_averse_backup_equals_a_loop_reference(alpha, weight, n_samples):
     lat, planner = problem.lattice, problem.planner
     value = np.random.default_rng(0).normal(0.0, 10.0, lat.n_states)
     worth = {"state": lambda i: value[i], "end": lambda i: lat.region_rewards[i],
-             "fail": lambda i: planner.failure_penalty}
+             "fail": lambda i: failure_worth(planner, problem.vehicle)}
     q = problem.mdp.q_values(value)
     worst_case_differs = 0
     for s in range(lat.n_states):

@@ -16,6 +16,7 @@ stride planning uses: a ``"grid"`` stride is fitted to the planning model's grid
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -30,6 +31,7 @@ from icenav.ocean.inflow import choose_start
 from icenav.ocean.regions import Region, build_region, region_water, start_problem
 from icenav.ocean.sources import open_source
 from icenav.planning.lattice import Lattice, fit_planner
+from icenav.planning.mdp import incentive_problems
 
 Purpose = Literal["data", "regions", "solve", "run"]
 
@@ -381,6 +383,10 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         else:
             mission = mission.model_copy(update={"planner": planner})
             problems += _stride_problems(mission, model)
+        for problem in incentive_problems(mission.planner, mission.vehicle, {
+                r.name: mission.planner.end_reward if r.reward is None else r.reward
+                for r in mission.end_regions}):
+            warnings.warn(problem, stacklevel=2)
         if planning and not problems:
             found = estimate(mission, model, purpose == "run", stride_text)
             try:

@@ -141,3 +141,58 @@ def rotated_curvilinear(ds: xr.Dataset, angle_deg: float, *, lon0: float = -100.
                                  attrs={"long_name": CURVILINEAR_VARIABLES[name]})
     out.attrs.update(icenav_geometry="curvilinear", icenav_rotation_deg=float(angle_deg))
     return out
+
+
+def rising_core_channel(*, length_m: float = 60_000.0, width_m: float = 5000.0,
+                        cell_m: float = 1000.0, dz_m: float = 10.0, ceiling_m: float = -100.0,
+                        floor_start_m: float = -600.0, floor_end_m: float = -300.0,
+                        core_speed_m_s: float = 0.1, core_halfwidth_m: float = 40.0,
+                        hours: float = 6.0) -> xr.Dataset:
+    """A channel along x under a flat ice base whose sea bed rises linearly, with an eastward
+    inflow core in the middle of the water column: a known optimal depth policy.
+
+    u(x, z) = U·exp(−((z − m(x)) / H)²) with m(x) = (ceiling + floor(x)) / 2 the mid-column
+    depth, v = 0, and w = U·m′·(exp(−ζ²) − exp(−ζ_f²)) (ζ = (z − m)/H, ζ_f at the sea bed),
+    which makes the flow divergence-free and w zero at the ice base and the sea bed (they are
+    equidistant from the core). u is greatest on the core at every x, so the fastest any
+    depth-only vehicle can go from x₀ to x₁ is to hold 50 % of the water column, at speed U:
+    the optimum arrival time is (x₁ − x₀)/U, and the ideal follower is the 50 % depth fraction.
+    The record is steady, hourly snapshots. ``attrs`` carry the parameters.
+
+    Args:
+        length_m, width_m: channel extent along x and y, m.
+        cell_m: horizontal cell size, m; dz_m: level thickness, m.
+        ceiling_m: ice base, m (z negative downward).
+        floor_start_m, floor_end_m: sea bed at x = 0 and at x = length_m, m.
+        core_speed_m_s: U, the core speed, m/s; core_halfwidth_m: H, its e-folding half-width.
+        hours: length of the (steady, cyclic) record, h.
+    """
+    nx, ny = round(length_m / cell_m), round(width_m / cell_m)
+    nz = round(-floor_start_m / dz_m)
+    slope = (floor_end_m - floor_start_m) / length_m
+    xc = cell_m * (np.arange(nx) + 0.5)
+    floor = floor_start_m + slope * xc
+    z_top = -dz_m * np.arange(nz)
+    wet = np.clip((np.minimum(z_top[:, None], ceiling_m) - np.maximum(z_top[:, None] - dz_m,
+                                                                       floor[None, :])) / dz_m,
+                  0.0, 1.0)
+    hfac = np.broadcast_to(wet[:, None, :], (nz, ny, nx)).copy()
+
+    def mid(x):
+        return 0.5 * (ceiling_m + floor_start_m + slope * x)
+
+    def u(x, y, z, t):
+        return core_speed_m_s * np.exp(-((z - mid(x)) / core_halfwidth_m) ** 2) + 0 * y + 0 * t
+
+    def w(x, y, z, t):
+        bed = floor_start_m + slope * x
+        at_bed = np.exp(-((bed - mid(x)) / core_halfwidth_m) ** 2)
+        return (core_speed_m_s * 0.5 * slope
+                * (np.exp(-((z - mid(x)) / core_halfwidth_m) ** 2) - at_bed) + 0 * y + 0 * t)
+
+    return make_dataset(
+        shape=(nz, ny, nx), spacing=(dz_m, cell_m, cell_m),
+        times=3600.0 * np.arange(round(hours) + 1), u=u, w=w, hfac_c=hfac,
+        attrs={"icenav_cyclic": 1, "core_speed_m_s": core_speed_m_s,
+               "core_halfwidth_m": core_halfwidth_m, "ceiling_m": ceiling_m,
+               "floor_start_m": floor_start_m, "floor_slope": slope})

@@ -15,8 +15,10 @@ that level, and s' takes the inverse-distance weights λ ∝ 1/‖s' − v‖ of
 (a point on a vertex takes it whole). A vertex that is an end-region node is worth its region's
 lump reward; a vertex that is neither state nor end node, or an s' outside navigable water
 (``Geometry.navigable(x', y', z_a)`` false) or outside the domain, is failure, worth
-``failure_penalty``. Terminal rewards are lump sums collected on arrival (discounted by γ like
-any next-step value); the terminals absorb with no further reward.
+``failure_value``: ``failure_penalty`` less the hotel cost of the rest of the horizon,
+e_h/(1 − γ) (``failure_pays_hotel``), so that a lost vehicle never costs less than one that
+survives forever without ascending. Terminal rewards are lump sums collected on arrival
+(discounted by γ like any next-step value); the terminals absorb with no further reward.
 
 Reward: r(s, a) = −e_h − α_b · max(z_a − z, 0), with e_h = hotel_power_w · δ / 1000 ·
 energy_weight_per_kj and α_b = ascent_energy_j_per_m / 1000 · energy_weight_per_kj.
@@ -70,6 +72,47 @@ def energy_costs(planner: PlannerConfig, vehicle: VehicleConfig) -> tuple[float,
     hotel = vehicle.hotel_power_w * planner.decision_period_s / 1000.0 * weight
     ascent = vehicle.ascent_energy_j_per_m / 1000.0 * weight
     return hotel, ascent
+
+
+def failure_value(planner: PlannerConfig, vehicle: VehicleConfig) -> float:
+    """The lump reward of failure (reward units): ``planner.failure_penalty``, less the hotel
+    cost of the rest of the horizon, e_h/(1 − γ), when ``planner.failure_pays_hotel``, so that
+    surviving forever without ascending (−e_h/(1 − γ)) is never worse than being lost."""
+    if not planner.failure_pays_hotel:
+        return float(planner.failure_penalty)
+    hotel, _ = energy_costs(planner, vehicle)
+    return float(planner.failure_penalty) - hotel / (1.0 - planner.discount)
+
+
+def incentive_problems(planner: PlannerConfig, vehicle: VehicleConfig,
+                       region_rewards: dict[str, float]) -> list[str]:
+    """Why these settings would make the optimum give a vehicle up, each naming its keys: being
+    lost worth more than surviving the horizon, or an end region (name -> lump reward) worth no
+    more than being lost or than surviving. Empty when there is no such incentive."""
+    hotel, _ = energy_costs(planner, vehicle)
+    surviving = -hotel / (1.0 - planner.discount)
+    lost = failure_value(planner, vehicle)
+    cost_keys = (f"vehicle.hotel_power_w = {vehicle.hotel_power_w:g} W × "
+                 f"planner.decision_period_s = {planner.decision_period_s:g} s × "
+                 f"planner.energy_weight_per_kj = {planner.energy_weight_per_kj:g} per kJ, "
+                 f"planner.discount = {planner.discount:g}")
+    problems = []
+    if lost > surviving:
+        problems.append(
+            f"planner.failure_penalty = {planner.failure_penalty:g} with "
+            "planner.failure_pays_hotel = false makes being lost worth more than surviving "
+            f"the horizon, −e_h/(1 − γ) = {surviving:.4g} ({cost_keys}): the MDP will lose "
+            "vehicles on purpose; set planner.failure_pays_hotel = true or a failure_penalty "
+            f"below {surviving:.4g}")
+    for name, reward in region_rewards.items():
+        if reward <= lost:
+            problems.append(f"end region {name!r}: its reward {reward:g} is worth no more than "
+                            f"being lost ({lost:.4g}): the MDP will not aim for it")
+        elif reward < surviving:
+            problems.append(f"end region {name!r}: its reward {reward:g} is worth less than "
+                            f"surviving the horizon ({surviving:.4g}, {cost_keys}): the MDP "
+                            "would rather never arrive")
+    return problems
 
 
 # ----------------------------------------------------------------------------- compiled backups
@@ -366,7 +409,8 @@ class GuidanceMDP:
         feasible: (n_states, n_levels) bool, the action sets.
         action_lo, action_hi: (n_states,) int64 lowest and highest feasible level index.
         discount: γ.
-        failure_penalty: lump reward of failure (≤ 0).
+        failure_penalty: lump reward of failure (≤ 0; ``failure_value``: with the hotel cost
+            of the rest of the horizon by default).
         hotel_cost: e_h, reward units per step.
         ascent_cost_per_m: α_b, reward units per metre of ascent.
         decision_period_s: δ, s.
@@ -416,7 +460,7 @@ class GuidanceMDP:
         return cls(lattice=lattice, kernel=kernel, row_state=row_state, row_lo=row_lo,
                    row_hi=row_hi, state_rows=state_rows, feasible=feasible, action_lo=action_lo,
                    action_hi=action_hi, discount=planner.discount,
-                   failure_penalty=planner.failure_penalty, hotel_cost=hotel,
+                   failure_penalty=failure_value(planner, vehicle), hotel_cost=hotel,
                    ascent_cost_per_m=ascent, decision_period_s=delta,
                    n_samples=statistics.n_samples, risk_level=risk_level,
                    risk_weight=float(planner.risk_weight))
@@ -450,6 +494,7 @@ class GuidanceMDP:
                                 + self.kernel.indptr.nbytes),
             "hotel_cost_per_step": self.hotel_cost,
             "ascent_cost_per_m": self.ascent_cost_per_m,
+            "failure_value": self.failure_penalty,
         }
 
     # ---------------------------------------------------------------- rewards and values

@@ -298,7 +298,7 @@ def plan(cavity, lattice: Lattice, planner: PlannerConfig, vehicle: VehicleConfi
     lap("solve")
     store = PolicyStore(
         lattice=lattice, value=solution.value, q=solution.q, action=solution.action,
-        failure_penalty=planner.failure_penalty, discount=planner.discount,
+        failure_penalty=mdp.failure_penalty, discount=planner.discount,
         parameters={"planner": planner.model_dump(), "vehicle": vehicle.model_dump()},
         solver=solution.describe(), residuals=solution.residuals, input_hash=input_hash)
     lap("store")
