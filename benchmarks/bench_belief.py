@@ -11,7 +11,8 @@ experiment's own simulator; a decision's compute is the time in the controller's
 every decision and divided by the vehicle-decisions taken. numba runs on one thread, as a float's
 processor would. Policies: ``mdp`` (baseline), ``qmdp`` (the paper's Gaussian belief, 27
 Gauss–Hermite points), ``qmdp_pf`` with the Gaussian fix and with acoustic sensing (sources along
-the ice front, ``localisation.acoustic`` defaults).
+the ice front, ``localisation.acoustic`` defaults). N vehicles decide together, so per-call
+overhead is shared; ``--n 1`` gives the cost on one vehicle's own processor.
 """
 
 from __future__ import annotations

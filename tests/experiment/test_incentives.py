@@ -57,10 +57,12 @@ def mission(data, decision_period_s: float, **planner) -> Mission:
 def test_the_mdp_keeps_its_vehicles_alive_when_the_end_is_out_of_reach(tmp_path,
                                                                        decision_period_s):
     data = one_way_channel(tmp_path / "channel.nc")
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the default formulation has no perverse incentive
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         results = run(mission(data, decision_period_s), tmp_path / "out",
                       progress=False).results["policies"]["mdp"]
+    # the default formulation has no perverse incentive to warn of
+    assert not [w for w in caught if "worth" in str(w.message)]
     assert results["timeout_fraction"] == 1.0 and results["reached_fraction"] == 0.0
 
 

@@ -5,7 +5,8 @@ non-periodic record covers the horizon and the release window. With a planning m
 than the truth (``[plan]``: another source, pooled records or a time window) the pairing is
 checked too: the same kind of coordinates, an overlap, the end regions' water in both, pooled
 records on one grid, planning and release windows apart. Every problem is reported at once,
-each naming its key path.
+each naming its key path. Settings that would make giving a vehicle up the MDP's optimum are
+warned of, naming their keys (``planning.mdp.incentive_problems``).
 
 The :class:`ResolvedMission` it returns carries what these checks established (the truth and
 the planning model, the end regions in each one's local metres, the lattice, the start), and
