@@ -176,6 +176,33 @@ def test_run_on_a_scheduler_gives_the_same_results(client, tmp_path):
     assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
 
 
+@pytest.mark.parametrize("changes", [
+    {"plan": {"window_days": [0.0, 0.875]}, "data": {"window_days": [1.0, 2.0]},
+     "experiment": {"compare_in_sample": True}},  # a held-out window of the record
+    {"plan": {"synthetic": {**TINY_DOCUMENT["data"]["synthetic"], "cell_size_m": 2000.0,
+                            "seed": 3}},
+     "start": {"position": [20000.0, 30000.0, -1050.0]}},  # a finer model grid: its own frame
+], ids=["held-out window", "finer model"])
+def test_a_planning_model_other_than_the_truth_gives_the_same_results_on_a_scheduler(
+        client, tmp_path, changes):
+    """The rollouts in the truth run on the workers, each controller deciding in the model's
+    frame; the model's statistics are sampled here (the workers open the truth)."""
+    document = json.loads(json.dumps(TINY_DOCUMENT))
+    for section, values in changes.items():
+        document.setdefault(section, {}).update(values)
+    mission = validate(document)
+    local = run_mission(mission, tmp_path / "local", progress=False)
+    remote = run_mission(mission, tmp_path / "remote", progress=False,
+                         scheduler=client.scheduler.address)
+    for group in ("policies", "in_sample_policies"):
+        assert json.dumps(remote.results.get(group), sort_keys=True) == \
+            json.dumps(local.results.get(group), sort_keys=True), group
+    a, b = local.results["parameters"], remote.results["parameters"]
+    assert a["model_truth_disagreements"] == b["model_truth_disagreements"]
+    assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
+    assert a["planning_data"]["source"] != a["data"]["source"]
+
+
 def test_solve_on_a_scheduler_gives_the_same_policy(client, tmp_path):
     hashes = []
     for name, scheduler in (("local", None), ("remote", client.scheduler.address)):

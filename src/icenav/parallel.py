@@ -44,9 +44,11 @@ from icenav.config import (
     VehicleConfig,
 )
 from icenav.errors import InputError
+from icenav.guidance.frame import ModelFrameController
 from icenav.guidance.registry import build_controller
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import FlowField, sample_indices
+from icenav.ocean.geometry import Geometry
 from icenav.ocean.sources import open_source
 from icenav.planning.flowstats import FlowStatistics, sample_snapshots
 from icenav.simulation.integrate import max_horizontal_speed, share_max_horizontal_speed
@@ -182,18 +184,25 @@ def _flow_block(recipe: CavityRecipe, x, y, z, indices) -> tuple[np.ndarray, np.
     return sample_snapshots(recipe.open().flow, x, y, z, indices)
 
 
-def _rollout_block(recipe: CavityRecipe, store, statistics, policy: str, ids: np.ndarray,
-                   max_speed_m_s: float, kwargs: dict) -> Rollouts:
+def _rollout_block(recipe: CavityRecipe, store, statistics, model: Geometry | None,
+                   policy: str, ids: np.ndarray, max_speed_m_s: float, kwargs: dict
+                   ) -> Rollouts:
+    """Vehicles ``ids`` flown in the recipe's cavity; their controller decides on the planning
+    model's geometry ``model`` (its frame), or on the cavity's own when None."""
     cavity = recipe.open()
     share_max_horizontal_speed(cavity, max_speed_m_s)
     localisation: LocalisationConfig = kwargs["localisation"]
-    sources = kwargs["sources_xy"]
-    controller = build_controller(policy, store, cavity.geometry, kwargs["experiment"],
-                                  kwargs["vehicle"], localisation, statistics=statistics,
+    controller = build_controller(policy, store, cavity.geometry if model is None else model,
+                                  kwargs["experiment"], kwargs["vehicle"], localisation,
+                                  statistics=statistics,
                                   decision_period_s=kwargs["planner"].decision_period_s,
-                                  sources_xy=sources)
-    rest = {k: v for k, v in kwargs.items() if k not in ("localisation", "sources_xy")}
-    sensor = sensor_for(policy, localisation, geometry=cavity.geometry, sources_xy=sources)
+                                  sources_xy=kwargs["model_sources_xy"])
+    if model is not None:
+        controller = ModelFrameController(controller, cavity.grid, model.grid)
+    rest = {k: v for k, v in kwargs.items()
+            if k not in ("localisation", "sources_xy", "model_sources_xy")}
+    sensor = sensor_for(policy, localisation, geometry=cavity.geometry,
+                        sources_xy=kwargs["sources_xy"])
     return simulate(cavity, controller, sensor=sensor, n=int(ids.size), vehicle_ids=ids,
                     progress=False, **rest)
 
@@ -280,12 +289,18 @@ class Cluster:
     def simulate(self, policy: str, store, *, cavity, start_xyz, n: int, regions,
                  vehicle: VehicleConfig, planner: PlannerConfig, experiment: ExperimentConfig,
                  localisation: LocalisationConfig, statistics: FlowStatistics | None = None,
-                 sources_xy: np.ndarray | None = None, start_times=None,
+                 sources_xy: np.ndarray | None = None, model: Geometry | None = None,
+                 model_sources_xy: np.ndarray | None = None, start_times=None,
                  progress: bool = True) -> Rollouts:
         """``simulate`` of ``n`` vehicles under ``policy`` (an ``ExperimentConfig.policies``
         name; its controller is built on the workers from ``store`` and, for a particle
-        belief, the flow ``statistics`` and acoustic ``sources_xy``), split across the
-        workers; the rows are those of one in-process run with the same seed.
+        belief, the flow ``statistics`` and acoustic sources), split across the workers; the
+        rows are those of one in-process run with the same seed.
+
+        ``model``: the geometry of a planning model other than the flown record: the
+        controller decides in its frame (``guidance.frame.ModelFrameController``), with the
+        acoustic sources at ``model_sources_xy`` there; ``sources_xy`` are the sources in the
+        flown record's frame, where the sensor hears them.
 
         ``cavity`` is the client's view of the record the workers fly in: the release times
         are drawn here and the vehicles cut into slices in release order, so each task flies
@@ -302,15 +317,19 @@ class Cluster:
         recipe = self._shared("recipe", self.recipe)
         shipped = self._shared("store", store)
         flow_model = None if statistics is None else self._shared("statistics", statistics)
+        planning_geometry = None if model is None else self._shared("model", model)
         speed = max_horizontal_speed(cavity)
         futures = []
         for part in slices:
             kwargs = {"start_xyz": start if start.shape == (3,) else start[part],
                       "regions": list(regions), "vehicle": vehicle, "planner": planner,
                       "experiment": experiment, "localisation": localisation,
-                      "sources_xy": sources_xy, "start_times": t0[part]}
+                      "sources_xy": sources_xy,
+                      "model_sources_xy": sources_xy if model is None else model_sources_xy,
+                      "start_times": t0[part]}
             futures.append(self.client.submit(_rollout_block, recipe, shipped, flow_model,
-                                              policy, part, speed, kwargs, pure=False))
+                                              planning_geometry, policy, part, speed, kwargs,
+                                              pure=False))
         parts: list[Rollouts | None] = [None] * len(futures)
 
         def keep(k: int, result) -> None:

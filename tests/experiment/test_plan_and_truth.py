@@ -246,17 +246,6 @@ def test_a_held_out_window_is_flown_looped_and_apart_from_the_planning_window():
         resolve(mission, cavity=Cavity(record.isel(time=slice(0, 4)), where="given"))
 
 
-def test_a_planning_model_other_than_the_truth_is_refused_on_a_cluster(tmp_path):
-    from icenav.errors import InputError
-    from icenav.experiment import run_experiment
-
-    resolved = resolve(tiny_split(**{"plan.window_days": [0.0, 0.875],
-                                     "data.window_days": [1.0, 2.0]}))
-    with pytest.raises(InputError, match=r"held-out data.window_days\) runs in-process only"):
-        run_experiment(resolved, tmp_path / "out", progress=False, cluster=object())
-    assert not (tmp_path / "out" / "results.json").exists()
-
-
 def test_a_current_that_reverses_in_the_held_out_window_is_a_known_answer(tmp_path, monkeypatch):
     """Eastward for the first two days, westward after: planned on days 0–1.75 (eastward) and
     flown in days 2.25–4 (westward), looped. The tables and figures say which is which."""

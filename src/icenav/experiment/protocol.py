@@ -37,7 +37,6 @@ import numpy as np
 
 from icenav._version import __version__
 from icenav.config import ExperimentConfig
-from icenav.errors import InputError
 from icenav.experiment.stages import PlanningStages, StageCache
 from icenav.guidance.frame import ModelFrameController
 from icenav.guidance.registry import build_controller
@@ -134,10 +133,6 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
     if resolved.lattice is None:
         raise ValueError("the mission was resolved without a lattice: resolve it for 'solve' "
                          "or 'run'")
-    if cluster is not None and not resolved.in_sample:
-        raise InputError("a planning model other than the truth ([plan], or a held-out "
-                         "data.window_days) runs in-process only for now: drop --workers / "
-                         "--scheduler")
     cache = StageCache(out / "cache")
     previous = recorded_fingerprints(out)
     write_provenance(out, cavity, resolved.mission_text, model, run_id)
@@ -160,9 +155,10 @@ def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
         log.info("planning on %s; the vehicles fly in %s", model.source, cavity.source)
     for r in resolved.model_regions:
         log.info("end region: %s", r.description)
+    # the workers open the truth: a planning model of its own is sampled here
+    sampler = cluster.flow_statistics if cluster is not None and resolved.in_sample else None
     return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
-                      progress=progress,
-                      sampler=None if cluster is None else cluster.flow_statistics,
+                      progress=progress, sampler=sampler,
                       pool=resolved.model_pool[1:], weights=m.plan.source_weights)
 
 
@@ -233,10 +229,11 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, statistics: FlowStatisti
                                 sources_xy=truth_sources)
             rollouts[name] = simulate(cavity, controller, sensor=sensor, **arguments)
         else:
-            rollouts[name] = cluster.simulate(name, store, cavity=cavity,
-                                              localisation=m.localisation,
-                                              statistics=statistics, sources_xy=truth_sources,
-                                              **arguments)
+            rollouts[name] = cluster.simulate(
+                name, store, cavity=cavity, localisation=m.localisation, statistics=statistics,
+                sources_xy=truth_sources,
+                model=None if cavity is model else model.geometry, model_sources_xy=model_sources,
+                **arguments)
         timings[f"{label}rollouts_{name}"] = time.perf_counter() - clock
         reported = {key.removeprefix("controller_"): value
                     for key, value in rollouts[name].diagnostics.items()
@@ -330,7 +327,9 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         out_dir: output folder.
         progress: show progress bars.
         cluster: an ``icenav.parallel.Cluster``: flow statistics and rollouts run on its dask
-            workers (None: in-process); the results are identical.
+            workers (None: in-process); the results are identical. Its workers open the
+            truth: a planning model other than the truth is sampled in this process, and the
+            in-sample comparison is flown here.
 
     Scans the record for NaN/Inf once per data fingerprint; warns (and records in
     ``results.json``) when the solved policy expects no arrival from the start
