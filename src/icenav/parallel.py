@@ -44,7 +44,6 @@ from icenav.config import (
     VehicleConfig,
 )
 from icenav.errors import InputError
-from icenav.guidance.frame import ModelFrameController
 from icenav.guidance.registry import build_controller
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import FlowField, sample_indices
@@ -196,9 +195,8 @@ def _rollout_block(recipe: CavityRecipe, store, statistics, model: Geometry | No
                                   kwargs["experiment"], kwargs["vehicle"], localisation,
                                   statistics=statistics,
                                   decision_period_s=kwargs["planner"].decision_period_s,
-                                  sources_xy=kwargs["model_sources_xy"])
-    if model is not None:
-        controller = ModelFrameController(controller, cavity.grid, model.grid)
+                                  sources_xy=kwargs["model_sources_xy"],
+                                  truth_grid=None if model is None else cavity.grid)
     rest = {k: v for k, v in kwargs.items()
             if k not in ("localisation", "sources_xy", "model_sources_xy")}
     sensor = sensor_for(policy, localisation, geometry=cavity.geometry,

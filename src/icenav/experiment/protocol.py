@@ -38,7 +38,6 @@ import numpy as np
 from icenav._version import __version__
 from icenav.config import ExperimentConfig
 from icenav.experiment.stages import PlanningStages, StageCache
-from icenav.guidance.frame import ModelFrameController
 from icenav.guidance.registry import build_controller
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.cavity import Cavity
@@ -222,9 +221,8 @@ def _fly(resolved: ResolvedMission, store: PolicyStore, statistics: FlowStatisti
             controller = build_controller(name, store, model.geometry, experiment, m.vehicle,
                                           m.localisation, statistics=statistics,
                                           decision_period_s=m.planner.decision_period_s,
-                                          sources_xy=model_sources)
-            if cavity is not model:
-                controller = ModelFrameController(controller, cavity.grid, model.grid)
+                                          sources_xy=model_sources,
+                                          truth_grid=None if cavity is model else cavity.grid)
             sensor = sensor_for(name, m.localisation, geometry=cavity.geometry,
                                 sources_xy=truth_sources)
             rollouts[name] = simulate(cavity, controller, sensor=sensor, **arguments)

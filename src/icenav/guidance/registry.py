@@ -7,10 +7,12 @@ import numpy as np
 from icenav.config import ExperimentConfig, LocalisationConfig, VehicleConfig
 from icenav.guidance.base import Controller, PolicyLookup
 from icenav.guidance.baselines import DepthFraction, Drift
+from icenav.guidance.frame import ModelFrameController
 from icenav.guidance.mdp import MDPController
 from icenav.guidance.particles import ParticleFilter
 from icenav.guidance.qmdp import ParticleQMDPController, QMDPController
 from icenav.ocean.geometry import Geometry
+from icenav.ocean.grid import CGrid
 from icenav.planning.flowstats import FlowStatistics
 
 
@@ -18,12 +20,26 @@ def build_controller(name: str, policy: PolicyLookup, geometry: Geometry,
                      experiment: ExperimentConfig, vehicle: VehicleConfig,
                      localisation: LocalisationConfig, *,
                      statistics: FlowStatistics | None = None, decision_period_s: float = 0.0,
-                     sources_xy: np.ndarray | None = None) -> Controller:
+                     sources_xy: np.ndarray | None = None,
+                     truth_grid: CGrid | None = None) -> Controller:
     """The controller of policy ``name``: ``uncontrolled``, ``depth_fraction`` (at
     ``experiment.depth_fraction``), ``mdp``, ``qmdp`` (its belief from ``localisation``) or
     ``qmdp_pf`` (a particle belief on the planning flow ``statistics``, moved every
     ``decision_period_s``, with the acoustic sources at ``sources_xy`` (k, 2), local m of the
-    planning model, when it senses acoustically)."""
+    planning model, when it senses acoustically). It decides on the planning model's
+    ``geometry``; ``truth_grid``: the grid of another record the vehicles fly in, whose
+    observations it is handed carried into the model's frame (``ModelFrameController``)."""
+    controller = _controller(name, policy, geometry, experiment, vehicle, localisation,
+                             statistics, decision_period_s, sources_xy)
+    if truth_grid is None:
+        return controller
+    return ModelFrameController(controller, truth_grid, geometry.grid)
+
+
+def _controller(name: str, policy: PolicyLookup, geometry: Geometry,
+                experiment: ExperimentConfig, vehicle: VehicleConfig,
+                localisation: LocalisationConfig, statistics: FlowStatistics | None,
+                decision_period_s: float, sources_xy: np.ndarray | None) -> Controller:
     if name == "uncontrolled":
         return Drift()
     if name == "depth_fraction":
