@@ -384,10 +384,6 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
         else:
             mission = mission.model_copy(update={"planner": planner})
             problems += _stride_problems(mission, model)
-        for problem in incentive_problems(mission.planner, mission.vehicle, {
-                r.name: mission.planner.end_reward if r.reward is None else r.reward
-                for r in mission.end_regions}):
-            warnings.warn(problem, stacklevel=2)
         if planning and not problems:
             found = estimate(mission, model, purpose == "run", stride_text)
             try:
@@ -403,6 +399,10 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
             mission, model, f" in the planning model {model.source}")
         region_problems += model_problems
     problems += region_problems
+    if planning:
+        for problem in incentive_problems(mission.planner, mission.vehicle,
+                                          {r.name: r.reward for r in model_regions}):
+            warnings.warn(problem, stacklevel=2)
     lattice = None
     if planning and not problems:
         try:
