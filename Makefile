@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scale.py --cells 2000 1000 --days 15 --rollouts 100
 	$(BIN)/python benchmarks/bench_risk.py
 	$(BIN)/python benchmarks/bench_belief.py
+	$(BIN)/python benchmarks/bench_oracle.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

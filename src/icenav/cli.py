@@ -77,6 +77,8 @@ def _overrides(args: argparse.Namespace) -> dict:
         overrides["plan.path"] = paths[0] if len(paths) == 1 else paths
     if getattr(args, "compare_in_sample", False):
         overrides["experiment.compare_in_sample"] = True
+    if getattr(args, "oracle", False):
+        overrides["experiment.oracle"] = True
     if getattr(args, "start", None):
         overrides["start.position"] = _floats(args.start, (3,), "--start")
     if getattr(args, "target", None):
@@ -305,6 +307,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="with --plan-data (or [plan]): also fly the policies in the planning "
                         "model and report in- and out-of-sample rows side by side "
                         "(experiment.compare_in_sample)")
+    p.add_argument("--oracle", action="store_true",
+                   help="also compute the clairvoyant oracle and each policy's regret against "
+                        "it (experiment.oracle)")
     p.add_argument("--seed", type=int, help="random seed (experiment.seed)")
     p.add_argument("--horizon-days", type=float, metavar="D",
                    help="time limit of each rollout (experiment.horizon_days)")

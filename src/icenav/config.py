@@ -243,6 +243,10 @@ class ExperimentConfig(_Strict):
         compare_in_sample: when planning on a model other than the truth ([plan]), also fly
             the same policies in the model itself and report both row sets (in-sample and
             out-of-sample) side by side.
+        oracle: also compute the clairvoyant oracle (``simulation.oracle``), each vehicle's
+            earliest possible arrival knowing the truth's future flow, and report every
+            policy's regret against it (costs about as much as a policy's rollouts).
+        oracle_stride_z_m: vertical stride of the oracle's lattice, m (None: the planner's).
 
     Whether the record loops is the data source's (``DataConfig.cyclic``), not the experiment's.
     """
@@ -257,6 +261,8 @@ class ExperimentConfig(_Strict):
     max_cell_fraction: float = Field(0.25, ge=0.01, le=1)
     release_window_days: tuple[float, float] | None = Field(None, examples=[(7.5, 15.0)])
     compare_in_sample: bool = False
+    oracle: bool = False
+    oracle_stride_z_m: float | None = Field(None, gt=0)
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from icenav.app import run
+from icenav.app import report, run
 from icenav.config import (
     DataConfig,
     EndRegionConfig,
@@ -58,7 +58,8 @@ def test_the_flow_is_fastest_on_the_core_and_divergence_free(channel):
     assert np.abs(dudx + dwdz)[full].max() < 0.06 * np.abs(dudx[full]).max()
 
 
-def test_the_ideal_follower_and_the_mdp_arrive_close_to_the_optimum(channel, tmp_path):
+def test_the_ideal_follower_the_oracle_and_the_mdp_arrive_close_to_the_optimum(channel,
+                                                                               tmp_path):
     ds, path = channel
     mid = 0.5 * (ds.attrs["ceiling_m"] + ds.attrs["floor_start_m"]
                  + ds.attrs["floor_slope"] * START_X)
@@ -68,11 +69,34 @@ def test_the_ideal_follower_and_the_mdp_arrive_close_to_the_optimum(channel, tmp
         vehicle=VehicleConfig(depth_rating_m=700.0),
         end_regions=(EndRegionConfig(name="east", box=(END_X, 60000.0, 0.0, 5000.0)),),
         start=StartConfig(position=(START_X, 2500.0, mid)),
-        experiment=ExperimentConfig(rollouts=8, horizon_days=20.0, depth_fraction=0.5,
-                                    policies=("depth_fraction", "mdp")))
-    results = run(mission, tmp_path / "out", progress=False).results["policies"]
+        experiment=ExperimentConfig(rollouts=8, horizon_days=8.0, depth_fraction=0.5,
+                                    policies=("depth_fraction", "mdp"), oracle=True,
+                                    oracle_stride_z_m=5.0))
+    out = tmp_path / "out"
+    results = run(mission, out, progress=False).results
     best = optimum_h(ds)
-    follower, mdp = results["depth_fraction"], results["mdp"]
+    follower, mdp = results["policies"]["depth_fraction"], results["policies"]["mdp"]
     assert follower["reached_fraction"] == 1.0 and mdp["reached_fraction"] == 1.0
     assert best <= follower["median_time_h"] <= 1.06 * best
     assert best <= mdp["median_time_h"] <= 1.10 * best
+    # the oracle finds the core to within its resolution (one 4-hour decision period in the
+    # arrival time, 5 m levels in a 20 m core), and no policy beats it
+    oracle = results["oracle"]
+    assert oracle["reached_fraction"] == 1.0 and oracle["resolution"]["stride_z_m"] == 5.0
+    assert best <= oracle["median_time_h"] <= follower["median_time_h"] + 4.0
+    flown = oracle["flown"]  # the oracle's plan, flown in the simulator
+    assert flown["reached_fraction"] == 1.0
+    assert best <= flown["median_time_h"] <= oracle["median_time_h"] + 4.0
+    for name in ("depth_fraction", "mdp"):
+        regret = results["policies"][name]["regret"]
+        assert regret["missed_fraction"] == 0.0 and regret["beats_oracle"] == 0
+        assert regret["time_ratio_median"] == pytest.approx(
+            results["policies"][name]["median_time_h"] / oracle["median_time_h"], rel=0.02)
+    # the oracle is a cached stage, and `icenav report` draws the regret columns again
+    table = (out / "table.txt").read_text()
+    assert "T/oracle" in table and "Clairvoyant oracle" in table
+    again = run(mission, out, progress=False).results["oracle"]
+    assert again["from_cache"] and again["arrival_time_h"] == oracle["arrival_time_h"]
+    (out / "table.txt").unlink()
+    report(out)
+    assert (out / "table.txt").read_text() == table

@@ -116,3 +116,33 @@ def test_real_grids_get_a_stride_that_fits_them(request, name, delta_t, start, s
     assert resolved.mission.planner.stride_xy_m == stride == lattice.stride_xy
     navigable = lattice.n_states + int((lattice.kind == NodeKind.END).sum())
     assert navigable == resolved.estimate.states <= mission.planner.max_grid_states
+
+
+def test_the_oracle_is_estimated_and_refused_over_the_memory_limit(monkeypatch):
+    """With experiment.oracle the estimate holds the float32 time the oracle keeps per state
+    and slot (against what ``plan_oracle`` keeps) and its time; over the limit, the refusal
+    names the oracle's keys."""
+    from icenav.simulation.montecarlo import start_time_window
+    from icenav.simulation.oracle import plan_oracle
+
+    document = json.loads(json.dumps(TINY_DOCUMENT))
+    document.setdefault("experiment", {})["oracle"] = True
+    resolved = resolve(validate(document), "run")
+    found, m = resolved.estimate, resolved.mission
+    assert found.seconds["oracle"] > 0
+    horizon = m.experiment.horizon_days * 86400.0
+    first, last = start_time_window(resolved.cavity.flow, horizon)
+    kept = plan_oracle(resolved.cavity, resolved.regions, first, last + horizon,
+                       planner=m.planner, vehicle=m.vehicle, stride_z_m=m.planner.stride_z_m,
+                       progress=False).times_to_go.nbytes
+    assert 1.0 <= found.memory["oracle"] / kept <= 1.2
+    others = max(size for part, size in found.memory.items() if part != "oracle")
+    monkeypatch.setenv("ICENAV_MEMORY_GB", f"{(BASELINE_BYTES + 2 * others) / 1e9:.12f}")
+    monkeypatch.setattr("icenav.mission.preflight.ORACLE_BYTES_PER_STATE_SLOT",
+                        4 * 4 * others / found.memory["oracle"])  # the oracle: 4 x the others
+    with pytest.raises(MissionError) as refused:
+        resolve(validate(document), "run")
+    assert re.fullmatch(r".*experiment\.oracle / experiment\.oracle_stride_z_m / planner\."
+                        r"stride_xy_m / experiment\.horizon_days: the oracle would need about "
+                        r".*", str(refused.value).replace("\n", " "))
+    assert "the planning would need" not in str(refused.value)

@@ -38,11 +38,13 @@ from icenav.report.figures import (
 )
 from icenav.report.table import (
     format_table,
+    oracle_summary,
     read_results,
     summarise,
     summarise_all,
     table_csv,
     wilson_interval,
+    with_regret,
     write_results,
     write_table,
 )
@@ -51,6 +53,7 @@ from icenav.report.trajectories import (
     read_trajectory_parameters,
     write_trajectories,
 )
+from icenav.simulation.oracle import OracleArrivals
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 
 R, S, G, T = Outcome.REACHED, Outcome.SWEPT, Outcome.GROUNDED, Outcome.TIMEOUT
@@ -220,6 +223,46 @@ def test_csv_and_text_table(tmp_path, four_policies):
     assert any(line.startswith("QMDP") and "—" in line for line in lines)
     txt, csv_path = write_table(tmp_path, summaries)
     assert txt.read_text() == text and csv_path.read_text() == table_csv(summaries)
+
+
+def test_the_oracle_block_and_the_regret_columns(tmp_path):
+    """The oracle's block of results.json (estimate and flown plan) and each policy's regret,
+    in the JSON, the text table and the CSV."""
+    nan = np.nan
+    batches = {"depth_fraction": make_rollouts("depth_fraction", [R, G, R, T],
+                                               [300, nan, 90, nan], seed=1),
+               "mdp": make_rollouts("mdp", [R, R, R, G], [200, 110, 60, nan], seed=2)}
+    hour = 3600.0
+    oracle = oracle_summary(OracleArrivals(
+        arrival_time_s=np.array([100.0, 100.0, 50.0, nan]) * hour,
+        flown_arrival_time_s=np.array([110.0, nan, 50.0, nan]) * hour,
+        resolution={"stride_xy_m": 1000.0, "stride_z_m": 25.0, "decision_period_s": 4 * hour,
+                    "states": 10, "time_slots": 5}, seconds=1.5))
+    assert oracle["reached_fraction"] == 0.75 and oracle["median_time_h"] == 100.0
+    assert oracle["arrival_time_h"] == [100.0, 100.0, 50.0, None]
+    assert oracle["flown"]["reached_fraction"] == 0.5
+    assert oracle["flown"]["time_ratio_median"] == pytest.approx(np.median([1.1, 1.0]))
+    path = write_results(tmp_path / "results.json", batches, parameters={}, timings_s={},
+                         oracle=oracle)
+    document = read_results(path)
+    assert document["oracle"] == json.loads(json.dumps(oracle))
+    mdp = document["policies"]["mdp"]["regret"]
+    assert mdp["missed_fraction"] == 0.0 and mdp["beats_oracle"] == 0
+    assert mdp["time_ratio_median"] == pytest.approx(np.median([2.0, 1.1, 1.2]))
+    follower = document["policies"]["depth_fraction"]["regret"]
+    assert follower["missed_fraction"] == 0.25  # vehicle 1: the oracle delivers it
+    summaries = with_regret(summarise_all(batches), batches, document["oracle"])
+    assert summaries == document["policies"]
+    lines = format_table(summaries, document["oracle"]).splitlines()
+    assert lines[0].split()[-2:] == ["Missed", "T/oracle"]
+    assert any(line.startswith("MDP") and line.split()[-2:] == ["0.0%", "1.20"]
+               for line in lines)
+    assert "Clairvoyant oracle: reaches 75.0%" in lines[4]
+    assert "flown in the simulator reaches 50.0%, median 80 h" in lines[5]
+    rows = list(csv.DictReader(io.StringIO(table_csv(summaries))))
+    assert float(rows[0]["missed_fraction"]) == 0.25 and float(rows[1]["time_ratio_median"]) \
+        == pytest.approx(1.2)
+    assert "Missed" not in format_table(summarise_all(batches))  # no oracle, no columns
 
 
 # ---------------------------------------------------------------------- atomic writes

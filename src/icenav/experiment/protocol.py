@@ -18,6 +18,10 @@ water; both say where plan and truth disagree. With
 ``compare_in_sample`` the same policies are also flown in the model itself, so the in-sample
 and the out-of-sample rows stand side by side.
 
+With ``experiment.oracle`` the clairvoyant oracle (``simulation.oracle``) is computed in the
+truth for the same releases (a cached stage), and every policy's row carries its regret
+against it.
+
 The functions here take a :class:`~icenav.mission.ResolvedMission`, whose checks against the
 data they trust (start, regions, lattice, record length); the stage cache
 (:mod:`icenav.experiment.stages`) is the one owner of cached stages. The output folder's lock
@@ -55,10 +59,12 @@ from icenav.outputs import (
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
 from icenav.report import (
     format_table,
+    oracle_summary,
     read_results,
     read_trajectories,
     read_trajectory_parameters,
     summarise_all,
+    with_regret,
     write_figures,
     write_policy_maps,
     write_results,
@@ -372,6 +378,20 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                 in_sample, _ = _fly(resolved, store, stages.flow_statistics, cavity, regions,
                                     start, progress, None, timings, "in_sample_", inside)
 
+        oracle = None
+        if experiment.oracle:
+            clock = time.perf_counter()
+            arrivals, cached = StageCache(out / "cache").oracle(
+                cavity, regions, start, _common_release_times(rollouts), m.planner, m.vehicle,
+                experiment, progress=progress)
+            oracle = oracle_summary(arrivals, cached)
+            timings["oracle"] = time.perf_counter() - clock
+            log.info("clairvoyant oracle%s: %d of %d vehicles can arrive, median %s h",
+                     " (from the stage cache)" if cached else "",
+                     sum(t is not None for t in oracle["arrival_time_h"]), oracle["n"],
+                     "—" if oracle["median_time_h"] is None else
+                     f"{oracle['median_time_h']:.0f}")
+
         clock = time.perf_counter()
         native_start = [float(v) for v in cavity.grid.to_native(start[0], start[1])]
         parameters = {
@@ -402,11 +422,11 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
             "start_outlook": outlook,
             "controller_diagnostics": diagnostics,
         }
-        summaries = summarise_all(rollouts)
+        summaries = with_regret(summarise_all(rollouts), rollouts, oracle)
         title = _table_title(parameters)
         sources = _sources(parameters)
         flight_caption, map_caption = _captions(parameters)
-        table_text = _titled(format_table(summaries), title)
+        table_text = _titled(format_table(summaries, oracle), title)
         if in_sample is not None:
             in_sample_summaries = summarise_all(in_sample)
             in_sample_title = f"In sample: {_in_sample_text(resolved)}:"
@@ -419,7 +439,7 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         outputs.add(write_trajectories(out / "trajectories.nc", rollouts,
                                        parameters=parameters, grid=cavity.grid,
                                        regions=regions))
-        outputs.add(*write_table(out, summaries, title=title, sources=sources))
+        outputs.add(*write_table(out, summaries, title=title, sources=sources, oracle=oracle))
         outputs.add(*write_policy_maps(out, store, resolved.model,
                                        regions=resolved.model_regions,
                                        start_xy=_model_start(resolved)[:2],
@@ -429,9 +449,20 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         timings["report"] = time.perf_counter() - clock
         timings["total"] = sum(timings.values())
         outputs.add(write_results(out / "results.json", rollouts, parameters=parameters,
-                                  timings_s=timings, in_sample=in_sample))
+                                  timings_s=timings, in_sample=in_sample, oracle=oracle))
         return ExperimentResult(results=read_results(out / "results.json"), table_text=table_text,
                                 out_dir=out)
+
+
+def _common_release_times(rollouts: dict) -> np.ndarray:
+    """The vehicles' release times, which every policy shares (common random numbers)."""
+    batches = list(rollouts.values())
+    times = batches[0].start_time_s
+    for batch in batches[1:]:
+        if not np.array_equal(batch.start_time_s, times):
+            raise ValueError(f"policies {batches[0].policy!r} and {batch.policy!r} released their "
+                             "vehicles at different times: the oracle needs common releases")
+    return times
 
 
 #: The run parameters ``report`` uses (see ``read_trajectory_parameters``).
@@ -456,13 +487,16 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
     rollouts = read_trajectories(path)
     summaries = summarise_all(rollouts)
     parameters = read_trajectory_parameters(path, required=REPORT_PARAMETERS)
+    oracle = None
     if (out / "results.json").exists():  # checked against the trajectories before any drawing
-        read_results(out / "results.json", expected=summaries)
+        oracle = read_results(out / "results.json", expected=summaries).get("oracle")
+    summaries = with_regret(summaries, rollouts, oracle)
     notes = _changed_since_the_run(out, parameters)
     title = _table_title(parameters)
     flight_caption, map_caption = _captions(parameters)
     with outputs_in_progress(out, "report") as outputs:
-        outputs.add(*write_table(out, summaries, title=title, sources=_sources(parameters)))
+        outputs.add(*write_table(out, summaries, title=title, sources=_sources(parameters),
+                                 oracle=oracle))
         outputs.add(*write_figures(out, rollouts, cavity, regions=regions,
                                    caption=flight_caption).values())
         store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
@@ -477,7 +511,7 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
                 regions=regions if model_regions is None else model_regions,
                 start_xy=tuple(parameters["start"]["local_m"][:2]),
                 caption=map_caption).values())
-    return "\n".join([_titled(format_table(summaries), title), *notes])
+    return "\n".join([_titled(format_table(summaries, oracle), title), *notes])
 
 
 def _changed_since_the_run(out: Path, parameters: dict) -> list[str]:

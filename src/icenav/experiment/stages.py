@@ -9,7 +9,11 @@ checked against that hash when loaded:
   the lattice strides, the sample fraction, the sea margin and the depth rating
   (``flowstats-<statistics key>.nc``);
 - the policy: the statistics key, the regions' rewards, every planner and vehicle parameter
-  (``policy-<policy key>.nc``).
+  (``policy-<policy key>.nc``);
+- the clairvoyant oracle: its method's version, the truth's fingerprint and cyclicity, the end
+  regions' extent, the release points and times, the oracle's lattice strides, the sea margin,
+  the decision period, the vehicle's rates, time constant and rating, and the horizon
+  (``oracle-<key>.json``, with the arrivals of its plan flown).
 
 So a change that only the policy depends on (the discount, a reward, the ascent energy, ...)
 reuses the flow statistics, the costliest planning stage, and solves again; any changed input
@@ -27,13 +31,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from icenav.atomic import write_text
-from icenav.config import PlannerConfig, PlausibilityConfig, VehicleConfig
+from icenav.config import ExperimentConfig, PlannerConfig, PlausibilityConfig, VehicleConfig
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import validate_record
 from icenav.ocean.fingerprint import changed_files
 from icenav.ocean.regions import Region
 from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan
+from icenav.simulation.oracle import ORACLE_METHOD, OracleArrivals, clairvoyant_arrivals
 
 log = logging.getLogger("icenav")
 
@@ -218,3 +225,41 @@ class StageCache:
         stages["total"] = sum(v for k, v in stages.items() if k != "total")
         return PlanningStages(store, statistics, {**report, **paths}, statistics_from_cache,
                               False)
+
+    def oracle(self, cavity: Cavity, regions: list[Region] | tuple[Region, ...], start_xyz,
+               start_times: np.ndarray, planner: PlannerConfig, vehicle: VehicleConfig,
+               experiment: ExperimentConfig, *, progress: bool = True
+               ) -> tuple[OracleArrivals, bool]:
+        """The clairvoyant oracle of these vehicles in ``cavity`` (``simulation.oracle``), from
+        the cache when it holds it for exactly these inputs: (arrivals, from the cache)."""
+        start = np.broadcast_to(np.asarray(start_xyz, dtype=np.float64),
+                                (np.size(start_times), 3))
+        times = np.asarray(start_times, dtype=np.float64)
+        key = _hash(ORACLE_METHOD, cavity.fingerprint, cavity.flow.cyclic,
+                    [r.extent_record() for r in regions],
+                    hashlib.sha256(np.ascontiguousarray(start)).hexdigest(),
+                    hashlib.sha256(np.ascontiguousarray(times)).hexdigest(),
+                    planner.stride_xy_m, experiment.oracle_stride_z_m or planner.stride_z_m,
+                    planner.sea_margin_km, planner.decision_period_s,
+                    vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s,
+                    vehicle.depth_time_constant_s, vehicle.depth_rating_m,
+                    experiment.horizon_days)
+        path = self.folder / f"oracle-{key}.json"
+        try:
+            cached = json.loads(path.read_text())
+            found = [np.array([np.nan if t is None else t for t in cached[name]],
+                              dtype=np.float64)
+                     for name in ("arrival_time_s", "flown_arrival_time_s")]
+            if cached["key"] == key and all(a.shape == times.shape for a in found):
+                log.info("oracle loaded from the stage cache (%s)", path.name)
+                return OracleArrivals(*found, cached["resolution"], cached["seconds"]), True
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        oracle = clairvoyant_arrivals(cavity, regions, start, times, planner=planner,
+                                      vehicle=vehicle, experiment=experiment, progress=progress)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        write_text(path, json.dumps({
+            "key": key, "resolution": oracle.resolution, "seconds": oracle.seconds,
+            **{name: [None if not np.isfinite(t) else float(t) for t in getattr(oracle, name)]
+               for name in ("arrival_time_s", "flown_arrival_time_s")}}) + "\n")
+        return oracle, False

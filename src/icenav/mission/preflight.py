@@ -72,6 +72,14 @@ ROLLOUT_S_PER_VEHICLE_DECISION = {"uncontrolled": 8e-5, "depth_fraction": 8e-5, 
 DEFAULT_BELIEF_SIZE = {"qmdp": 27, "qmdp_pf": 300}
 VECTOR_VEHICLES = 150
 FLOWN_FRACTION = 0.5
+#: The clairvoyant oracle (``experiment.oracle``): its backward pass per inner move (a state, a
+#: slot, and a level passed on the way to each reachable target level, counted as L²/3 per
+#: state of L levels within reach: built-in 2.4e10 counted, 9.1e9 done in 40 s), and its plan
+#: flown, per vehicle and decision (6.5 s for 500 vehicles), as ``benchmarks/bench_oracle.py``
+#: measured them; it keeps a float32 time per oracle state and slot.
+ORACLE_S_PER_MOVE = 1.7e-9
+ORACLE_FLIGHT_S_PER_VEHICLE_DECISION = 5e-5
+ORACLE_BYTES_PER_STATE_SLOT = 4
 #: Box columns and levels up to which the lattice's nodes are counted exactly; beyond, bounded
 #: from the navigable volume (strides so fine that they are refused anyway).
 EXACT_COLUMNS = 2e7
@@ -90,12 +98,12 @@ class Estimate:
         samples: flow samples per state (the sampled snapshots, times the pooling stencil).
         decisions: decisions per rollout (horizon / decision period), 0 when not flown.
         decision_period_s, horizon_days: the decision period (s) and the horizon (days).
-        memory: bytes per part: ``lattice``, ``planning`` (flow statistics and MDP) and
-            ``rollouts`` (of one policy); the run's peak is about the largest of them on top of
-            ``BASELINE_BYTES``.
+        memory: bytes per part: ``lattice``, ``planning`` (flow statistics and MDP),
+            ``rollouts`` (of one policy) and ``oracle`` (when computed); the run's peak is
+            about the largest of them on top of ``BASELINE_BYTES``.
         seconds: time per stage on the reference machine: ``start-up and report``, ``record
             scan``, ``flow statistics``, ``MDP``, ``solve``, then ``rollouts <policy>`` when
-            flown (vehicles flying ``FLOWN_FRACTION`` of the horizon).
+            flown (vehicles flying ``FLOWN_FRACTION`` of the horizon), and ``oracle``.
     """
 
     stride_text: str
@@ -209,15 +217,46 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
             scale = belief.get(policy, 1) / DEFAULT_BELIEF_SIZE.get(policy, 1)
             seconds[f"rollouts {policy}"] = (FLOWN_FRACTION * vehicles * decisions * scale
                                              * ROLLOUT_S_PER_VEHICLE_DECISION[policy])
+        if experiment.oracle:
+            memory["oracle"], seconds["oracle"] = _oracle_cost(mission, model, states, levels,
+                                                               decisions, vehicles)
     return Estimate(stride_text or f"lattice stride {planner.stride_xy_m:g} m", box_nodes,
                     states, levels, samples, decisions, planner.decision_period_s,
                     experiment.horizon_days, memory, seconds)
+
+
+def _oracle_cost(mission: Mission, model: Cavity, states: float, levels: int,
+                 decisions: float, vehicles: int) -> tuple[float, float]:
+    """(bytes, seconds) of the clairvoyant oracle: its lattice is the planner's at the oracle's
+    vertical stride, its slots span the release window and the horizon."""
+    planner, vehicle, experiment = mission.planner, mission.vehicle, mission.experiment
+    stride_z = experiment.oracle_stride_z_m or planner.stride_z_m
+    states *= planner.stride_z_m / stride_z
+    levels = max(1, round(levels * planner.stride_z_m / stride_z))
+    flow = model.flow
+    window = experiment.release_window_days
+    if window is not None:
+        spread = (window[1] - window[0]) * 86400.0
+    elif flow.times.size == 1:
+        spread = 0.0
+    else:
+        spread = flow.period if flow.cyclic else max(
+            float(flow.times[-1] - flow.times[0]) - experiment.horizon_days * 86400.0, 0.0)
+    slots = decisions + spread / planner.decision_period_s + 1
+    reach = planner.decision_period_s * max(vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s)
+    within = min(levels, 2 * reach / stride_z + 1)
+    moves = states * slots * within * within / 3
+    return (states * slots * ORACLE_BYTES_PER_STATE_SLOT,
+            moves * ORACLE_S_PER_MOVE + FLOWN_FRACTION * vehicles * decisions
+            * ORACLE_FLIGHT_S_PER_VEHICLE_DECISION)
 
 
 _KEYS = {
     "lattice": "planner.stride_xy_m / stride_z_m",
     "planning": "planner.stride_xy_m / stride_z_m / sample_fraction / pool_radius_strides",
     "rollouts": "experiment.rollouts / experiment.horizon_days / planner.decision_period_s",
+    "oracle": "experiment.oracle / experiment.oracle_stride_z_m / planner.stride_xy_m / "
+              "experiment.horizon_days",
 }
 
 

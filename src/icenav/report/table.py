@@ -18,6 +18,7 @@ from scipy.stats import binomtest
 
 from icenav.atomic import write_text
 from icenav.errors import InputError
+from icenav.simulation.oracle import OracleArrivals, regret
 from icenav.simulation.outcomes import OUTCOME_MEANINGS, Outcome, Rollouts
 
 #: How the paper's table names the policies.
@@ -33,7 +34,8 @@ POLICY_LABELS = {
 CSV_COLUMNS = (
     "policy", "n", "reached", "reached_fraction", "reached_ci95_low", "reached_ci95_high",
     "median_time_h", "std_time_h", "swept", "swept_fraction", "grounded", "grounded_fraction",
-    "timeout", "timeout_fraction", "running", "mean_energy_kj", "planned_on", "flown_in",
+    "timeout", "timeout_fraction", "running", "mean_energy_kj", "oracle_reached_fraction",
+    "missed_fraction", "time_ratio_median", "planned_on", "flown_in",
 )
 
 
@@ -132,6 +134,47 @@ def summarise_all(rollouts: Mapping[str, Rollouts] | Iterable[Rollouts]) -> dict
     return summaries
 
 
+def oracle_summary(oracle: OracleArrivals, from_cache: bool = False) -> dict:
+    """The clairvoyant oracle's block of ``results.json`` (JSON-ready): its reach fraction with
+    the Wilson interval, its median arrival time (h) and every vehicle's (None where it cannot
+    arrive), the same of its plan flown in the simulator (``"flown"``, with the median ratio of
+    the flown arrival times to the oracle's), its resolution and compute time."""
+
+    def reach(arrival: np.ndarray) -> dict:
+        reached = np.isfinite(arrival)
+        n = int(arrival.size)
+        return {"n": n, "reached_fraction": _fraction(int(reached.sum()), n),
+                "reached_ci95": list(wilson_interval(int(reached.sum()), n)) if n else None,
+                "median_time_h": float(np.median(arrival[reached]) / 3600.0) if reached.any()
+                else None,
+                "arrival_time_h": jsonable(arrival / 3600.0)}
+
+    estimate = np.asarray(oracle.arrival_time_s, dtype=np.float64)
+    flown = np.asarray(oracle.flown_arrival_time_s, dtype=np.float64)
+    both = np.isfinite(estimate) & np.isfinite(flown) & (estimate > 0)
+    return {**reach(estimate),
+            "flown": {**reach(flown), "time_ratio_median": float(np.median(
+                flown[both] / estimate[both])) if both.any() else None},
+            "resolution": jsonable(oracle.resolution), "seconds": oracle.seconds,
+            "from_cache": from_cache}
+
+
+def with_regret(summaries: Mapping[str, dict],
+                rollouts: Mapping[str, Rollouts] | Iterable[Rollouts],
+                oracle: Mapping | None) -> dict[str, dict]:
+    """``summaries`` with each policy's ``regret`` against the oracle block ``oracle``
+    (``oracle_summary``; ``simulation.oracle.regret``), unchanged when there is none."""
+    if oracle is None:
+        return dict(summaries)
+    arrival = np.array([np.nan if t is None else 3600.0 * t for t in oracle["arrival_time_h"]],
+                       dtype=np.float64)
+    period = oracle["resolution"]["decision_period_s"]
+    batches = rollouts.values() if isinstance(rollouts, Mapping) else rollouts
+    return {**summaries, **{batch.policy: {**summaries[batch.policy],
+                                           "regret": regret(batch, arrival, period)}
+                            for batch in batches}}
+
+
 def jsonable(value):
     """``value`` with numpy scalars/arrays, tuples and paths made plain; NaN/±inf become None."""
     if isinstance(value, Mapping):
@@ -153,17 +196,20 @@ def jsonable(value):
 
 def write_results(path: str | Path, rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], *,
                   parameters: Mapping, timings_s: Mapping,
-                  in_sample: Mapping[str, Rollouts] | None = None) -> Path:
+                  in_sample: Mapping[str, Rollouts] | None = None,
+                  oracle: Mapping | None = None) -> Path:
     """Write ``results.json``: ``{"policies": {name: summary}, "parameters", "timings_s"}``,
     with ``"in_sample_policies"`` too when ``in_sample`` (the same policies flown in their
-    planning model) is given.
+    planning model) is given, and ``"oracle"`` (``oracle_summary``) with every policy's
+    ``regret`` when ``oracle`` is.
 
     ``parameters`` (the run's configuration) and ``timings_s`` (stage durations, s) are the
     caller's; they are made JSON-ready with :func:`jsonable`. The write is atomic.
     """
     document = {
-        "policies": summarise_all(rollouts),
+        "policies": with_regret(summarise_all(rollouts), rollouts, oracle),
         **({} if in_sample is None else {"in_sample_policies": summarise_all(in_sample)}),
+        **({} if oracle is None else {"oracle": jsonable(oracle)}),
         "parameters": jsonable(parameters),
         "timings_s": jsonable(timings_s),
     }
@@ -228,19 +274,25 @@ def _number(value: float | None, digits: int = 0) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
-def format_table(summaries: Mapping[str, dict]) -> str:
-    """The results as a readable text table (the paper's Table I, with the loss columns)."""
+def format_table(summaries: Mapping[str, dict], oracle: Mapping | None = None) -> str:
+    """The results as a readable text table (the paper's Table I, with the loss columns); with
+    the regret columns and a line on the clairvoyant oracle when ``oracle``
+    (``oracle_summary``) is given and the summaries carry their ``regret``."""
     header = ("Policy", "n", "Reached", "95% CI", "Median [h]", "Std [h]", "Swept",
               "Grounded", "Timeout", "Energy [kJ]")
+    regrets = oracle is not None and all("regret" in s for s in summaries.values())
+    if regrets:
+        header += ("Missed", "T/oracle")
     rows = []
     for name, s in summaries.items():
         ci = s["reached_ci95"]
         rows.append((
             POLICY_LABELS.get(name, name), str(s["n"]), _percent(s["reached_fraction"]),
-            "—" if ci is None else f"{100 * ci[0]:.1f}–{100 * ci[1]:.1f}%",
-            _number(s["median_time_h"]), _number(s["std_time_h"]),
+            _interval(ci), _number(s["median_time_h"]), _number(s["std_time_h"]),
             _percent(s["swept_fraction"]), _percent(s["grounded_fraction"]),
             _percent(s["timeout_fraction"]), _number(s["mean_energy_kj"], 1),
+            *((_percent(s["regret"]["missed_fraction"]),
+               _number(s["regret"]["time_ratio_median"], 2)) if regrets else ()),
         ))
     widths = [max(len(r[c]) for r in (header, *rows)) for c in range(len(header))]
 
@@ -250,7 +302,24 @@ def format_table(summaries: Mapping[str, dict]) -> str:
         return "  ".join([first, *rest])
 
     rule = "-" * len(line(header))
-    return "\n".join([line(header), rule, *(line(r) for r in rows)]) + "\n"
+    lines = [line(header), rule, *(line(r) for r in rows)]
+    if regrets:
+        resolution, flown = oracle["resolution"], oracle["flown"]
+        lines.append(
+            f"Clairvoyant oracle: reaches {_percent(oracle['reached_fraction'])} "
+            f"({_interval(oracle['reached_ci95'])}), median {_number(oracle['median_time_h'])} h "
+            f"(lattice {resolution['stride_xy_m']:g} m x {resolution['stride_z_m']:g} m, one "
+            f"decision period, {resolution['decision_period_s'] / 3600:g} h, in arrival time);\n"
+            f"its plan flown in the simulator reaches {_percent(flown['reached_fraction'])}, "
+            f"median {_number(flown['median_time_h'])} h (T/oracle "
+            f"{_number(flown['time_ratio_median'], 2)}).\n"
+            "Missed: vehicles the oracle delivers and the policy does not; T/oracle: median "
+            "arrival time over the oracle's.")
+    return "\n".join(lines) + "\n"
+
+
+def _interval(ci) -> str:
+    return "—" if ci is None else f"{100 * ci[0]:.1f}–{100 * ci[1]:.1f}%"
 
 
 def table_csv(summaries: Mapping[str, dict], sources: tuple[str, str] | None = None) -> str:
@@ -263,11 +332,14 @@ def table_csv(summaries: Mapping[str, dict], sources: tuple[str, str] | None = N
     for name, s in summaries.items():
         ci = s["reached_ci95"] or (None, None)
         counts = s["counts"]
+        regret_of = s.get("regret") or {}
         row = (
             name, s["n"], counts["reached"], s["reached_fraction"], ci[0], ci[1],
             s["median_time_h"], s["std_time_h"], counts["swept"], s["swept_fraction"],
             counts["grounded"], s["grounded_fraction"], counts["timeout"], s["timeout_fraction"],
-            counts["running"], s["mean_energy_kj"], planned_on, flown_in,
+            counts["running"], s["mean_energy_kj"], regret_of.get("oracle_reached_fraction"),
+            regret_of.get("missed_fraction"), regret_of.get("time_ratio_median"), planned_on,
+            flown_in,
         )
         writer.writerow(["" if v is None else repr(v) if isinstance(v, float) else v
                          for v in row])
@@ -275,11 +347,13 @@ def table_csv(summaries: Mapping[str, dict], sources: tuple[str, str] | None = N
 
 
 def write_table(folder: str | Path, summaries: Mapping[str, dict], stem: str = "table",
-                title: str | None = None, sources: tuple[str, str] | None = None
-                ) -> tuple[Path, Path]:
-    """Write ``<stem>.txt`` (text table, under ``title`` when given) and ``<stem>.csv`` (with
-    ``sources``, see ``table_csv``) into ``folder`` atomically."""
+                title: str | None = None, sources: tuple[str, str] | None = None,
+                oracle: Mapping | None = None) -> tuple[Path, Path]:
+    """Write ``<stem>.txt`` (text table, under ``title`` when given; the oracle's line with
+    ``oracle``) and ``<stem>.csv`` (with ``sources``, see ``table_csv``) into ``folder``
+    atomically."""
     folder = Path(folder)
-    text = format_table(summaries) if title is None else f"{title}\n{format_table(summaries)}"
+    table = format_table(summaries, oracle)
+    text = table if title is None else f"{title}\n{table}"
     return (write_text(folder / f"{stem}.txt", text),
             write_text(folder / f"{stem}.csv", table_csv(summaries, sources)))
