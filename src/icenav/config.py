@@ -262,7 +262,7 @@ class ExperimentConfig(_Strict):
     release_window_days: tuple[float, float] | None = Field(None, examples=[(7.5, 15.0)])
     compare_in_sample: bool = False
     oracle: bool = False
-    oracle_stride_z_m: float | None = Field(None, gt=0)
+    oracle_stride_z_m: float | None = Field(None, gt=0, examples=[10.0])
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:

@@ -79,7 +79,8 @@ def test_default_file_loads_back_to_the_defaults(tmp_path):
     assert document["planner"] == PlannerConfig().model_dump()
     assert document["data"]["synthetic"] == SyntheticConfig().model_dump()
     assert set(document["experiment"]) == set(ExperimentConfig.model_fields) - {
-        "release_window_days"}  # not set: commented out
+        "release_window_days", "oracle_stride_z_m"}  # not set: commented out
+    assert "# oracle_stride_z_m = 10.0" in text
     assert "# delta_t_s = " in text and "# position = [" in text
     assert "γ per decision step, in (0, 1)" in text and "[number, > 0, < 1]" in text
 

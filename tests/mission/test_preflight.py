@@ -146,3 +146,20 @@ def test_the_oracle_is_estimated_and_refused_over_the_memory_limit(monkeypatch):
                         r"stride_xy_m / experiment\.horizon_days: the oracle would need about "
                         r".*", str(refused.value).replace("\n", " "))
     assert "the planning would need" not in str(refused.value)
+
+
+def test_an_oracle_lattice_that_misses_an_end_region_is_refused_before_the_run():
+    """The oracle lays its own lattice on the truth at ``experiment.oracle_stride_z_m``: an end
+    region in a depth band between its levels is refused, naming the key, when resolved."""
+    document = json.loads(json.dumps(TINY_DOCUMENT))
+    document["planner"]["stride_z_m"] = 10.0
+    top = float(resolve(validate(document), "solve").lattice.z[0])
+    # the grounding zone's water between 960 and 1000 m: no level of 300 m strides lies there
+    document["end_regions"] = [{"name": "band", "zmin_m": top - 1000.0, "zmax_m": top - 960.0}]
+    document["experiment"].update(oracle=True)
+    resolve(validate(document), "run")  # on the planner's 10 m levels: fine
+    document["experiment"].update(oracle_stride_z_m=300.0)
+    with pytest.raises(MissionError, match=r"experiment\.oracle_stride_z_m = 300 \(the oracle's "
+                                           r"lattice on the truth .*\): end region 'band' holds "
+                                           r"no lattice node"):
+        resolve(validate(document), "run")

@@ -209,6 +209,15 @@ DAMAGES = [
     Damage("results-counts-edited", "results.json damaged",
            edit_results(lambda d: d["policies"]["mdp"]["counts"].update(timeout=1)),
            ("results.json", "policies.mdp", "as the run's trajectories give")),
+    Damage("oracle-times-cut", "results.json damaged",
+           edit_results(lambda d: d["oracle"]["arrival_time_h"].__delitem__(-1)),
+           ("results.json", "oracle.arrival_time_h", "one per vehicle"), cli=False),
+    Damage("oracle-resolution-dropped", "results.json damaged",
+           edit_results(lambda d: d["oracle"].__delitem__("resolution")),
+           ("results.json", "oracle.resolution", "decision_period_s"), cli=False),
+    Damage("oracle-flown-edited", "results.json damaged",
+           edit_results(lambda d: d["oracle"]["flown"].update(median_time_h="soon")),
+           ("results.json", "oracle.flown", "median_time_h"), cli=False),
 ]
 
 
@@ -222,9 +231,9 @@ def legitimate_edits(folder: Path) -> None:
 # ----------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory) -> Path:
-    """A finished tiny run (its cavity the mission's synthetic one)."""
+    """A finished tiny run (its cavity the mission's synthetic one), with the oracle."""
     folder = tmp_path_factory.mktemp("damaged")
-    write_tiny_mission(folder)
+    write_tiny_mission(folder, "oracle = true\n")  # into the mission's last table, [experiment]
     result = icenav("run", "--config", "tiny.toml", "--out", str(folder / "finished"), "--quiet",
                     cwd=folder)
     assert result.returncode == 0, result.stderr

@@ -12,8 +12,9 @@ checked against that hash when loaded:
   (``policy-<policy key>.nc``);
 - the clairvoyant oracle: its method's version, the truth's fingerprint and cyclicity, the end
   regions' extent, the release points and times, the oracle's lattice strides, the sea margin,
-  the decision period, the vehicle's rates, time constant and rating, and the horizon
-  (``oracle-<key>.json``, with the arrivals of its plan flown).
+  the decision period, the vehicle's rates, time constant and rating, the horizon, and the
+  integrator and step of its plan's flight (``oracle-<key>.json``, with the arrivals of that
+  flight).
 
 So a change that only the policy depends on (the discount, a reward, the ascent energy, ...)
 reuses the flow statistics, the costliest planning stage, and solves again; any changed input
@@ -243,18 +244,22 @@ class StageCache:
                     planner.sea_margin_km, planner.decision_period_s,
                     vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s,
                     vehicle.depth_time_constant_s, vehicle.depth_rating_m,
-                    experiment.horizon_days)
+                    experiment.horizon_days, experiment.integrator,
+                    experiment.max_cell_fraction)
         path = self.folder / f"oracle-{key}.json"
-        try:
-            cached = json.loads(path.read_text())
-            found = [np.array([np.nan if t is None else t for t in cached[name]],
-                              dtype=np.float64)
-                     for name in ("arrival_time_s", "flown_arrival_time_s")]
-            if cached["key"] == key and all(a.shape == times.shape for a in found):
+        if path.exists():
+            try:
+                cached = json.loads(path.read_text())
+                found = [np.array([np.nan if t is None else t for t in cached[name]],
+                                  dtype=np.float64)
+                         for name in ("arrival_time_s", "flown_arrival_time_s")]
+                if cached["key"] != key or any(a.shape != times.shape for a in found):
+                    raise ValueError("made for other inputs")
                 log.info("oracle loaded from the stage cache (%s)", path.name)
                 return OracleArrivals(*found, cached["resolution"], cached["seconds"]), True
-        except (OSError, ValueError, KeyError, TypeError):
-            pass
+            except (OSError, ValueError, KeyError, TypeError) as error:
+                log.warning("the cached oracle %s cannot be used (%s); computing it again",
+                            path, error)
         oracle = clairvoyant_arrivals(cavity, regions, start, times, planner=planner,
                                       vehicle=vehicle, experiment=experiment, progress=progress)
         self.folder.mkdir(parents=True, exist_ok=True)

@@ -293,6 +293,23 @@ def _pairing_problems(mission: Mission, cavity: Cavity, model: Cavity) -> list[s
     return problems
 
 
+def _oracle_problems(mission: Mission, cavity: Cavity, regions, region_problems) -> list[str]:
+    """Whether the clairvoyant oracle's lattice (on the truth, at its own vertical stride) holds
+    every end region, when ``experiment.oracle`` asks for it."""
+    experiment = mission.experiment
+    if not experiment.oracle or region_problems:
+        return []
+    stride_z = experiment.oracle_stride_z_m or mission.planner.stride_z_m
+    try:
+        Lattice.for_planner(cavity.geometry, regions,
+                            mission.planner.model_copy(update={"stride_z_m": stride_z}),
+                            mission.vehicle)
+    except ValueError as error:
+        return [f"experiment.oracle_stride_z_m = {stride_z:g} (the oracle's lattice on the "
+                f"truth {cavity.source}): {error}"]
+    return []
+
+
 def _release_problems(mission: Mission, cavity: Cavity) -> list[str]:
     """The release window against the truth's record (and, for an in-sample comparison on a
     window of that record, the planning window, where those vehicles are released)."""
@@ -424,6 +441,7 @@ def resolve(mission: Mission, purpose: Purpose = "run", source: str = "mission",
                             "data.cyclic = true (--cyclic) or shorten the horizon")
         problems += _release_problems(mission, cavity)
         problems += _acoustic_problems(mission, cavity, model)
+        problems += _oracle_problems(mission, cavity, regions, region_problems)
         if mission.experiment.compare_in_sample and not separate:
             problems.append("experiment.compare_in_sample: the mission plans on the flow it "
                             "flies in (no [plan] source, plan.window_days or data.window_days), "

@@ -253,6 +253,8 @@ def read_results(path: str | Path, expected: Mapping[str, dict] | None = None) -
             raise InputError(f"{path}: key policies{'' if name is None else '.' + name} is "
                              f"{json.dumps(summary if name else policies)[:120]}, expected "
                              f"an object per policy with n and counts of {names}")
+    if "oracle" in document:
+        _check_oracle(path, document["oracle"], {s["n"] for s in policies.values()})
     if expected is not None:
         found = {k: (s["n"], {o: s["counts"][o] for o in names}) for k, s in policies.items()}
         wanted = {k: (s["n"], {o: s["counts"][o] for o in names}) for k, s in expected.items()}
@@ -264,6 +266,44 @@ def read_results(path: str | Path, expected: Mapping[str, dict] | None = None) -
                              f"{wanted.get(differ[0], 'no such policy')} as the run's "
                              "trajectories give")
     return document
+
+
+def _check_oracle(path: Path, oracle, sizes: set[int]) -> None:
+    """Raise ``InputError`` naming the key unless ``oracle`` is an oracle block
+    (``oracle_summary``) with one arrival time per vehicle of every policy (sizes ``sizes``)."""
+
+    def number(value) -> bool:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+            math.isfinite(value)
+
+    def fault(key: str, expected: str) -> InputError:
+        found = json.dumps(oracle.get(key) if isinstance(oracle, dict) else oracle)[:120]
+        return InputError(f"{path}: key oracle{'.' + key if key else ''} is {found}, expected "
+                          f"{expected}")
+
+    if not isinstance(oracle, dict):
+        raise fault("", "the clairvoyant oracle's object")
+    times = oracle.get("arrival_time_h")
+    if not (isinstance(times, list) and all(t is None or number(t) and t >= 0 for t in times)
+            and sizes <= {len(times)}):
+        raise fault("arrival_time_h", f"a list of {' or '.join(map(str, sorted(sizes)))} "
+                                      "arrival times (h, >= 0, or null), one per vehicle")
+    resolution = oracle.get("resolution")
+    if not (isinstance(resolution, dict) and all(
+            number(resolution.get(k)) and resolution[k] > 0
+            for k in ("stride_xy_m", "stride_z_m", "decision_period_s"))):
+        raise fault("resolution", "an object with positive stride_xy_m, stride_z_m and "
+                                  "decision_period_s")
+    ci = oracle.get("reached_ci95")
+    if not (ci is None or isinstance(ci, list) and len(ci) == 2 and all(map(number, ci))):
+        raise fault("reached_ci95", "[low, high] or null")
+    for key, block, names in (
+            ("", oracle, ("reached_fraction", "median_time_h")),
+            ("flown", oracle.get("flown"), ("reached_fraction", "median_time_h",
+                                            "time_ratio_median"))):
+        if not (isinstance(block, dict) and all(
+                block.get(k) is None or number(block.get(k)) for k in names)):
+            raise fault(key or names[0], f"numbers or null for {', '.join(names)}")
 
 
 def _percent(value: float | None) -> str:

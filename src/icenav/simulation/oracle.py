@@ -94,6 +94,7 @@ class OracleArrivals:
 
     @property
     def reached(self) -> np.ndarray:
+        """(n,) whether the oracle finds a way to arrive within the horizon."""
         return np.isfinite(self.arrival_time_s)
 
 
@@ -101,14 +102,14 @@ def depth_path(offset_m: np.ndarray, period_s: float, vehicle: VehicleConfig,
                substeps: int) -> np.ndarray:
     """(substeps, n) depth relative to the start at each sub-step's midpoint, m, of vehicles
     commanded to a target ``offset_m`` (n,) metres above (positive) or below the start, in still
-    water, with the depth-keeping law of ``simulation.vehicle`` (exact within each sub-step:
-    exponential approach, or the rate limit where that binds)."""
+    water, with the depth-keeping law of ``simulation.vehicle``: the exponential approach exact
+    within a sub-step, the rate-limited ramp at the rate and never past the target."""
     target = np.asarray(offset_m, dtype=np.float64)
     tau = vehicle.depth_time_constant_s
     h = period_s / substeps
     z = np.zeros_like(target)
     mid = np.empty((substeps, target.size))
-    for j in range(substeps):  # a few hundred vectorised sub-steps, once per oracle
+    for j in range(substeps):  # over sub-steps only, vectorised over the vehicles
         mid[j] = _advance_depth(z, target, 0.5 * h, tau, vehicle)
         z = _advance_depth(z, target, h, tau, vehicle)
     return mid
@@ -440,8 +441,9 @@ def regret(rollouts: Rollouts, oracle: np.ndarray, decision_period_s: float) -> 
     possible = np.isfinite(oracle)
     both = reached & possible
     arrival = rollouts.arrival_time_s
-    ratio = np.where(oracle[both] > 0, arrival[both] / np.where(oracle[both] > 0, oracle[both],
-                                                                  1.0), 1.0)
+    ratio = np.ones(int(both.sum()))
+    positive = oracle[both] > 0
+    ratio[positive] = arrival[both][positive] / oracle[both][positive]
     beats = reached & (~possible | (arrival < np.where(possible, oracle, 0.0)
                                     - decision_period_s))
     n = max(rollouts.n, 1)
