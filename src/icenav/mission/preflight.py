@@ -228,7 +228,8 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
 def _oracle_cost(mission: Mission, model: Cavity, states: float, levels: int,
                  decisions: float, vehicles: int) -> tuple[float, float]:
     """(bytes, seconds) of the clairvoyant oracle: its lattice is the planner's at the oracle's
-    vertical stride, its slots span the release window and the horizon."""
+    vertical stride (counted on the planning model: the truth it runs in is alike), its slots
+    span the release window and the horizon."""
     planner, vehicle, experiment = mission.planner, mission.vehicle, mission.experiment
     stride_z = experiment.oracle_stride_z_m or planner.stride_z_m
     states *= planner.stride_z_m / stride_z
