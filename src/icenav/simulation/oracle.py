@@ -25,8 +25,9 @@ last slot are left out, the weights renormalised; none left: failure); a destina
 nearest vertex is an end-region node has arrived. Leaving out the vertices that cannot arrive
 errs towards the oracle: next to a state that cannot arrive in time, a destination takes the
 time of its neighbours that can. A decision from any point at any time (the release,
-or a follower's, below) takes the flow at its own column (``FlowField.rates`` along the depth
-path, ``decision_steps``) and T̃ interpolated linearly in time between the slots around t + δ.
+or a follower's, below) integrates the truth's own flow along the vehicle's depth path and its
+drift (``decision_steps``) and takes T̃ interpolated linearly in time between the slots around
+t + δ.
 
 The pass keeps every slot's times (``OraclePlan``), so a decision can be taken from any point
 at any time (``OraclePlan.best_step``), and the plan is flown in the simulator like a policy
@@ -65,7 +66,7 @@ from icenav.simulation.outcomes import Outcome, Rollouts
 
 SECONDS_PER_DAY = 86400.0
 #: Version of the oracle's method, part of its stage-cache key (a changed method computes anew).
-ORACLE_METHOD = "icenav-oracle-1"
+ORACLE_METHOD = "icenav-oracle-2"
 #: Sub-steps of a decision period when integrating the depth path of the dwell fractions.
 PATH_SUBSTEPS = 480
 #: Flow samples along the depth path of a decision taken from an arbitrary point
@@ -298,8 +299,8 @@ def decision_steps(cavity, lattice: Lattice, xyz: np.ndarray, t: np.ndarray, per
                    vehicle: VehicleConfig):
     """One decision of vehicles at ``xyz`` (n, 3) at times ``t`` (n,), to every lattice level
     they can reach: (vehicle, target level, destination x, destination y) of each feasible
-    pair. The displacement integrates the truth's flow at the vehicle's column along its depth
-    path (``STEP_SUBSTEPS`` samples of ``FlowField.rates``)."""
+    pair. The displacement integrates the truth's flow along the vehicle's depth path and its
+    horizontal drift (``STEP_SUBSTEPS`` forward steps through ``FlowField.rates``)."""
     ok, ceiling, floor = cavity.geometry.bounds_at(xyz[:, 0], xyz[:, 1])
     rise = lattice.z[None, :] - xyz[:, 2:3]
     feasible = (ok[:, None] & (lattice.z[None, :] <= ceiling[:, None])
@@ -308,17 +309,15 @@ def decision_steps(cavity, lattice: Lattice, xyz: np.ndarray, t: np.ndarray, per
                 & (rise >= -period * vehicle.descent_rate_m_s)
                 & (rise < period * vehicle.ascent_rate_m_s))
     rows, levels = np.nonzero(feasible)
-    path = depth_path(rise[rows, levels], period, vehicle, STEP_SUBSTEPS)
+    path = xyz[rows, 2] + depth_path(rise[rows, levels], period, vehicle, STEP_SUBSTEPS)
     h = period / STEP_SUBSTEPS
-    times = t[rows][None, :] + h * (np.arange(STEP_SUBSTEPS)[:, None] + 0.5)
-    shape = path.shape
-    u, v, _ = cavity.flow.rates(np.broadcast_to(xyz[rows, 0], shape).ravel(),
-                                np.broadcast_to(xyz[rows, 1], shape).ravel(),
-                                (xyz[rows, 2][None, :] + path).ravel(),
-                                np.minimum(times, cavity.flow.t_end).ravel())
-    dx = h * np.nansum(u.reshape(shape), axis=0)
-    dy = h * np.nansum(v.reshape(shape), axis=0)
-    return rows, levels, xyz[rows, 0] + dx, xyz[rows, 1] + dy
+    x, y = xyz[rows, 0].copy(), xyz[rows, 1].copy()
+    for j in range(STEP_SUBSTEPS):  # over sub-steps only, vectorised over the moves
+        t_mid = np.minimum(t[rows] + (j + 0.5) * h, cavity.flow.t_end)
+        u, v, _ = cavity.flow.rates(x, y, path[j], t_mid)
+        x += h * np.nan_to_num(u)
+        y += h * np.nan_to_num(v)
+    return rows, levels, x, y
 
 
 def plan_oracle(cavity, regions: Sequence, first_s: float, last_s: float, *,
