@@ -74,11 +74,11 @@ VECTOR_VEHICLES = 150
 FLOWN_FRACTION = 0.5
 #: The clairvoyant oracle (``experiment.oracle``): its backward pass per inner move (a state, a
 #: slot, and a level passed on the way to each reachable target level, counted as L²/3 per
-#: state of L levels within reach: built-in 2.4e10 counted, 9.1e9 done in 40 s), and its plan
-#: flown, per vehicle and decision (6.5 s for 500 vehicles), as ``benchmarks/bench_oracle.py``
+#: state of L levels within reach: built-in 2.4e10 counted, 9.1e9 done in 30 s), and its plan
+#: flown, per vehicle and decision (5.3 s for 500 vehicles), as ``benchmarks/bench_oracle.py``
 #: measured them; it keeps a float32 time per oracle state and slot.
-ORACLE_S_PER_MOVE = 1.7e-9
-ORACLE_FLIGHT_S_PER_VEHICLE_DECISION = 5e-5
+ORACLE_S_PER_MOVE = 1.3e-9
+ORACLE_FLIGHT_S_PER_VEHICLE_DECISION = 4e-5
 ORACLE_BYTES_PER_STATE_SLOT = 4
 #: Box columns and levels up to which the lattice's nodes are counted exactly; beyond, bounded
 #: from the navigable volume (strides so fine that they are refused anyway).
