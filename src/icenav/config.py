@@ -245,8 +245,8 @@ class ExperimentConfig(_Strict):
             out-of-sample) side by side.
         oracle: also compute the clairvoyant oracle (``simulation.oracle``), each vehicle's
             earliest possible arrival knowing the truth's future flow, and report every
-            policy's regret against it, for the rows flown in the truth (it about doubles the
-            time of a run on the built-in scenario).
+            policy's regret against it, for the rows flown in the truth (on the built-in
+            scenario it adds about half again to a run's time).
         oracle_stride_z_m: vertical stride of the oracle's lattice, m (None: the planner's).
 
     Whether the record loops is the data source's (``DataConfig.cyclic``), not the experiment's.
