@@ -11,13 +11,14 @@ import math
 
 import numpy as np
 import pytest
+from support import make_rollouts
 
 from icenav.config import EndRegionConfig, ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import build_region
 from icenav.simulation.oracle import clairvoyant_arrivals, depth_path, dwell_fractions, regret
-from icenav.simulation.outcomes import Outcome, Rollouts
+from icenav.simulation.outcomes import Outcome
 
 HOUR = 3600.0
 U = 0.1  # m/s
@@ -126,21 +127,10 @@ def test_an_end_region_out_of_reach_is_never_reached():
     assert np.isnan(result.flown_arrival_time_s).all()
 
 
-def rollouts(status, arrival_h) -> Rollouts:
-    n = len(status)
-    empty = np.full((n, 1), np.nan)
-    return Rollouts(policy="p", status=np.array(status, dtype=np.int8),
-                    start_time_s=np.zeros(n), end_time_s=np.zeros(n),
-                    arrival_time_s=np.array(arrival_h, dtype=np.float64) * HOUR,
-                    region_index=np.zeros(n, dtype=np.int64), energy_j=np.zeros(n),
-                    track_time_s=empty, track_x=empty, track_y=empty, track_z=empty,
-                    track_target_z=empty, track_estimate_x=empty, track_estimate_y=empty)
-
-
 def test_regret_counts_missed_vehicles_time_ratios_and_the_oracle_shortfalls():
     reached, lost = Outcome.REACHED, Outcome.GROUNDED
-    batch = rollouts([reached, reached, lost, reached, lost],
-                     [100.0, 300.0, np.nan, 50.0, np.nan])
+    batch = make_rollouts("p", [reached, reached, lost, reached, lost],
+                          [100.0, 300.0, np.nan, 50.0, np.nan])
     oracle = np.array([80.0, 150.0, 90.0, np.nan, np.nan]) * HOUR
     found = regret(batch, oracle, 4 * HOUR)
     assert found["oracle_reached_fraction"] == pytest.approx(3 / 5)

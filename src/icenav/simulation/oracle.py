@@ -61,10 +61,9 @@ from tqdm import tqdm
 from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import action_sets
-from icenav.simulation.montecarlo import simulate
+from icenav.simulation.montecarlo import SECONDS_PER_DAY, simulate
 from icenav.simulation.outcomes import Outcome, Rollouts
 
-SECONDS_PER_DAY = 86400.0
 #: Version of the oracle's method, part of its stage-cache key (a changed method computes anew).
 ORACLE_METHOD = "icenav-oracle-2"
 #: Sub-steps of a decision period when integrating the depth path of the dwell fractions.
