@@ -7,12 +7,14 @@ Scenario: the built-in synthetic cavity, its automatic start and grounding zone,
 with the default ``PlannerConfig``. Each policy flies N vehicles for ``--days`` in the
 experiment's own simulator; a decision's compute is the time in the controller's ``command``
 (for QMDP over particles: weighing by the readings, resampling, the QMDP expectation over
-``belief_points`` particles and moving the particles through the decision period), summed over
+``belief_points`` particles and moving the particles through the decision period; for the belief
+lookahead also its next-step loss over ``lookahead_hypotheses`` predicted readings), summed over
 every decision and divided by the vehicle-decisions taken. numba runs on one thread, as a float's
 processor would. Policies: ``mdp`` (baseline), ``qmdp`` (the paper's Gaussian belief, 27
-Gauss–Hermite points), ``qmdp_pf`` with the Gaussian fix and with acoustic sensing (sources along
-the ice front, ``localisation.acoustic`` defaults). N vehicles decide together, so per-call
-overhead is shared; ``--n 1`` gives the cost on one vehicle's own processor.
+Gauss–Hermite points), ``qmdp_pf`` and ``lookahead_pf``, each with the Gaussian fix and with
+acoustic sensing (sources along the ice front, ``localisation.acoustic`` defaults). N vehicles
+decide together, so per-call overhead is shared; ``--n 1`` gives the cost on one vehicle's own
+processor.
 """
 
 from __future__ import annotations
@@ -78,6 +80,10 @@ def main() -> None:
         "qmdp_pf, Gaussian fix": ("qmdp_pf", LocalisationConfig(particles=args.particles)),
         "qmdp_pf, acoustic": ("qmdp_pf", LocalisationConfig(particles=args.particles,
                                                             sensing="acoustic")),
+        "lookahead_pf, Gaussian fix": ("lookahead_pf",
+                                       LocalisationConfig(particles=args.particles)),
+        "lookahead_pf, acoustic": ("lookahead_pf", LocalisationConfig(particles=args.particles,
+                                                                      sensing="acoustic")),
     }
     print(f"built-in cavity, {lattice.n_states} states, N = {args.n}, {args.days:g} days, "
           f"decision every {planner.decision_period_s / 3600:g} h, numba threads: "

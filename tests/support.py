@@ -39,7 +39,8 @@ from icenav.simulation.outcomes import Outcome, Rollouts
 
 # ----------------------------------------------------------------------------- missions and CLI
 #: A coarse, short built-in scenario: 20 x 14 cells of 4 km, 19 levels of 60 m, 16 snapshots
-#: (2 days, periodic), a 4 km x 60 m lattice, 4 vehicles per policy for 1 day.
+#: (2 days, periodic), a 4 km x 60 m lattice, 4 vehicles per policy for 1 day, the paper's four
+#: policies (the particle-belief ones have tests of their own).
 TINY_MISSION = """\
 [data.synthetic]
 cell_size_m = 4000.0
@@ -56,6 +57,7 @@ stride_z_m = 60.0
 [experiment]
 rollouts = 4
 horizon_days = 1.0
+policies = ["uncontrolled", "depth_fraction", "mdp", "qmdp"]
 """
 
 TINY_DOCUMENT = tomllib.loads(TINY_MISSION)

@@ -188,12 +188,15 @@ class LocalisationConfig(_Strict):
         correlation_time_s: e-folding time of a correlated fix error, s.
         quadrature_points: Gauss–Hermite points per axis for the belief expectation (3 → 27
             points).
-        sensing: what the particle-belief policy (``qmdp_pf``) flies with: ``"gaussian_fix"``,
-            the paper's fix above, or ``"acoustic"`` (``acoustic``; a pressure depth of σ
-            ``depth_sigma_m`` and contacts with the ice base and the sea bed besides).
+        sensing: what the particle-belief policies (``qmdp_pf``, ``lookahead_pf``) fly with:
+            ``"gaussian_fix"``, the paper's fix above, or ``"acoustic"`` (``acoustic``; a
+            pressure depth of σ ``depth_sigma_m`` and contacts with the ice base and the sea
+            bed besides).
         depth_sigma_m: σ of the pressure depth of the acoustic model, m.
         particles: particles per vehicle of the particle belief.
         belief_points: particles the QMDP expectation is taken over, per vehicle.
+        lookahead_hypotheses: moved belief points the belief lookahead (``lookahead_pf``)
+            takes in turn as the truth to predict the next readings.
         process_sigma_m: random walk of each particle per decision on top of the flow
             model's samples, m.
         contact_sigma_m: how well the planning model knows its ice base and sea bed, for a
@@ -211,15 +214,18 @@ class LocalisationConfig(_Strict):
     depth_sigma_m: float = Field(1.0, ge=0)
     particles: int = Field(300, ge=1, le=100_000)
     belief_points: int = Field(32, ge=1, le=10_000)
+    lookahead_hypotheses: int = Field(8, ge=1, le=10_000)
     process_sigma_m: float = Field(100.0, ge=0)
     contact_sigma_m: float = Field(10.0, gt=0)
     acoustic: AcousticConfig = AcousticConfig()
 
 
-#: The paper's four policies (run by default).
+#: The paper's four policies.
 PAPER_POLICIES = ("uncontrolled", "depth_fraction", "mdp", "qmdp")
-#: Every built-in policy: the paper's and QMDP over the vehicle's own particle belief.
-POLICY_NAMES = (*PAPER_POLICIES, "qmdp_pf")
+#: Policies that keep the vehicle's own particle belief: QMDP over it and the belief lookahead.
+PARTICLE_POLICIES = ("qmdp_pf", "lookahead_pf")
+#: Every built-in policy, the paper's and the particle-belief ones: all run by default.
+POLICY_NAMES = (*PAPER_POLICIES, *PARTICLE_POLICIES)
 
 
 class ExperimentConfig(_Strict):
@@ -229,8 +235,9 @@ class ExperimentConfig(_Strict):
         rollouts: vehicles per policy (paper: 500).
         horizon_days: time limit of each rollout, days (paper: 3 months).
         seed: seed of every random draw (start times, fix errors).
-        policies: which policies to run: the paper's four by default; ``"qmdp_pf"`` adds QMDP
-            over the vehicle's own particle belief (``localisation``).
+        policies: which policies to run (by default all of ``POLICY_NAMES``): the paper's four,
+            ``"qmdp_pf"``, QMDP over the vehicle's own particle belief (``localisation``), and
+            ``"lookahead_pf"``, the belief lookahead on it (``guidance.lookahead``).
         depth_fraction: depth held by the depth-fraction policy, as a fraction of the water
             column measured down from the ceiling (EM-APEX Dotson 2019: 0.75).
         integrator: ``"rk4"`` (space and time) or ``"euler"``.
@@ -255,8 +262,8 @@ class ExperimentConfig(_Strict):
     rollouts: int = Field(500, gt=0)
     horizon_days: float = Field(90.0, gt=0)
     seed: int = Field(0, ge=0, lt=2**64)
-    policies: tuple[Literal["uncontrolled", "depth_fraction", "mdp", "qmdp", "qmdp_pf"], ...] = \
-        PAPER_POLICIES
+    policies: tuple[Literal["uncontrolled", "depth_fraction", "mdp", "qmdp", "qmdp_pf",
+                            "lookahead_pf"], ...] = POLICY_NAMES
     depth_fraction: float = Field(0.75, ge=0, le=1)
     integrator: Literal["rk4", "euler"] = "rk4"
     max_cell_fraction: float = Field(0.25, ge=0.01, le=1)
@@ -776,6 +783,7 @@ class Mission(_Strict):
 
     @property
     def senses_acoustically(self) -> bool:
-        """Whether a policy flown hears acoustic sources: QMDP over particles (``qmdp_pf``)
-        with ``localisation.sensing = "acoustic"``."""
-        return "qmdp_pf" in self.experiment.policies and self.localisation.sensing == "acoustic"
+        """Whether a policy flown hears acoustic sources: a particle-belief policy
+        (``PARTICLE_POLICIES``) with ``localisation.sensing = "acoustic"``."""
+        return (any(p in PARTICLE_POLICIES for p in self.experiment.policies)
+                and self.localisation.sensing == "acoustic")

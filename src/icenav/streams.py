@@ -31,6 +31,7 @@ class Stream(IntEnum):
     FIX_ERROR = 1  #: position-fix errors of the sensing models
     PARTICLES = 2  #: a vehicle's particle filter (its moves, restarts and resampling)
     ACOUSTIC = 3  #: the acoustic sensing model (range errors, drop-outs, pressure depth)
+    LOOKAHEAD = 4  #: the belief lookahead's predicted moves and readings
 
 
 @njit(cache=True)

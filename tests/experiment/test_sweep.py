@@ -23,7 +23,8 @@ COMPARED = ("n", "counts", "reached_fraction", "reached_ci95", "median_time_h",
 
 @pytest.mark.slow
 def test_a_localisation_sweep_shares_the_planning_stages(tmp_path):
-    mission = write_tiny_mission(tmp_path, '\npolicies = ["mdp", "qmdp"]\n')
+    mission = write_tiny_mission(tmp_path)
+    mission.write_text(mission.read_text().replace('"uncontrolled", "depth_fraction", ', ""))
     out = tmp_path / "sweep"
     result = sweep(SIGMAS, ["0", "3000"], out, config=mission, progress=False,
                    overrides={"experiment.horizon_days": 45.0, "experiment.rollouts": 6})

@@ -20,8 +20,9 @@ from icenav.guidance import (
     PolicyLookup,
     QMDPController,
 )
+from icenav.guidance.lookahead import BeliefLookaheadController, next_readings
 from icenav.guidance.particles import ParticleFilter
-from icenav.guidance.qmdp import ParticleQMDPController
+from icenav.guidance.qmdp import ParticleQMDPController, best_levels, qmdp_scores
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
@@ -345,6 +346,72 @@ def test_particle_qmdp_with_exact_readings_flies_as_the_mdp():
     for name in ("status", "end_time_s", "energy_j", "track_x", "track_z", "track_target_z"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert b.diagnostics["controller_filter_restarts"] == 0
+
+
+def belief_lookahead(loc: LocalisationConfig, n_particles: int = 200, hypotheses: int = 8,
+                     **settings) -> BeliefLookaheadController:
+    cavity, store, statistics = planned_with_statistics()
+    delta = PlannerConfig().decision_period_s
+    particles = ParticleFilter(statistics, cavity.geometry, delta, n_particles, **settings)
+    return BeliefLookaheadController(store, cavity.geometry, particles,
+                                     next_readings(loc, delta, None), hypotheses=hypotheses,
+                                     belief_points=16)
+
+
+def test_the_belief_lookahead_with_exact_readings_flies_as_the_mdp():
+    """Exact fixes: the belief is a point and the next readings pin every hypothesis down, so
+    every next-step loss is 0 and the lookahead is the MDP."""
+    _, store, _ = planned_with_statistics()
+    exact = LocalisationConfig(sigma_x_m=0.0, sigma_y_m=0.0, sigma_z_m=0.0)
+    a = rollouts(MDPController(store))
+    b = rollouts(belief_lookahead(exact), sensor=GaussianFixSensor(exact))
+    for name in ("status", "end_time_s", "energy_j", "track_x", "track_z", "track_target_z"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert b.diagnostics["controller_lookahead_hypotheses"] == 8
+
+
+def test_the_belief_lookahead_charges_uncertainty_and_reproduces():
+    """On noisy fixes (σ 1000 m): the next-step loss is never negative, is positive for some
+    beliefs and shrinks as the next fix sharpens; the decisions differ from QMDP's on the same
+    belief somewhere; the rollouts reproduce and split across batches."""
+    loc = LocalisationConfig(sigma_x_m=1000.0, sigma_y_m=1000.0, sigma_z_m=3.0)
+    controller = belief_lookahead(loc)
+    n = 40
+    controller.reset(n, VehicleStreams.from_seed(3, np.arange(n)))
+    sensor = GaussianFixSensor(loc)
+    sensor.reset(VehicleStreams.from_seed(3, np.arange(n)))
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(1500.0, 8000.0, n), rng.uniform(1500.0, 8500.0, n)
+    controller.command(sensor.observe(np.zeros(n), x, y, np.full(n, -60.0)))
+    rows = np.arange(n)
+    points = controller._belief_points(rows)
+    prob = np.full(points[0].shape, 1.0 / controller.belief_points)
+    score, _ = qmdp_scores(controller.policy, controller.geometry, np.inf, *points, prob)
+    candidates = np.isfinite(score)
+    losses = {}
+    for sigma in (5000.0, 1000.0, 10.0):
+        controller.next_readings = next_readings(
+            LocalisationConfig(sigma_x_m=sigma), PlannerConfig().decision_period_s, None)
+        losses[sigma] = controller.next_step_loss(rows, *points, candidates)
+        assert (losses[sigma] >= 0).all() and not losses[sigma][~candidates].any()
+    assert losses[5000.0].max() > 0
+    assert losses[5000.0].sum() > losses[1000.0].sum() > losses[10.0].sum()
+    chosen = best_levels(controller.policy.levels,
+                         np.where(candidates, score - controller.policy.discount
+                                  * losses[5000.0], -np.inf))
+    assert (chosen != best_levels(controller.policy.levels, score)).any()
+
+    flown = rollouts(belief_lookahead(loc), n=6, sensor=GaussianFixSensor(loc))
+    again = rollouts(belief_lookahead(loc), n=6, sensor=GaussianFixSensor(loc))
+    np.testing.assert_array_equal(flown.track_target_z, again.track_target_z)
+    part = rollouts(belief_lookahead(loc), n=2, vehicle_ids=[1, 4],
+                    sensor=GaussianFixSensor(loc))
+    np.testing.assert_array_equal(part.track_target_z, flown.track_target_z[[1, 4]])
+
+
+def test_the_belief_lookahead_needs_a_hypothesis():
+    with pytest.raises(ValueError, match="lookahead hypotheses must be at least 1"):
+        belief_lookahead(LocalisationConfig(), hypotheses=0)
 
 
 def test_particle_qmdp_keeps_a_belief_from_noisy_fixes():

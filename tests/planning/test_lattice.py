@@ -9,7 +9,7 @@ from icenav.ocean.analytic import make_dataset
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
-from icenav.planning.lattice import Lattice, NodeKind, inverse_distance_weights
+from icenav.planning.lattice import Lattice, NodeKind, StateLocator, inverse_distance_weights
 
 
 def shelf_geometry() -> Geometry:
@@ -145,3 +145,25 @@ def test_dataset_round_trip():
         assert np.array_equal(getattr(back, name), getattr(lat, name)), name
     assert back.region_names == ("e",) and back.region_descriptions == ("east end",)
     assert back.depth_rating_m == 30.0 and back.stride_z_m == 7.0
+
+
+def test_the_state_locator_finds_the_nearest_state_exactly():
+    """On the lattice's own states (arithmetic, with the k-d tree where the nearest node is no
+    state) and on scattered states (the tree alone): the nearest state and its distance equal a
+    brute-force search, for points on levels, between them, near walls and off the lattice."""
+    region = Region("gz", 10.0, box=(6000.0, 1e9, -1e9, 1e9))
+    lattice = Lattice.build(shelf_geometry(), [region], 1000.0, 10.0, depth_rating_m=2000.0)
+    x, y, z = lattice.state_positions()
+    rng = np.random.default_rng(2)
+    n = 4000
+    points = np.column_stack([rng.uniform(x.min() - 3000, x.max() + 3000, n),
+                              rng.uniform(y.min() - 3000, y.max() + 3000, n),
+                              rng.uniform(z.min() - 50, z.max() + 50, n)])
+    points[::2, 2] = rng.choice(lattice.z, n // 2)
+    for states in (np.column_stack([x, y, z]),
+                   np.column_stack([x, y, z]) + rng.normal(0.0, 30.0, (x.size, 3))):
+        locator = StateLocator(*states.T)
+        index, distance = locator.query(*points.T)
+        squared = ((points[:, None, :] - states[None, :, :]) ** 2).sum(axis=2)
+        np.testing.assert_array_equal(index, np.argmin(squared, axis=1))
+        np.testing.assert_allclose(distance, np.sqrt(squared.min(axis=1)), rtol=1e-12)

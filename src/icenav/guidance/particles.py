@@ -38,11 +38,11 @@ batch it flies in.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from icenav.guidance.base import Readings
 from icenav.ocean.geometry import Geometry
 from icenav.planning.flowstats import FlowStatistics
+from icenav.planning.lattice import StateLocator
 from icenav.streams import Stream, VehicleStreams
 
 #: A vehicle is lost to its filter when even its best particle misses its readings by more
@@ -82,8 +82,7 @@ class ParticleFilter:
         self.sources_xy = np.zeros((0, 2)) if sources_xy is None else np.asarray(
             sources_xy, dtype=np.float64).reshape(-1, 2)
         self.resample_fraction = float(resample_fraction)
-        self._tree = cKDTree(np.column_stack([statistics.state_x, statistics.state_y,
-                                              statistics.state_z]))
+        self._states = StateLocator(statistics.state_x, statistics.state_y, statistics.state_z)
         self._sample_cdf = np.cumsum(statistics.sample_weight)
 
     # ---------------------------------------------------------------- set-up
@@ -94,38 +93,51 @@ class ParticleFilter:
         self._decision = 0
         self._initial_sigma = np.asarray(sigma_xyz, dtype=np.float64)
         n, m = streams.n, self.n_particles
-        xi = self._normal(0, 3 * m).reshape(n, 3, m)
+        xi = streams.normal(Stream.PARTICLES, 0, 3 * m).reshape(n, 3, m)
         centre = np.stack([np.asarray(a, dtype=np.float64) for a in (x0, y0, z0)], axis=1)
         self.x, self.y, self.z = (centre[:, i, None] + self._initial_sigma[i] * xi[:, i]
                                   for i in range(3))
         self.weights = np.full((n, m), 1.0 / m)
         self.restarts = 0
 
-    # Draw k of decision d is step 4d + k of the vehicle's stream, whatever else happened in
-    # its batch: 0 the start or the flow samples, 1 the walk, 2 a restart, 3 the resampling.
-    def _normal(self, phase: int, count: int) -> np.ndarray:
-        return self._streams.normal(Stream.PARTICLES, 4 * self._decision + phase, count)
-
-    def _uniform(self, phase: int, count: int) -> np.ndarray:
-        return self._streams.uniform(Stream.PARTICLES, 4 * self._decision + phase, count)
+    @property
+    def decision(self) -> int:
+        """Decision periods the particles have been moved through since ``reset``."""
+        return self._decision
 
     # ---------------------------------------------------------------- steps
-    def predict(self, commanded_z: np.ndarray) -> None:
-        """Move every particle through one decision period at its vehicle's commanded depth
-        (n,) m (see the module docstring)."""
+    # Draw k of decision d is step 4d + k of the vehicle's stream, whatever else happened in
+    # its batch: 0 the start or the flow samples, 1 the walk, 2 a restart, 3 the resampling.
+    def predict(self, commanded_z: np.ndarray, active: np.ndarray | None = None) -> None:
+        """Move the particles through one decision period at their vehicle's commanded depth
+        (n,) m (see the module docstring), for the vehicles ``active`` (n,) bool (default all;
+        the others, no longer under way, keep theirs)."""
         self._decision += 1
         n, m = self.x.shape
-        state = self._tree.query(np.column_stack([self.x.ravel(), self.y.ravel(),
-                                                  self.z.ravel()]))[1].reshape(n, m)
-        pick = self._uniform(0, m)
+        rows = np.arange(n) if active is None else np.flatnonzero(active)
+        if rows.size == 0:
+            return
+        streams = self._streams if rows.size == n else self._streams.subset(rows)
+        step = 4 * self._decision
+        self.x[rows], self.y[rows] = self.flow_step(
+            self.x[rows], self.y[rows], self.z[rows],
+            streams.uniform(Stream.PARTICLES, step, m),
+            streams.normal(Stream.PARTICLES, step + 1, 2 * m))
+        self.z[rows] = np.asarray(commanded_z, dtype=np.float64)[rows, None]
+
+    def flow_step(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, pick: np.ndarray,
+                  normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x', y') (n, m) of points (x, y, z) (n, m), m, one decision period later: each
+        takes the flow sample that ``pick`` (n, m) uniforms in [0, 1) select from its nearest
+        state's distribution, and the random walk of ``normals`` (n, 2m) standard normals."""
+        n, m = x.shape
+        state = self._states.query(x, y, z)[0]
         sample = np.minimum(np.searchsorted(self._sample_cdf, pick), self._sample_cdf.size - 1)
-        u = self.statistics.u[state, sample].astype(np.float64)
-        v = self.statistics.v[state, sample].astype(np.float64)
-        xi = self._normal(1, 2 * m).reshape(n, 2, m)
-        self.x = self.x + u * self.decision_period_s + self.process_sigma_m * xi[:, 0]
-        self.y = self.y + v * self.decision_period_s + self.process_sigma_m * xi[:, 1]
-        self.z = np.broadcast_to(np.asarray(commanded_z, dtype=np.float64)[:, None],
-                                 (n, m)).copy()
+        u = self.statistics.u[state.reshape(n, m), sample].astype(np.float64)
+        v = self.statistics.v[state.reshape(n, m), sample].astype(np.float64)
+        xi = normals.reshape(n, 2, m)
+        return (x + u * self.decision_period_s + self.process_sigma_m * xi[:, 0],
+                y + v * self.decision_period_s + self.process_sigma_m * xi[:, 1])
 
     def update(self, readings: Readings, active: np.ndarray | None = None) -> None:
         """Weigh the particles by ``readings`` (see the module docstring) and resample where
@@ -157,6 +169,28 @@ class ParticleFilter:
             exact = np.isfinite(values) & (sigma == 0)
             coordinate[exact] = values[exact, None]
         n, m = x.shape
+        log_like, count = self.log_likelihood(x, y, z, readings)
+        log_like = np.where(self.geometry.navigable(x, y, z), log_like, -np.inf)
+        best = log_like.max(axis=1)
+        lost = ~np.isfinite(best) | (best < -0.5 * GATE_SIGMAS**2 * np.maximum(count, 1.0))
+        if lost.any():  # around the fix again where there is one; equal weights
+            xi = restart_normals.reshape(n, 2, m)
+            fixed = lost & np.isfinite(readings.fix_x) & np.isfinite(readings.fix_y)
+            x[fixed] = readings.fix_x[fixed, None] + self._initial_sigma[0] * xi[fixed, 0]
+            y[fixed] = readings.fix_y[fixed, None] + self._initial_sigma[1] * xi[fixed, 1]
+            w[lost] = 1.0 / m
+            log_like[lost] = 0.0
+        log_w = np.log(np.maximum(w, 1e-300)) + log_like
+        log_w -= log_w.max(axis=1, keepdims=True)
+        w = np.exp(log_w)
+        return x, y, z, w / w.sum(axis=1, keepdims=True), int(lost.sum())
+
+    def log_likelihood(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, readings: Readings
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """(log-likelihood (n, m) of each row's ``readings`` at the points (x, y, z) (n, m),
+        m, up to a constant per row; (n,) readings present per row), from every reading in
+        the module docstring (not navigability)."""
+        n = x.shape[0]
         log_like = np.zeros_like(x)
         count = np.zeros(n)  # readings per vehicle, for the gate
         terms = [(readings.fix_x[:, None] - x, readings.fix_sigma_m[:, None]),
@@ -175,20 +209,7 @@ class ParticleFilter:
             term, present = _gaussian(residual, sigma)
             log_like += term
             count += present
-        log_like = np.where(self.geometry.navigable(x, y, z), log_like, -np.inf)
-        best = log_like.max(axis=1)
-        lost = ~np.isfinite(best) | (best < -0.5 * GATE_SIGMAS**2 * np.maximum(count, 1.0))
-        if lost.any():  # around the fix again where there is one; equal weights
-            xi = restart_normals.reshape(n, 2, m)
-            fixed = lost & np.isfinite(readings.fix_x) & np.isfinite(readings.fix_y)
-            x[fixed] = readings.fix_x[fixed, None] + self._initial_sigma[0] * xi[fixed, 0]
-            y[fixed] = readings.fix_y[fixed, None] + self._initial_sigma[1] * xi[fixed, 1]
-            w[lost] = 1.0 / m
-            log_like[lost] = 0.0
-        log_w = np.log(np.maximum(w, 1e-300)) + log_like
-        log_w -= log_w.max(axis=1, keepdims=True)
-        w = np.exp(log_w)
-        return x, y, z, w / w.sum(axis=1, keepdims=True), int(lost.sum())
+        return log_like, count
 
     def _resample(self, x, y, z, w, offset: np.ndarray):
         """Systematic resampling (offsets (n,) in (0, 1)) of the vehicles whose effective

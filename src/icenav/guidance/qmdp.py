@@ -98,9 +98,27 @@ def qmdp_actions(policy: PolicyLookup, geometry: Geometry, depth_rating_m: float
                  px: np.ndarray, py: np.ndarray, pz: np.ndarray, prob: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The QMDP action (z, m) of n beliefs of m weighted points each (px, py, pz, prob: (n, m)):
-    points outside navigable water or below the depth rating carry no probability (the others
-    renormalised); a* = argmax over A(B) = ∩ A(s̃_i) of Σ_i p_i Q*(s̃_i, a). Returns (action,
-    NaN where A(B) is empty or no point has probability; whether each belief has any)."""
+    a* = argmax over A(B) of ``qmdp_scores``. Returns (action, NaN where A(B) is empty or no
+    point has probability; whether each belief has any)."""
+    score, has_mass = qmdp_scores(policy, geometry, depth_rating_m, px, py, pz, prob)
+    return best_levels(policy.levels, score), has_mass
+
+
+def best_levels(levels: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """z (m) of the level of best ``score`` (n, n_levels) per row; NaN where every score is
+    −inf (no feasible action)."""
+    best = np.argmax(score, axis=1)
+    return np.where(np.isfinite(score).any(axis=1),
+                    np.asarray(levels, dtype=np.float64)[best], np.nan)
+
+
+def qmdp_scores(policy: PolicyLookup, geometry: Geometry, depth_rating_m: float,
+                px: np.ndarray, py: np.ndarray, pz: np.ndarray, prob: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """QMDP's score of every level for n beliefs of m weighted points each (px, py, pz, prob:
+    (n, m)): points outside navigable water or below the depth rating carry no probability
+    (the others renormalised); Σ_i p_i Q*(s̃_i, a) over A(B) = ∩ A(s̃_i), −inf elsewhere.
+    Returns (scores (n, n_levels), whether each belief has any probability)."""
     n, m = px.shape
     navigable = geometry.navigable(px, py, pz) & (pz >= -depth_rating_m)
     prob = np.where(navigable, prob, 0.0)
@@ -116,9 +134,7 @@ def qmdp_actions(policy: PolicyLookup, geometry: Geometry, depth_rating_m: float
     feasible_all = np.all(feasible | ~counted, axis=1) & has_mass[:, None]
     q = np.where(counted & feasible, q, 0.0)  # −inf of infeasible actions never counts
     expected = (prob[:, :, None] * q).sum(axis=1)
-    score = np.where(feasible_all, expected, -np.inf)
-    best = np.argmax(score, axis=1)
-    return np.where(feasible_all.any(axis=1), levels[best], np.nan), has_mass
+    return np.where(feasible_all, expected, -np.inf), has_mass
 
 
 class ParticleQMDPController:
@@ -200,10 +216,7 @@ class ParticleQMDPController:
         self.last_estimate = np.where(live[:, None], mean, np.nan)
         rows = np.flatnonzero(live)
         if rows.size:
-            px, py, pz = self._belief_points(rows)
-            prob = np.full(px.shape, 1.0 / self.belief_points)
-            action, _ = qmdp_actions(self.policy, self.geometry, self.depth_rating_m,
-                                     px, py, pz, prob)
+            action = self._choose(rows, *self._belief_points(rows))
             fallback = np.isnan(action)
             if fallback.any():
                 at = rows[fallback]
@@ -212,8 +225,16 @@ class ParticleQMDPController:
             target[rows] = action
             self.decisions += rows.size
             self.fallback_decisions += int(fallback.sum())
-        self.filter.predict(np.where(live, target, mean[:, 2]))
+        self.filter.predict(target, active=live)
         return target
+
+    def _choose(self, rows: np.ndarray, px: np.ndarray, py: np.ndarray, pz: np.ndarray
+                ) -> np.ndarray:
+        """The action (z, m; NaN: none feasible for the whole belief) of vehicles ``rows``
+        from their belief points (len(rows), belief_points): QMDP's."""
+        prob = np.full(px.shape, 1.0 / self.belief_points)
+        return qmdp_actions(self.policy, self.geometry, self.depth_rating_m, px, py, pz,
+                            prob)[0]
 
     def position_estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """The belief's mean (x, y) at the latest decision, local m (NaN when not under way)."""

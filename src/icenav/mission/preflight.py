@@ -62,14 +62,15 @@ SOLVE_S_PER_STATE_SWEEP = 3.5e-8
 #: solve's estimate is within a factor 3 of those.
 SWEEPS_PER_HORIZON = 4.0
 #: The rollouts per vehicle and decision flown, by policy (measured 6e-5 to 1.7e-4 for the
-#: first three, 1.1e-4 to 1.3e-4 for QMDP, 1.3e-3 for qmdp_pf), at the default belief sizes
-#: (QMDP: the quadrature points cubed, 27; qmdp_pf: 300 particles) and assumed proportional to
+#: first three, 1.1e-4 to 1.3e-4 for QMDP, 2.6e-4 to 5.9e-4 for qmdp_pf and 3.4e-4 to 6.4e-4
+#: for lookahead_pf, built-in to piglike), at the default belief sizes (QMDP: the quadrature
+#: points cubed, 27; the particle policies: 300 particles) and assumed proportional to
 #: the mission's; below ``VECTOR_VEHICLES`` vehicles a decision costs as much as for that many
 #: (the per-step work is vectorised over vehicles). Vehicles fly ``FLOWN_FRACTION`` of the
 #: horizon on average (measured 0.23-1.0: most land or fail sooner, isomip's time out).
 ROLLOUT_S_PER_VEHICLE_DECISION = {"uncontrolled": 8e-5, "depth_fraction": 8e-5, "mdp": 8e-5,
-                                  "qmdp": 1.2e-4, "qmdp_pf": 1.3e-3}
-DEFAULT_BELIEF_SIZE = {"qmdp": 27, "qmdp_pf": 300}
+                                  "qmdp": 1.2e-4, "qmdp_pf": 4e-4, "lookahead_pf": 5e-4}
+DEFAULT_BELIEF_SIZE = {"qmdp": 27, "qmdp_pf": 300, "lookahead_pf": 300}
 VECTOR_VEHICLES = 150
 FLOWN_FRACTION = 0.5
 #: The clairvoyant oracle (``experiment.oracle``): its backward pass per inner move (a state, a
@@ -211,7 +212,7 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
     if flown:
         memory["rollouts"] = experiment.rollouts * (decisions + 1) * VEHICLE_DECISION_BYTES
         belief = {"qmdp": localisation.quadrature_points ** 3,
-                  "qmdp_pf": localisation.particles}
+                  "qmdp_pf": localisation.particles, "lookahead_pf": localisation.particles}
         vehicles = max(experiment.rollouts, VECTOR_VEHICLES)
         for policy in experiment.policies:
             scale = belief.get(policy, 1) / DEFAULT_BELIEF_SIZE.get(policy, 1)

@@ -32,6 +32,7 @@ from enum import IntEnum
 
 import numpy as np
 import xarray as xr
+from scipy.spatial import cKDTree
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.geometry import Geometry
@@ -81,6 +82,62 @@ class HorizontalCell:
     fx: np.ndarray
     fy: np.ndarray
     inside: np.ndarray
+
+
+class StateLocator:
+    """The nearest of a set of states to each point, in Euclidean distance (m), exactly.
+
+    When the states are nodes of one rectangular lattice (each of x, y and z on a uniform
+    axis, as the MDP's states are), the lattice node nearest a point is each coordinate rounded
+    to its own axis (the squared distance is a sum over axes); where that node is a state it is
+    the answer, found by arithmetic. Only the other points (nearest to ice, rock, an end
+    region, or off the lattice) and states on no lattice go to a k-d tree over the states.
+
+    Attributes:
+        positions: (n_states, 3) state positions (x, y, z), m.
+    """
+
+    def __init__(self, x, y, z):
+        self.positions = np.column_stack([np.asarray(a, dtype=np.float64).ravel()
+                                          for a in (x, y, z)])
+        self._tree = cKDTree(self.positions)
+        axes = [_uniform_axis(self.positions[:, d]) for d in range(3)]
+        self._axes = None if any(a is None for a in axes) else axes
+        if self._axes is not None:
+            node = [np.rint((self.positions[:, d] - first) / stride).astype(np.int64)
+                    for d, (first, stride, _) in enumerate(self._axes)]
+            self._node_state = np.full(tuple(size for *_, size in self._axes), -1, np.int64)
+            self._node_state[tuple(node)] = np.arange(self.positions.shape[0])
+
+    def query(self, x, y, z) -> tuple[np.ndarray, np.ndarray]:
+        """(state index (n,) int64, distance (n,) m) of the state nearest each point."""
+        points = np.column_stack([np.asarray(a, dtype=np.float64).ravel()
+                                  for a in np.broadcast_arrays(x, y, z)])
+        index = np.full(points.shape[0], -1, dtype=np.int64)
+        if self._axes is not None:
+            node, inside = [], np.isfinite(points).all(axis=1)
+            for d, (first, stride, size) in enumerate(self._axes):
+                k = np.rint(np.nan_to_num((points[:, d] - first) / stride, nan=-1.0))
+                inside &= (k >= 0) & (k < size)
+                node.append(np.clip(k, 0, size - 1).astype(np.int64))
+            index = np.where(inside, self._node_state[tuple(node)], -1)
+        missing = index < 0
+        if missing.any():
+            index[missing] = self._tree.query(points[missing])[1]
+        distance = np.linalg.norm(points - self.positions[index], axis=1)
+        return index, distance
+
+
+def _uniform_axis(values: np.ndarray) -> tuple[float, float, int] | None:
+    """(first, stride, nodes) of the uniform axis that holds every value, or None."""
+    levels = np.unique(values)
+    if levels.size == 1:
+        return float(levels[0]), 1.0, 1
+    stride = float(np.min(np.diff(levels)))
+    steps = (levels - levels[0]) / stride
+    if not np.allclose(steps, np.rint(steps), rtol=0.0, atol=1e-6):
+        return None
+    return float(levels[0]), stride, int(np.rint(steps[-1])) + 1
 
 
 def _bracket_uniform(nodes: np.ndarray, values: np.ndarray):

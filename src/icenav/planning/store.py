@@ -6,10 +6,10 @@ everything from the file without recomputation and checks the arrays against the
 Lookups at arbitrary points (local metres, z negative downward; 1-D arrays or scalars):
 
 - :meth:`PolicyStore.action_at` — a*(x, y, z) of the *nearest state*: the state closest in
-  Euclidean distance (metres, KD-tree over the states), so a point whose nearest lattice node is
-  not a state (ice, rock, an end region, outside the lattice) takes the policy of the nearest node
-  that is one (paper: "a nearest-neighbor approach"); :meth:`nearest_state` also returns the
-  distance, for callers that want to flag points far from any state.
+  Euclidean distance (metres; ``planning.lattice.StateLocator``), so a point whose nearest
+  lattice node is not a state (ice, rock, an end region, outside the lattice) takes the policy
+  of the nearest node that is one (paper: "a nearest-neighbor approach"); :meth:`nearest_state`
+  also returns the distance, for callers that want to flag points far from any state.
 - :meth:`PolicyStore.value_at` — V(x, y, z) by the inverse-distance rule over the vertices of the
   lattice cell holding the point (paper eq. 6) on the extended value field (V* at states, the
   region reward at end nodes, the failure penalty at other nodes). A point on a lattice level
@@ -31,11 +31,15 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from scipy.spatial import cKDTree
 
 from icenav._version import __version__
 from icenav.planning.flowstats import read_netcdf, write_netcdf
-from icenav.planning.lattice import VERTEX_SNAP_FRACTION, Lattice, inverse_distance_weights
+from icenav.planning.lattice import (
+    VERTEX_SNAP_FRACTION,
+    Lattice,
+    StateLocator,
+    inverse_distance_weights,
+)
 
 FORMAT = "icenav-policy-1"
 
@@ -111,8 +115,8 @@ class PolicyStore:
 
     # ---------------------------------------------------------------- lookups
     @cached_property
-    def _tree(self) -> cKDTree:
-        return cKDTree(np.column_stack(self.lattice.state_positions()))
+    def _locator(self) -> StateLocator:
+        return StateLocator(*self.lattice.state_positions())
 
     @cached_property
     def _extended_value(self) -> np.ndarray:
@@ -128,8 +132,8 @@ class PolicyStore:
 
     def nearest_state(self, x, y, z) -> tuple[np.ndarray, np.ndarray]:
         """(state index, distance in m) of the state nearest each point."""
-        distance, index = self._tree.query(self._points(x, y, z))
-        return np.asarray(index, dtype=np.int64), np.asarray(distance)
+        p = self._points(x, y, z)
+        return self._locator.query(p[:, 0], p[:, 1], p[:, 2])
 
     def action_at(self, x, y, z) -> np.ndarray:
         """a*(nearest state) as a level index, per point."""

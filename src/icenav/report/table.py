@@ -28,6 +28,7 @@ POLICY_LABELS = {
     "mdp": "MDP",
     "qmdp": "QMDP",
     "qmdp_pf": "QMDP (particles)",
+    "lookahead_pf": "Belief lookahead",
 }
 
 #: Columns of the CSV table, in order.

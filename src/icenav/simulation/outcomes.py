@@ -25,6 +25,7 @@ OUTCOME_MEANINGS = {o: o.name.lower() for o in Outcome}
 #: them; every other entry must agree.
 ADDITIVE_DIAGNOSTICS = ("controller_decisions", "controller_fallback_decisions",
                         "controller_no_probability_decisions", "controller_filter_restarts",
+                        "controller_changed_decisions",
                         "sensor_ranges_heard", "sensor_ranges_dropped",
                         "sensor_ranges_out_of_range", "sensor_contacts")
 

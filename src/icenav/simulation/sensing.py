@@ -39,7 +39,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from icenav.config import LocalisationConfig
+from icenav.config import PARTICLE_POLICIES, LocalisationConfig
 from icenav.guidance.base import Observation, Readings
 from icenav.streams import Stream, VehicleStreams
 
@@ -254,14 +254,14 @@ PERFECT_KNOWLEDGE_POLICIES = ("uncontrolled", "depth_fraction", "mdp")
 def sensor_for(policy: str, localisation: LocalisationConfig | None = None, *,
                geometry=None, sources_xy: np.ndarray | None = None) -> Sensor:
     """The sensing model the experiment flies ``policy`` (a ``POLICY_NAMES`` name) with: a
-    perfect sensor for the perfect-knowledge policies, the Gaussian fix for QMDP, and for QMDP
-    over particles the model ``localisation.sensing`` names (acoustic: in the truth's
+    perfect sensor for the perfect-knowledge policies, the Gaussian fix for QMDP, and for the
+    particle-belief policies the model ``localisation.sensing`` names (acoustic: in the truth's
     ``geometry``, the sources at ``sources_xy`` (k, 2), local m of the truth)."""
     if policy in PERFECT_KNOWLEDGE_POLICIES:
         return PerfectSensor()
     if policy == "qmdp":
         return GaussianFixSensor(localisation)
-    if policy == "qmdp_pf":
+    if policy in PARTICLE_POLICIES:
         localisation = localisation or LocalisationConfig()
         if localisation.sensing == "gaussian_fix":
             return GaussianFixSensor(localisation)
