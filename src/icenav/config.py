@@ -240,6 +240,10 @@ class ExperimentConfig(_Strict):
             ``"lookahead_pf"``, the belief lookahead on it (``guidance.lookahead``).
         depth_fraction: depth held by the depth-fraction policy, as a fraction of the water
             column measured down from the ceiling (EM-APEX Dotson 2019: 0.75).
+        mdp_lookup: how the MDP policy reads the solved policy at the vehicle's position:
+            ``"nearest"``, the optimal action of the nearest lattice state (the paper's), or
+            ``"interpolated"``, the action of best Q* interpolated over the vertices of the
+            position's lattice cell (inverse-distance weights, as values are).
         integrator: ``"rk4"`` (space and time) or ``"euler"``.
         max_cell_fraction: the internal step moves a vehicle at most this fraction of a model
             cell at the fastest current of the record.
@@ -265,6 +269,7 @@ class ExperimentConfig(_Strict):
     policies: tuple[Literal["uncontrolled", "depth_fraction", "mdp", "qmdp", "qmdp_pf",
                             "lookahead_pf"], ...] = POLICY_NAMES
     depth_fraction: float = Field(0.75, ge=0, le=1)
+    mdp_lookup: Literal["nearest", "interpolated"] = "nearest"
     integrator: Literal["rk4", "euler"] = "rk4"
     max_cell_fraction: float = Field(0.25, ge=0.01, le=1)
     release_window_days: tuple[float, float] | None = Field(None, examples=[(7.5, 15.0)])

@@ -23,6 +23,7 @@ from icenav.guidance import (
 from icenav.guidance.lookahead import BeliefLookaheadController, next_readings
 from icenav.guidance.particles import ParticleFilter
 from icenav.guidance.qmdp import ParticleQMDPController, best_levels, qmdp_scores
+from icenav.guidance.registry import build_controller
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
@@ -276,6 +277,14 @@ def test_controllers_accept_the_planning_store():
     x, y, z = rng.uniform(1000, 12000, 30), rng.uniform(1000, 9000, 30), rng.uniform(-140, -30, 30)
     mdp = MDPController(store)
     np.testing.assert_array_equal(mdp.command(seen(x, y, z)), store.target_depth(x, y, z))
+    around = MDPController(store, interpolate=True)
+    np.testing.assert_array_equal(around.command(seen(x, y, z)),
+                                  store.levels[store.interpolated_action(x, y, z)])
+    for lookup, interpolate in (("nearest", False), ("interpolated", True)):
+        built = build_controller("mdp", store, cavity.geometry,
+                                 ExperimentConfig(mdp_lookup=lookup), VehicleConfig(),
+                                 LocalisationConfig())
+        assert built.interpolate is interpolate
     qmdp = QMDPController(store, cavity.geometry, LocalisationConfig(sigma_x_m=0.0,
                                                                        sigma_y_m=0.0,
                                                                        sigma_z_m=0.0))

@@ -133,6 +133,48 @@ def test_value_lookup_inverse_distance_by_hand(store):
                                                           rel=1e-12)
 
 
+def test_interpolated_action_on_nodes_and_by_hand(store):
+    """On a state the interpolated lookup is that state's a*; inside a cell, the best of the
+    inverse-distance mean of Q* over the cell's state vertices (infeasible: the failure
+    penalty), among the actions feasible at the nearest state, worked out by loops here."""
+    lat = store.lattice
+    x, y, z = lat.state_positions()
+    assert np.array_equal(store.interpolated_action(x, y, z), store.action)
+    rng = np.random.default_rng(3)
+    n = 200
+    px = rng.uniform(lat.x[0], lat.x[-1], n)
+    py = rng.uniform(lat.y[0], lat.y[-1], n)
+    pz = np.where(rng.random(n) < 0.5, rng.choice(lat.z, n), rng.uniform(lat.z[-1], lat.z[0], n))
+    got = store.interpolated_action(px, py, pz)
+    nearest = store.nearest_state(px, py, pz)[0]
+    differs = 0
+    for p in range(n):
+        i = min(int((px[p] - lat.x[0]) // lat.stride_xy), lat.x.size - 2)
+        j = min(int((py[p] - lat.y[0]) // lat.stride_xy), lat.y.size - 2)
+        position = (lat.z[0] - pz[p]) / lat.stride_z_m
+        on_level = abs(position - round(position)) < 1e-9
+        ks = [round(position)] if on_level else [int(position), int(position) + 1]
+        score, total = np.zeros(lat.n_levels), 0.0
+        for k in ks:
+            for di, dj in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                state = lat.state_index[k, j + dj, i + di]
+                if state < 0:
+                    continue
+                d = np.sqrt((px[p] - lat.x[i + di]) ** 2 + (py[p] - lat.y[j + dj]) ** 2
+                            + (pz[p] - lat.z[k]) ** 2)
+                q = np.where(np.isfinite(store.q[state]), store.q[state],
+                             store.failure_penalty)
+                score += q / d
+                total += 1 / d
+        if total == 0:
+            assert got[p] == store.action[nearest[p]]
+            continue
+        score = np.where(store.feasible[nearest[p]], score, -np.inf)
+        assert got[p] == np.argmax(score), p
+        differs += got[p] != store.action[nearest[p]]
+    assert differs > 0  # the lookup is not the nearest state's in general
+
+
 def test_invalid_solution_is_refused(store):
     bad = store.action.copy()
     state = int(np.flatnonzero(~store.feasible.all(axis=1))[0])

@@ -63,7 +63,6 @@ from icenav.guidance.base import Readings
 from icenav.guidance.particles import ParticleFilter
 from icenav.guidance.qmdp import ParticleQMDPController, best_levels, qmdp_scores
 from icenav.ocean.geometry import Geometry
-from icenav.planning.lattice import NodeKind
 from icenav.planning.store import PolicyStore
 from icenav.streams import Stream, VehicleStreams
 
@@ -160,11 +159,6 @@ class BeliefLookaheadController(ParticleQMDPController):
             raise ValueError(f"lookahead hypotheses must be at least 1, got {hypotheses}")
         self.next_readings = next_readings
         self.hypotheses = min(int(hypotheses), self.belief_points)
-        lattice = policy.lattice
-        self._node_state = np.ascontiguousarray(
-            lattice.state_index.transpose(1, 2, 0).reshape(lattice.n_columns, lattice.n_levels),
-            dtype=np.int64)
-        self._node_state[lattice.column_kinds() != NodeKind.STATE] = -1
         self._q = np.ascontiguousarray(policy.q, dtype=np.float64)
 
     def reset(self, n: int, streams: VehicleStreams) -> None:
@@ -226,7 +220,8 @@ class BeliefLookaheadController(ParticleQMDPController):
         log_like -= log_like.max(axis=1, keepdims=True)
         weights = np.exp(log_like).reshape(n, h, m)
         return next_step_loss(candidates, column, ceiling, floor,
-                              np.asarray(lattice.z, dtype=np.float64), self._node_state, self._q,
+                              np.asarray(lattice.z, dtype=np.float64),
+                              np.ascontiguousarray(self.policy.node_state), self._q,
                               float(self.policy.failure_penalty), truth.astype(np.int64),
                               weights)
 

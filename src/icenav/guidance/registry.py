@@ -53,7 +53,7 @@ def _controller(name: str, policy: PolicyLookup, geometry: Geometry,
     if name == "depth_fraction":
         return DepthFraction(geometry, experiment.depth_fraction)
     if name == "mdp":
-        return MDPController(policy)
+        return MDPController(policy, interpolate=experiment.mdp_lookup == "interpolated")
     if name == "qmdp":
         return QMDPController(policy, geometry, localisation,
                               depth_rating_m=vehicle.depth_rating_m)

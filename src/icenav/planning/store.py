@@ -19,6 +19,9 @@ Lookups at arbitrary points (local metres, z negative downward; 1-D arrays or sc
   holds no geometry): callers test ``Geometry.navigable`` where that matters.
 - :meth:`PolicyStore.q_at` — Q*(nearest state, ·) as (n_points, n_levels) with the feasible-action
   mask, for QMDP; :attr:`PolicyStore.levels` gives the actions' target depths.
+- :meth:`PolicyStore.interpolated_action` — the action of best Q* interpolated over the same
+  cell vertices with the same weights (those that are states), among the actions feasible at
+  the nearest state: the MDP policy's lookup with ``experiment.mdp_lookup = "interpolated"``.
 """
 
 from __future__ import annotations
@@ -150,6 +153,40 @@ class PolicyStore:
 
     def value_at(self, x, y, z) -> np.ndarray:
         """V by inverse-distance weights over the point's lattice cell (module docstring)."""
+        columns, levels, weights, inside = self._cell_vertices(x, y, z)
+        result = np.einsum("ij,ij->i", weights, self._extended_value[columns, levels])
+        return np.where(inside, result, self.failure_penalty)
+
+    def interpolated_action(self, x, y, z) -> np.ndarray:
+        """The action (level index) of best Q interpolated around each point: Q* over the
+        vertices of the point's lattice cell that are states, with ``value_at``'s
+        inverse-distance weights (an action infeasible at a vertex is worth the failure
+        penalty there), among the actions feasible at the nearest state; the nearest state's
+        a* where no vertex of the cell is a state. Vertices that are no state add the same to
+        every action, so they are left out."""
+        nearest = self.nearest_state(x, y, z)[0]
+        columns, levels, weights, inside = self._cell_vertices(x, y, z)
+        vertex_state = np.where(inside[:, None], self.node_state[columns, levels], -1)
+        weights = np.where(vertex_state >= 0, weights, 0.0)
+        q = self.q[np.maximum(vertex_state, 0)]
+        q = np.where(np.isfinite(q), q, self.failure_penalty)
+        score = np.einsum("ij,ijk->ik", weights, q)
+        score = np.where(self.feasible[nearest], score, -np.inf)
+        return np.where(weights.sum(axis=1) > 0, np.argmax(score, axis=1),
+                        self.action[nearest])
+
+    @cached_property
+    def node_state(self) -> np.ndarray:
+        """(n_columns, n_levels) state index of every lattice node, −1 where it is no state."""
+        lat = self.lattice
+        return lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels).astype(
+            np.int64)
+
+    def _cell_vertices(self, x, y, z):
+        """(columns (n, 8), levels (n, 8), inverse-distance weights (n, 8), inside (n,)) of the
+        vertices of each point's lattice cell: the 4 of its horizontal cell on the level above
+        and on the level below (weight 0 on the level below for a point on a level), and
+        whether the point lies inside the lattice."""
         lat = self.lattice
         p = self._points(x, y, z)
         cell = lat.locate(p[:, 0], p[:, 1])
@@ -171,13 +208,11 @@ class PolicyStore:
                                    np.hypot(horizontal, ((1.0 - fz) * sz)[:, None])], axis=1)
         distance[on_level, 4:] = np.inf
         weights = inverse_distance_weights(distance, VERTEX_SNAP_FRACTION * s)
-        vext = self._extended_value
-        values = np.concatenate([vext[columns, upper[:, None]], vext[columns, lower[:, None]]],
-                                axis=1)
-        result = np.einsum("ij,ij->i", weights, values)
+        levels = np.concatenate([np.broadcast_to(upper[:, None], (upper.size, 4)),
+                                 np.broadcast_to(lower[:, None], (lower.size, 4))], axis=1)
         inside = cell.inside & (position >= -VERTEX_SNAP_FRACTION) & (
             position <= lat.n_levels - 1 + VERTEX_SNAP_FRACTION)
-        return np.where(inside, result, self.failure_penalty)
+        return np.concatenate([columns, columns], axis=1), levels, weights, inside
 
     # ---------------------------------------------------------------- persistence
     def to_dataset(self) -> xr.Dataset:
