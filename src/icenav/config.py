@@ -634,8 +634,8 @@ class PlanConfig(_Strict):
             relative to the mission file's folder; or a list of them on one grid (ensemble
             members, years, windows written apart), whose samples are pooled. Not set (and no
             [plan.synthetic]): plan on [data].
-        weights: with several paths, the weight of each in the pooled flow distribution (its
-            samples share it). Not set: equal.
+        weights: with several pooled records (paths, or windows of one record), the weight of
+            each in the pooled flow distribution (its samples share it). Not set: equal.
         format: "auto", "mitgcm", "netcdf" or "zarr", as data.format.
         delta_t_s: MITgcm model time step of the planning output, s. Not set: data.delta_t_s,
             else the folder's namelist.
@@ -645,7 +645,10 @@ class PlanConfig(_Strict):
             [plan.synthetic] table: its defaults), e.g. while [data.synthetic] makes a
             perturbed truth. Not with path.
         window_days: [start, end] days since the planning record's first snapshot: plan on the
-            snapshots inside only. Not set: the whole record.
+            snapshots inside only (of every record, with several paths). Or a list of windows,
+            [[start, end], ...], whose samples are pooled: one per path, or several windows
+            of the one planning record (of [data]'s own, with no path), each weighted as a
+            pooled record (``weights``). Not set: the whole record.
         allow_overlap: when planning on [data]'s own record, allow the flight (data.window_days,
             else experiment.release_window_days) to overlap the planning window (an in-sample
             check); refused otherwise.
@@ -658,7 +661,8 @@ class PlanConfig(_Strict):
     delta_t_s: float | None = Field(None, gt=0, examples=[300.0])
     cyclic: bool | None = Field(None, examples=[True])
     synthetic: SyntheticConfig | None = None
-    window_days: tuple[float, float] | None = Field(None, examples=[(0.0, 7.5)])
+    window_days: tuple[float, float] | tuple[tuple[float, float], ...] | None = Field(
+        None, examples=[(0.0, 7.5)])
     allow_overlap: bool = False
 
     @model_validator(mode="after")
@@ -667,12 +671,38 @@ class PlanConfig(_Strict):
             raise ValueError("give plan.path or [plan.synthetic], not both")
         if isinstance(self.path, tuple) and not all(self.path):
             raise ValueError("plan.path: every path must be a non-empty text")
-        if self.weights is not None and (len(self.weights) != len(self.paths) or
+        windows = self.windows
+        for k, window in enumerate(windows):
+            check_window(window, "window_days" if len(windows) == 1 else f"window_days[{k}]")
+        if len(windows) > 1 and len(self.paths) > 1 and len(windows) != len(self.paths):
+            raise ValueError(f"window_days: {len(windows)} windows for {len(self.paths)} "
+                             "paths: give one window for all, or one per plan.path")
+        if len(windows) > 1 and self.synthetic is not None:
+            raise ValueError("window_days: several windows pool records of a data source; the "
+                             "built-in scenario ([plan.synthetic]) takes one")
+        count = self.pooled_records
+        if self.weights is not None and (len(self.weights) != count or
                                          not all(w > 0 for w in self.weights)):
-            raise ValueError(f"weights must be one positive number per plan.path "
-                             f"({len(self.paths)}), got {list(self.weights)}")
-        check_window(self.window_days, "window_days")
+            what = ("plan.window_days window" if len(windows) > 1 and len(self.paths) < 2
+                    else "plan.path")
+            raise ValueError(f"weights must be one positive number per {what} ({count}), got "
+                             f"{list(self.weights)}")
         return self
+
+    @property
+    def windows(self) -> tuple[tuple[float, float], ...]:
+        """``window_days`` as a list of windows (empty when not set)."""
+        if self.window_days is None:
+            return ()
+        if isinstance(self.window_days[0], tuple):
+            return tuple(self.window_days)
+        return (self.window_days,)
+
+    @property
+    def pooled_records(self) -> int:
+        """How many planning records are pooled: one per path, or one per window of a single
+        record."""
+        return max(1, len(self.paths), len(self.windows) if len(self.paths) < 2 else 0)
 
     @property
     def paths(self) -> tuple[str, ...]:
@@ -707,9 +737,8 @@ class PlanConfig(_Strict):
 
     @property
     def source_weights(self) -> tuple[float, ...]:
-        """The weight of each planning source in the pooled distribution."""
-        count = max(1, len(self.paths))
-        return self.weights if self.weights is not None else (1.0,) * count
+        """The weight of each pooled planning record in the pooled distribution."""
+        return self.weights if self.weights is not None else (1.0,) * self.pooled_records
 
 
 class StartConfig(_Strict):

@@ -375,6 +375,64 @@ def test_pooled_records_must_share_a_grid(tmp_path):
         PlanConfig(path=("a", "b"), weights=(1.0,))
 
 
+def test_several_windows_of_one_record_are_pooled_and_kept_apart_from_the_flight(tmp_path):
+    """Two windows of [data]'s own record pooled (weights 1 : 3), the vehicles released in a
+    third: the pool holds each window's snapshots, the statistics are their weighted mixture,
+    a release window overlapping either planning window is refused naming it, and the run
+    records both windows and the in-sample flight in the first."""
+    from icenav.planning import FlowStatistics
+
+    windows = [[0.0, 0.5], [1.5, 2.0]]
+    mission = tiny_split(**{"plan.window_days": windows, "plan.weights": [1.0, 3.0],
+                            "experiment.release_window_days": [0.75, 1.25],
+                            "experiment.compare_in_sample": True,
+                            "experiment.policies": ["mdp"]})
+    resolved = resolve(mission)
+    assert resolved.model_in_truth_record and len(resolved.model_pool) == 2
+    assert [c.source.endswith(w) for c, w in zip(resolved.model_pool, ("[days 0..0.5]",
+                                                                        "[days 1.5..2]"),
+                                                  strict=True)] == [True, True]
+    elapsed = [(c.flow.times - resolved.cavity.flow.times[0]) / DAY for c in resolved.model_pool]
+    np.testing.assert_allclose(elapsed[0], [0.0, 0.125, 0.25, 0.375, 0.5])
+    np.testing.assert_allclose(elapsed[1], [1.5, 1.625, 1.75, 1.875])  # the record ends at 1.875
+    parts = [FlowStatistics.compute(resolved.lattice, c.flow, 1.0, progress=False)
+             for c in resolved.model_pool]
+    pooled = FlowStatistics.combine([(parts[0], 1.0), (parts[1], 3.0)])
+    np.testing.assert_allclose(pooled.snapshot_time, np.concatenate([p.snapshot_time
+                                                                     for p in parts]))
+    assert pooled.sample_weight[:5].sum() == pytest.approx(0.25)
+    with pytest.raises(MissionError, match=r"release_window_days = \[1.25, 1.75\] overlaps "
+                                           r"plan.window_days = \[1.5, 2.0\]"):
+        resolve(tiny_split(**{"plan.window_days": windows,
+                              "experiment.release_window_days": [1.25, 1.75]}))
+    with pytest.raises(MissionError, match=r"plan.window_days = \[3.0, 4.0\]: .*no snapshot"):
+        resolve(tiny_split(**{"plan.window_days": [[0.0, 0.5], [3.0, 4.0]],
+                              "experiment.release_window_days": [0.75, 1.25]}))
+    results = run(mission, tmp_path / "out", progress=False)
+    planning = results.results["parameters"]["planning_data"]
+    assert planning["window_days"] == windows
+    assert [p["weight"] for p in planning["pooled"]] == [1.0, 3.0]
+    assert "released inside the planning window (days 0..0.5)" in results.table_text
+
+
+def test_a_window_per_pooled_record(tmp_path):
+    fast, slow = slow_channel(tmp_path / "fast.nc", 0.05), slow_channel(tmp_path / "slow.nc",
+                                                                         0.02)
+    mission = channel_mission(channel(tmp_path / "truth.nc"))
+    plan = PlanConfig(path=(str(fast), str(slow)), window_days=((0.0, 1.0), (2.0, 4.0)))
+    resolved = resolve(mission.model_copy(update={"plan": plan}))
+    assert [c.flow.times.size for c in resolved.model_pool] == [5, 9]  # 6-hourly
+    assert resolved.model_pool[1].flow.times[0] == pytest.approx(2 * DAY)
+    with pytest.raises(ValueError, match="window_days: 3 windows for 2 paths: give one window "
+                                         "for all, or one per plan.path"):
+        PlanConfig(path=("a", "b"), window_days=((0.0, 1.0), (1.0, 2.0), (2.0, 3.0)))
+    with pytest.raises(ValueError, match=r"window_days\[1\] must be \[start, end\]"):
+        PlanConfig(window_days=((0.0, 1.0), (2.0, 1.0)))
+    with pytest.raises(ValueError, match="weights must be one positive number per "
+                                         "plan.window_days window"):
+        PlanConfig(window_days=((0.0, 1.0), (2.0, 3.0)), weights=(1.0,))
+
+
 def test_the_command_line_names_planning_records(tmp_path):
     from icenav.cli import _overrides, build_parser
 

@@ -281,18 +281,18 @@ def _titled(table: str, title: str | None) -> str:
 def _in_sample_flight(resolved: ResolvedMission) -> str:
     """Where the in-sample comparison flies: the planning model, or the planning window of the
     truth's own record."""
-    window = resolved.mission.plan.window_days
     if not resolved.model_in_truth_record:
         return resolved.model.source
-    return f"{resolved.cavity.source}, released in days {window[0]:g}..{window[1]:g}"
+    start, end = resolved.mission.plan.windows[0]
+    return f"{resolved.cavity.source}, released in days {start:g}..{end:g}"
 
 
 def _in_sample_text(resolved: ResolvedMission) -> str:
-    window = resolved.mission.plan.window_days
     if not resolved.model_in_truth_record:
         return f"the same policies flown in the planning model {resolved.model.source}"
-    return (f"the same policies released inside the planning window (days {window[0]:g}.."
-            f"{window[1]:g}) of {resolved.cavity.source}")
+    start, end = resolved.mission.plan.windows[0]
+    return (f"the same policies released inside the planning window (days {start:g}.."
+            f"{end:g}) of {resolved.cavity.source}")
 
 
 def _disagreements(resolved: ResolvedMission, rollouts: dict) -> dict:
@@ -374,7 +374,7 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                                     list(resolved.model_regions), _model_start(resolved),
                                     progress, None, timings, "in_sample_")
             else:  # a window of the truth's own record: released inside the planning window
-                inside = experiment.model_copy(update={"release_window_days": m.plan.window_days})
+                inside = experiment.model_copy(update={"release_window_days": m.plan.windows[0]})
                 in_sample, _ = _fly(resolved, store, stages.flow_statistics, cavity, regions,
                                     start, progress, None, timings, "in_sample_", inside)
 

@@ -90,8 +90,9 @@ class ResolvedMission:
     def model_in_truth_record(self) -> bool:
         """Whether the planning model is a time window of the very record the vehicles fly in
         (a time split by release windows): it is scanned with the truth, and
-        ``experiment.compare_in_sample`` releases vehicles inside its window rather than flying
-        them in the model itself (another source, or a window when the truth is one too)."""
+        ``experiment.compare_in_sample`` releases vehicles inside its window (the first, with
+        several pooled) rather than flying them in the model itself (another source, or a
+        window when the truth is one too)."""
         return model_in_truth_record(self.mission)
 
     @property
@@ -240,24 +241,35 @@ def _model(mission: Mission, cavity: Cavity, record: Cavity | None, source: str
     else:
         pool = (cavity,)
     problems: list[str] = []
-    if plan.window_days is not None:
-        try:
-            pool = tuple(record.time_window(*plan.window_days, cyclic=record.flow.cyclic)
-                         for record in pool)
-        except CavityDataError as error:
-            problems.append(f"plan.window_days = {list(plan.window_days)}: {error}")
+    windows = plan.windows
+    if windows:
+        if len(windows) == 1:  # one window of every record
+            pairs = [(record, windows[0]) for record in pool]
+        elif len(pool) == 1:  # several windows of the one record
+            pairs = [(pool[0], window) for window in windows]
+        else:  # a window per record
+            pairs = list(zip(pool, windows, strict=True))
+        windowed = []
+        for record, window in pairs:
+            try:
+                windowed.append(record.time_window(*window, cyclic=record.flow.cyclic))
+            except CavityDataError as error:
+                problems.append(f"plan.window_days = {_window_text(window)}: {error}")
+        pool = tuple(windowed) or pool
     model = pool[0]
     for other in pool[1:]:
         if not _same_grid(model, other):
             problems.append(f"plan.path: the pooled planning records {model.source} and "
                             f"{other.source} are on different grids or geometries: pooled "
                             "records must share one grid")
-    return model, pool, problems + _pairing_problems(mission, cavity, model)
+    return model, pool, problems + _pairing_problems(mission, cavity, pool)
 
 
-def _pairing_problems(mission: Mission, cavity: Cavity, model: Cavity) -> list[str]:
-    """Problems of planning on ``model`` for the truth ``cavity``."""
+def _pairing_problems(mission: Mission, cavity: Cavity, pool: tuple[Cavity, ...]) -> list[str]:
+    """Problems of planning on the records ``pool`` (the model first) for the truth
+    ``cavity``."""
     plan = mission.plan
+    model = pool[0]
     problems: list[str] = []
     if model is cavity:
         return problems
@@ -278,19 +290,27 @@ def _pairing_problems(mission: Mission, cavity: Cavity, model: Cavity) -> list[s
         return problems
     advice = ("the vehicles would fly in the flow the plan was made on; move the windows apart, "
               "or set plan.allow_overlap = true for an in-sample check")
-    if mission.data.window_days is not None:  # two windows of one record: compare snapshots
-        shared = np.intersect1d(model.flow.times, cavity.flow.times).size
+    if mission.data.window_days is not None:  # windows of one record: compare snapshots
+        shared = np.unique(np.concatenate([np.intersect1d(record.flow.times, cavity.flow.times)
+                                           for record in pool])).size
         if shared:
-            planned = list(plan.window_days) if plan.window_days else "not set (every day)"
+            planned = _window_text(plan.window_days) if plan.windows else "not set (every day)"
             problems.append(f"data.window_days = {list(mission.data.window_days)} and "
                             f"plan.window_days = {planned} share {shared} snapshot(s): {advice}")
         return problems
     window = mission.experiment.release_window_days
-    if window is not None and window[0] < plan.window_days[1] and \
-            plan.window_days[0] < window[1]:
-        problems.append(f"experiment.release_window_days = {list(window)} overlaps "
-                        f"plan.window_days = {list(plan.window_days)}: {advice}")
+    for planned in plan.windows:
+        if window is not None and window[0] < planned[1] and planned[0] < window[1]:
+            problems.append(f"experiment.release_window_days = {list(window)} overlaps "
+                            f"plan.window_days = {_window_text(planned)}: {advice}")
     return problems
+
+
+def _window_text(window) -> str:
+    """A window [start, end] (or a list of them) as a list of floats."""
+    if isinstance(window[0], tuple | list):
+        return str([list(w) for w in window])
+    return str(list(window))
 
 
 def _oracle_problems(mission: Mission, cavity: Cavity, regions, region_problems) -> list[str]:
@@ -317,7 +337,7 @@ def _release_problems(mission: Mission, cavity: Cavity) -> list[str]:
                                "experiment.release_window_days")
     plan = mission.plan
     if mission.experiment.compare_in_sample and model_in_truth_record(mission):
-        problems += _window_problem(mission, cavity, plan.window_days,
+        problems += _window_problem(mission, cavity, plan.windows[0],
                                     "plan.window_days (the in-sample releases)")
     return problems
 
