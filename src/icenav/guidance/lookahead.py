@@ -160,6 +160,8 @@ class BeliefLookaheadController(ParticleQMDPController):
         self.next_readings = next_readings
         self.hypotheses = min(int(hypotheses), self.belief_points)
         self._q = np.ascontiguousarray(policy.q, dtype=np.float64)
+        self._node_state = np.ascontiguousarray(policy.node_state)
+        self._level_z = np.asarray(policy.levels, dtype=np.float64)
 
     def reset(self, n: int, streams: VehicleStreams) -> None:
         super().reset(n, streams)
@@ -219,11 +221,9 @@ class BeliefLookaheadController(ParticleQMDPController):
             np.zeros((n * h, m)), readings)
         log_like -= log_like.max(axis=1, keepdims=True)
         weights = np.exp(log_like).reshape(n, h, m)
-        return next_step_loss(candidates, column, ceiling, floor,
-                              np.asarray(lattice.z, dtype=np.float64),
-                              np.ascontiguousarray(self.policy.node_state), self._q,
-                              float(self.policy.failure_penalty), truth.astype(np.int64),
-                              weights)
+        return next_step_loss(candidates, column, ceiling, floor, self._level_z,
+                              self._node_state, self._q, float(self.policy.failure_penalty),
+                              truth.astype(np.int64), weights)
 
 
 @njit(parallel=True, cache=True)

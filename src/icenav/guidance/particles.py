@@ -228,10 +228,13 @@ class ParticleFilter:
     # ---------------------------------------------------------------- the belief
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(mean (n, 3), covariance (n, 3, 3)) of each vehicle's belief, m and m²."""
-        p = np.stack([self.x, self.y, self.z], axis=2)
-        mean = np.einsum("nm,nmi->ni", self.weights, p)
-        d = p - mean[:, None, :]
+        mean = self.mean()
+        d = np.stack([self.x, self.y, self.z], axis=2) - mean[:, None, :]
         return mean, np.einsum("nm,nmi,nmj->nij", self.weights, d, d)
+
+    def mean(self) -> np.ndarray:
+        """(n, 3) mean of each vehicle's belief, m (``estimate`` without the covariance)."""
+        return np.einsum("nm,nmi->ni", self.weights, np.stack([self.x, self.y, self.z], axis=2))
 
 
 def systematic_indices(weights: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -212,7 +212,7 @@ class ParticleQMDPController:
         else:
             self.filter.update(readings, active=live)
         target = np.full(observation.n, np.nan)
-        mean, _ = self.filter.estimate()
+        mean = self.filter.mean()
         self.last_estimate = np.where(live[:, None], mean, np.nan)
         rows = np.flatnonzero(live)
         if rows.size:

@@ -106,7 +106,7 @@ class StateLocator:
         if self._axes is not None:
             node = [np.rint((self.positions[:, d] - first) / stride).astype(np.int64)
                     for d, (first, stride, _) in enumerate(self._axes)]
-            self._node_state = np.full(tuple(size for *_, size in self._axes), -1, np.int64)
+            self._node_state = np.full(tuple(size for *_, size in self._axes), -1, np.int32)
             self._node_state[tuple(node)] = np.arange(self.positions.shape[0])
 
     def query(self, x, y, z) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +120,7 @@ class StateLocator:
                 k = np.rint(np.nan_to_num((points[:, d] - first) / stride, nan=-1.0))
                 inside &= (k >= 0) & (k < size)
                 node.append(np.clip(k, 0, size - 1).astype(np.int64))
-            index = np.where(inside, self._node_state[tuple(node)], -1)
+            index = np.where(inside, self._node_state[tuple(node)], -1).astype(np.int64)
         missing = index < 0
         if missing.any():
             index[missing] = self._tree.query(points[missing])[1]

@@ -111,7 +111,7 @@ class PolicyStore:
         """z of every action's target level, m (index = action)."""
         return self.lattice.z
 
-    @property
+    @cached_property
     def feasible(self) -> np.ndarray:
         """(n_states, n_levels) feasible actions."""
         return np.isfinite(self.q)
