@@ -1,8 +1,8 @@
 """Rollout throughput: vehicle-steps per second for each policy, and plain advection against
 OceanParcels on the same gridded field.
 
-    .venv/bin/python benchmarks/bench_rollouts.py [--n 500] [--days 10] [--advection-days 2]
-        [--cache-fraction 0.1] [--cache-days 1]
+    .venv/bin/python benchmarks/bench_rollouts.py [--n 500] [--days 10] [--advection-days 10]
+        [--cache-fraction 0.1] [--cache-days 15]
 
 Scenario: the built-in synthetic cavity (``icenav.ocean.synthetic``; an analytic cavity when it
 is not available), the automatic grounding-zone target and ice-front start of the experiment,
@@ -17,8 +17,10 @@ seconds, snapshots read, and their ratios; the rows are checked equal.
 
 Plain advection: N neutrally buoyant particles released at the same interior points and time,
 advected for ``--advection-days`` with RK4 at icenav's internal step, by ``simulate`` with the
-``Drift`` policy and by Parcels' ``AdvectionRK4_3D`` (field in memory). The ratio is icenav's
-vehicle-steps per second over Parcels' particle-steps per second, measured in this one run. When
+``Drift`` policy (the compiled kernel, ``simulation.kernel``), by vectorised numpy RK4 steps
+through ``FlowField.rates`` (the engine before that kernel) and by Parcels' ``AdvectionRK4_3D``
+(field in memory). The ratios are icenav's vehicle-steps per second over the others'
+particle-steps per second, measured in this one run. When
 ``parcels`` is not importable the ratio is skipped with a message (it is not a dependency of
 icenav; ``pip install parcels`` into the venv to measure it).
 """
@@ -42,6 +44,8 @@ from icenav.planning import Lattice, plan
 from icenav.simulation import internal_step, sensor_for, simulate
 
 DAY = 86400.0
+#: Vehicles of the warm-up flights: enough for the parallel step kernel (``PARALLEL_MIN_STEPS``).
+WARM_N = 32
 
 
 def load_cavity():
@@ -94,6 +98,28 @@ def interior_points(cavity, n: int, seed: int = 0) -> np.ndarray:
     _, ceiling, floor = geometry.bounds_at(x, y)
     z = ceiling - rng.uniform(0.2, 0.8, n) * (ceiling - floor)
     return np.column_stack([x, y, z])
+
+
+def numpy_advection(cavity, points: np.ndarray, t0: float, dt: float, duration: float
+                    ) -> tuple[float, int]:
+    """The baseline engine: every particle advanced by one vectorised numpy RK4 step at a time
+    through ``FlowField.rates`` (3-D, neutrally buoyant); (seconds, particle-steps)."""
+    n_steps = math.ceil(duration / dt * (1 - 1e-12))
+    state = tuple(points[:, k].copy() for k in range(3))
+
+    def rates(t, x, y, z):
+        return cavity.flow.rates(x, y, z, t)
+
+    clock = time.perf_counter()
+    for k in range(n_steps):
+        t = np.full(points.shape[0], t0 + k * dt)
+        k1 = rates(t, *state)
+        k2 = rates(t + dt / 2, *(s + dt / 2 * d for s, d in zip(state, k1, strict=True)))
+        k3 = rates(t + dt / 2, *(s + dt / 2 * d for s, d in zip(state, k2, strict=True)))
+        k4 = rates(t + dt, *(s + dt * d for s, d in zip(state, k3, strict=True)))
+        state = tuple(s + dt / 6 * (a + 2 * b + 2 * c + d)
+                      for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True))
+    return time.perf_counter() - clock, n_steps * points.shape[0]
 
 
 def parcels_fieldset(cavity):
@@ -183,13 +209,13 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=500, help="vehicles per policy (default 500)")
     parser.add_argument("--days", type=float, default=10.0,
                         help="rollout horizon for the policy figures, days (default 10)")
-    parser.add_argument("--advection-days", type=float, default=2.0,
-                        help="duration of the plain-advection comparison, days (default 2)")
+    parser.add_argument("--advection-days", type=float, default=10.0,
+                        help="duration of the plain-advection comparison, days (default 10)")
     parser.add_argument("--no-parcels", action="store_true", help="skip the Parcels ratio")
     parser.add_argument("--cache-fraction", type=float, default=0.1,
                         help="snapshot cache of the small-cache section, fraction of the record")
-    parser.add_argument("--cache-days", type=float, default=1.0,
-                        help="rollout horizon of the small-cache section, days (default 1)")
+    parser.add_argument("--cache-days", type=float, default=15.0,
+                        help="rollout horizon of the small-cache section, days (default 15)")
     args = parser.parse_args()
 
     clock = time.perf_counter()
@@ -210,18 +236,20 @@ def main() -> None:
     print(how)
     clock = time.perf_counter()
     lattice = Lattice.for_planner(cavity.geometry, regions, planner, vehicle)
-    store, _, report = plan(cavity, lattice, planner, vehicle, progress=False)
+    store, statistics, report = plan(cavity, lattice, planner, vehicle, progress=False)
     print(f"planning: {report['lattice'].get('states', '?')} states in "
           f"{time.perf_counter() - clock:.1f} s")
 
     localisation = LocalisationConfig()
     controllers = {name: build_controller(name, store, cavity.geometry, experiment, vehicle,
-                                          localisation) for name in experiment.policies}
+                                          localisation, statistics=statistics,
+                                          decision_period_s=planner.decision_period_s)
+                   for name in experiment.policies}
     common = dict(start_xyz=start, regions=regions, vehicle=vehicle, planner=planner,
                   progress=False)
     warm = experiment.model_copy(update={"horizon_days": 0.5})
     for name, controller in controllers.items():  # compile and cache the kernels first
-        simulate(cavity, controller, sensor=sensor_for(name, localisation), n=4,
+        simulate(cavity, controller, sensor=sensor_for(name, localisation), n=WARM_N,
                  experiment=warm, **common)
 
     print(f"\npolicy rollouts: N = {args.n}, {args.days:g} days (or until every vehicle ended)")
@@ -250,7 +278,7 @@ def main() -> None:
     points = interior_points(cavity, args.n)
     t0 = float(cavity.flow.t_start)
     advection = experiment.model_copy(update={"horizon_days": args.advection_days})
-    simulate(cavity, Drift(), start_xyz=points[:4], n=4, regions=[], vehicle=vehicle,
+    simulate(cavity, Drift(), start_xyz=points[:WARM_N], n=WARM_N, regions=[], vehicle=vehicle,
              planner=planner, experiment=warm, start_times=t0, progress=False)
     clock = time.perf_counter()
     r = simulate(cavity, Drift(), start_xyz=points, n=args.n, regions=[], vehicle=vehicle,
@@ -260,6 +288,13 @@ def main() -> None:
     icenav_rate = steps / seconds
     print(f"{'icenav':>15} {seconds:9.2f} s {steps:12d} vehicle-steps {icenav_rate:10.0f} /s "
           f"({int(np.sum(r.status == 4))} of {args.n} still under way at the end)")
+    numpy_advection(cavity, points, t0, step.dt_s, step.dt_s)  # warm-up
+    seconds_numpy, steps_numpy = numpy_advection(cavity, points, t0, step.dt_s,
+                                                 args.advection_days * DAY)
+    print(f"{'numpy RK4':>15} {seconds_numpy:9.2f} s {steps_numpy:12d} particle-steps "
+          f"{steps_numpy / seconds_numpy:10.0f} /s (vectorised numpy steps through "
+          "FlowField.rates: the engine before the compiled kernel)")
+    print(f"ratio icenav / numpy RK4: {icenav_rate / (steps_numpy / seconds_numpy):.2f}")
     if args.no_parcels:
         return
     try:

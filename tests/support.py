@@ -588,3 +588,18 @@ def make_rollouts(policy: str, status, arrival_h, energy_j=None, n_obs: int = 6,
         track_estimate_y=np.where(valid, 1500.0 + track(300.0), np.nan),
         diagnostics=dict(diagnostics or {}),
     )
+
+
+def rk4_step(f, t: np.ndarray, state: tuple[np.ndarray, ...],
+             dt: float) -> tuple[np.ndarray, ...]:
+    """One classical Runge–Kutta step of length dt (s) of ``f(t, *state) -> rates``, stages in
+    space and time: the reference integrator that tests check the simulator's kernel against."""
+    half = 0.5 * dt
+    k1 = f(t, *state)
+    k2 = f(t + half, *(s + half * d for s, d in zip(state, k1, strict=True)))
+    k3 = f(t + half, *(s + half * d for s, d in zip(state, k2, strict=True)))
+    k4 = f(t + dt, *(s + dt * d for s, d in zip(state, k3, strict=True)))
+    sixth = dt / 6.0
+    return tuple(s + sixth * (a + 2.0 * b + 2.0 * c + d)
+                 for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True))
+

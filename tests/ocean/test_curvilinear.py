@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from support import copy_run, read_field, split_into_tiles, write_field
+from support import copy_run, read_field, rk4_step, split_into_tiles, write_field
 
 from icenav.app import run
 from icenav.config import (
@@ -28,7 +28,6 @@ from icenav.ocean.grid import CURVILINEAR_VARIABLES
 from icenav.ocean.mitgcm import read_mitgcm_dataset
 from icenav.ocean.projection import METRES_PER_DEGREE, from_plane, to_plane
 from icenav.ocean.summary import describe
-from icenav.simulation.integrate import rk4_step
 
 DAY = 86400.0
 ANGLE = 30.0  # degrees counter-clockwise from east

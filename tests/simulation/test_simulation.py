@@ -16,7 +16,7 @@ from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region
 from icenav.simulation import Outcome, internal_step, montecarlo, simulate, start_time_window
-from icenav.simulation.integrate import max_horizontal_speed, rk4_step
+from icenav.simulation.integrate import max_horizontal_speed
 from icenav.simulation.montecarlo import release_batches
 from icenav.simulation.outcomes import ROW_FIELDS
 from icenav.simulation.vehicle import relative_vertical_speed
@@ -153,12 +153,6 @@ def test_flow_linear_in_time_at_coarse_snapshots(integrator):
     np.testing.assert_allclose(r.track_x[0], expected, rtol=0, atol=1e-6)
     if integrator == "euler":
         assert b * elapsed[-1] * dt / 2 > 5.0  # the lag is well resolved
-
-
-def test_rk4_step_samples_time_at_stage_times():
-    """dx/dt = 4t³ from t = 1 over dt = 0.5: RK4 is exact for a quartic in time."""
-    x = rk4_step(lambda t, x: (4 * t**3,), np.array([1.0]), (np.array([0.0]),), 0.5)[0]
-    np.testing.assert_allclose(x, 1.5**4 - 1.0, rtol=1e-14)
 
 
 # ----------------------------------------------------------------------------- internal step

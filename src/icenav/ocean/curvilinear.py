@@ -96,11 +96,6 @@ class CurvilinearMap:
         px, py = self._plane(self.lon, self.lat)
         return cKDTree(np.column_stack([px.ravel(), py.ravel()]))
 
-    @cached_property
-    def _metric_interpolators(self) -> tuple[RegularGridInterpolator, RegularGridInterpolator]:
-        return tuple(RegularGridInterpolator((self.yc, self.xc), values, method="linear")
-                     for values in (self.metric_x, self.metric_y))  # type: ignore[return-value]
-
     def _forward_plane(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         points = np.column_stack([y.ravel(), x.ravel()])
         fx, fy = self._plane_interpolators
@@ -145,15 +140,6 @@ class CurvilinearMap:
                              f"{float(lat.ravel()[worst]):.6g}°) could not be located on the "
                              "curvilinear grid (far outside it?)")
         return x.reshape(lon.shape), y.reshape(lon.shape)
-
-    def metric_factors(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        """(mx, my) at frame points: frame m per physical m along +i and +j."""
-        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
-                                   np.asarray(y, dtype=np.float64))
-        points = np.column_stack([np.clip(y.ravel(), self.yc[0], self.yc[-1]),
-                                  np.clip(x.ravel(), self.xc[0], self.xc[-1])])
-        mx, my = (f(points).reshape(x.shape) for f in self._metric_interpolators)
-        return mx, my
 
     def metric_range(self) -> tuple[float, float]:
         """Smallest and largest metric factor over the grid (1, 1 when the frame is isometric)."""

@@ -38,9 +38,11 @@ already); otherwise only the snapshots a query needs are loaded, validated and k
 of snapshot slots bounded by ``cache_bytes``, evicting first the snapshots just behind those
 needed (time moves forward: they are needed again last; ``_eviction_order``). Each loaded
 snapshot is checked: NaN or Inf in a wet cell raises :class:`CavityDataError`. The compiled
-kernel (numba, parallel over ranges of points) computes in float64; the per-point helpers are
-inlined into the serial range loop (inlining them into the parallel loop itself multiplies the
-compile time).
+kernel (numba, parallel over ranges of points) computes in float64. ``point_velocity`` is the
+flow at one point for any compiled kernel (the simulator's step included), on a ``FlowView``
+of the resident snapshots (``FlowField.view``). The per-point helpers are inlined into one call
+site of each range loop; the binary search (``ocean.cells.search_right``) is called, not
+inlined: inlining it at its seven sites doubled the compile time and ran no faster.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ import xarray as xr
 from numba import njit, prange
 
 from icenav.errors import CavityDataError
+from icenav.ocean.cells import search_right
 from icenav.ocean.grid import CGrid
 
 #: Default byte budget of the snapshot cache (U, V and W of all cached snapshots together).
@@ -103,6 +106,30 @@ class FlowCacheInfo(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- compiled kernel
+class FlowView(NamedTuple):
+    """What a compiled kernel needs to evaluate the flow (``point_velocity``): the snapshot
+    times (s), the cyclic period (s) and flag, each snapshot's slot in the blocks (−1: not
+    resident), the U, V, W blocks (slots, nz, ny, nx), the open faces, the face and centre
+    positions (local m) and the depths (−z, m) of centres and faces."""
+
+    times: np.ndarray
+    period: float
+    cyclic: bool
+    slot_map: np.ndarray
+    u_block: np.ndarray
+    v_block: np.ndarray
+    w_block: np.ndarray
+    open_u: np.ndarray
+    open_v: np.ndarray
+    open_w: np.ndarray
+    x_u: np.ndarray
+    x_c: np.ndarray
+    y_c: np.ndarray
+    y_v: np.ndarray
+    depth_c: np.ndarray
+    depth_f: np.ndarray
+
+
 @njit(cache=True, inline="always")
 def _bracket(nodes, q):
     """Index i and fraction f of q between increasing ``nodes[i]`` and ``nodes[i + 1]``.
@@ -114,14 +141,7 @@ def _bracket(nodes, q):
         return 0, 0.0
     if q >= nodes[n - 1]:
         return n - 2, 1.0
-    lo = 0
-    hi = n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) >> 1
-        if nodes[mid] <= q:
-            lo = mid
-        else:
-            hi = mid
+    lo = search_right(nodes, q) - 1
     return lo, (q - nodes[lo]) / (nodes[lo + 1] - nodes[lo])
 
 
@@ -159,19 +179,17 @@ def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
 
 
 @njit(cache=True, inline="always")
-def _point_velocity(p, q, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
-                    open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out):
-    """u, v, w of point p (time entry q) into ``out[:, p]``; see ``_interpolate_parallel``."""
+def _point_velocity(x, y, z, sa, sb, ft, u_block, v_block, w_block, open_u, open_v, open_w,
+                    x_u, x_c, y_c, y_v, depth_c, depth_f):
+    """(u, v, w) at one point between block slots ``sa`` and ``sb`` (weight ``ft`` of the
+    second); see ``_interpolate_parallel``."""
     nz, ny, nx = open_u.shape
-    sa = slot_a[q]
-    sb = slot_b[q]
-    ft = t_weight[q]
-    ig, fg = _bracket(x_u, x[p])
-    ic, fc = _bracket(x_c, x[p])
-    jc, gc = _bracket(y_c, y[p])
-    jg, gg = _bracket(y_v, y[p])
-    kc, hc = _bracket(depth_c, -z[p])
-    kf, hf = _bracket(depth_f, -z[p])
+    ig, fg = _bracket(x_u, x)
+    ic, fc = _bracket(x_c, x)
+    jc, gc = _bracket(y_c, y)
+    jg, gg = _bracket(y_v, y)
+    kc, hc = _bracket(depth_c, -z)
+    kf, hf = _bracket(depth_f, -z)
     ig1 = ig + 1
     ic1 = min(ic + 1, nx - 1)
     jc1 = min(jc + 1, ny - 1)
@@ -187,7 +205,7 @@ def _point_velocity(p, q, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w
     if ig1 < nx:
         u10 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc, ig1)
         u11 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc1, ig1)
-    out[0, p] = (1.0 - gc) * ((1.0 - fg) * u00 + fg * u10) + gc * ((1.0 - fg) * u01 + fg * u11)
+    u = (1.0 - gc) * ((1.0 - fg) * u00 + fg * u10) + gc * ((1.0 - fg) * u01 + fg * u11)
 
     # V on (x_c, y_v, z_c); the face at index ny (north edge) is closed.
     v00 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg, ic)
@@ -197,54 +215,91 @@ def _point_velocity(p, q, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w
     if jg1 < ny:
         v01 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg1, ic)
         v11 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg1, ic1)
-    out[1, p] = (1.0 - gg) * ((1.0 - fc) * v00 + fc * v10) + gg * ((1.0 - fc) * v01 + fc * v11)
+    v = (1.0 - gg) * ((1.0 - fc) * v00 + fc * v10) + gg * ((1.0 - fc) * v01 + fc * v11)
 
     # W on (x_c, y_c, z_f); the face at index nz (sea bed) is closed.
     w00 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc, ic)
     w10 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc, ic1)
     w01 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic)
     w11 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic1)
-    out[2, p] = (1.0 - gc) * ((1.0 - fc) * w00 + fc * w10) + gc * ((1.0 - fc) * w01 + fc * w11)
+    w = (1.0 - gc) * ((1.0 - fc) * w00 + fc * w10) + gc * ((1.0 - fc) * w01 + fc * w11)
+    return u, v, w
 
 
-@njit(cache=True)
-def _interpolate_range(lo, hi, x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
-                       open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out):
+@njit(cache=True, inline="always")
+def time_bracket(times, period, cyclic, t):
+    """Snapshot pair (i0, i1) and weight of i1 at time ``t`` (s) inside the record (or any
+    time when ``cyclic``, the record repeating every ``period`` s; one snapshot: steady)."""
+    nt = times.shape[0]
+    if nt == 1:
+        return 0, 0, 0.0
+    tau = times[0] + (t - times[0]) % period if cyclic else t
+    i0 = min(max(search_right(times, tau) - 1, 0), nt - 1)
+    after = i0 + 1
+    t_next = times[after] if after < nt else times[0] + period
+    weight = (tau - times[i0]) / (t_next - times[i0])
+    i1 = after if after < nt else 0
+    if weight >= 1.0:
+        i0 = i1
+        weight = 0.0
+    if weight == 0.0:
+        i1 = i0
+    return i0, i1, weight
+
+
+@njit(cache=True, error_model="numpy")
+def _time_brackets_of(times, period, cyclic, t):
+    """``time_bracket`` of every time of ``t`` (1-D)."""
+    n = t.shape[0]
+    i0 = np.empty(n, dtype=np.int64)
+    i1 = np.empty(n, dtype=np.int64)
+    weight = np.empty(n)
+    for p in range(n):
+        i0[p], i1[p], weight[p] = time_bracket(times, period, cyclic, t[p])
+    return i0, i1, weight
+
+
+@njit(cache=True, inline="always")
+def point_velocity(view, x, y, z, t):
+    """(u, v, w) physical m/s at one point (local m) and time (s) of a ``FlowView``."""
+    i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t)
+    return _point_velocity(x, y, z, view.slot_map[i0], view.slot_map[i1], ft, view.u_block,
+                           view.v_block, view.w_block, view.open_u, view.open_v, view.open_w,
+                           view.x_u, view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f)
+
+
+@njit(cache=True, error_model="numpy")
+def _interpolate_range(lo, hi, view, x, y, z, t, out):
     """Points lo..hi-1 into ``out``; see ``_interpolate_parallel``."""
-    time_step = 1 if slot_a.shape[0] > 1 else 0  # 0: one time shared by all points
+    shared = t.shape[0] == 1  # one time for all points: its bracket found once
+    i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t[0])
     for p in range(lo, hi):
-        _point_velocity(p, p * time_step, x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
-                        w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f,
-                        out)
+        if not shared:
+            i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t[p])
+        out[0, p], out[1, p], out[2, p] = _point_velocity(
+            x[p], y[p], z[p], view.slot_map[i0], view.slot_map[i1], ft, view.u_block,
+            view.v_block, view.w_block, view.open_u, view.open_v, view.open_w, view.x_u,
+            view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f)
 
 
-@njit(parallel=True, cache=True)
-def _interpolate_parallel(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
-                          open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f):
-    """u, v, w (float64, (3, N)) at N points from snapshot blocks (slots, nz, ny, nx).
-
-    ``slot_a``, ``slot_b``, ``t_weight`` hold each point's two block slots and the weight of the
-    second (length N, or length 1 for one time shared by all points). ``x_u``/``y_v`` are the
-    U/V face positions including the closed east/north face; depths are -z (increasing).
-    The points are split in ``KERNEL_CHUNKS`` ranges run in parallel.
-    """
+@njit(parallel=True, cache=True, error_model="numpy")
+def _interpolate_parallel(view, x, y, z, t):
+    """u, v, w (float64, (3, N)) at N points (local m) and times ``t`` (s; length N, or 1 for
+    one time shared by all points) of a ``FlowView``. The points are split in
+    ``KERNEL_CHUNKS`` ranges run in parallel."""
     n = x.shape[0]
     out = np.empty((3, n))
     size = (n + KERNEL_CHUNKS - 1) // KERNEL_CHUNKS
     for chunk in prange(KERNEL_CHUNKS):
-        _interpolate_range(chunk * size, min(n, (chunk + 1) * size), x, y, z, slot_a, slot_b,
-                           t_weight, u_block, v_block, w_block, open_u, open_v, open_w, x_u,
-                           x_c, y_c, y_v, depth_c, depth_f, out)
+        _interpolate_range(chunk * size, min(n, (chunk + 1) * size), view, x, y, z, t, out)
     return out
 
 
-@njit(cache=True)
-def _interpolate_serial(x, y, z, slot_a, slot_b, t_weight, u_block, v_block, w_block,
-                        open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f):
+@njit(cache=True, error_model="numpy")
+def _interpolate_serial(view, x, y, z, t):
     """As ``_interpolate_parallel``, on one thread (for few points)."""
     out = np.empty((3, x.shape[0]))
-    _interpolate_range(0, x.shape[0], x, y, z, slot_a, slot_b, t_weight, u_block, v_block,
-                       w_block, open_u, open_v, open_w, x_u, x_c, y_c, y_v, depth_c, depth_f, out)
+    _interpolate_range(0, x.shape[0], view, x, y, z, t, out)
     return out
 
 
@@ -474,11 +529,17 @@ class FlowField:
 
     # ------------------------------------------------------------------ time
     def _time_brackets(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Snapshot pair (i0, i1) and weight of i1 for times ``t`` (1-D)."""
+        """Snapshot pair (i0, i1) and weight of i1 for times ``t`` (1-D, checked)."""
+        self._check_times(t)
+        return _time_brackets_of(self.times, self.period, self.cyclic,
+                                 np.ascontiguousarray(t, dtype=np.float64))
+
+    def _check_times(self, t: np.ndarray) -> None:
+        """A ``FlowTimeError`` naming the first time ``t`` (s) that the record does not cover
+        (not finite, or outside a non-cyclic record of several snapshots)."""
         nt = self.times.size
         if nt == 1:
-            zeros = np.zeros(t.size, dtype=np.int64)
-            return zeros, zeros.copy(), np.zeros(t.size)
+            return
         t0, t1 = self.times[0], self.times[-1]
         bad = ~np.isfinite(t) if self.cyclic else ~((t >= t0) & (t <= t1))
         if bad.any():
@@ -491,55 +552,59 @@ class FlowField:
                 f"record [{t0:.10g}, {t1:.10g}] s ({nt} snapshots, every "
                 f"{np.median(np.diff(self.times)):.10g} s); if the record is periodic, use "
                 "cyclic=True (CLI: --cyclic)")
-        tau = t0 + np.mod(t - t0, self.period) if self.cyclic else t
-        i0 = np.clip(np.searchsorted(self.times, tau, side="right") - 1, 0, nt - 1)
-        after = i0 + 1
-        t_next = np.where(after < nt, self.times[np.minimum(after, nt - 1)], t0 + self.period)
-        weight = (tau - self.times[i0]) / (t_next - self.times[i0])
-        i1 = np.where(after < nt, after, 0)
-        on_second = weight >= 1.0
-        i0 = np.where(on_second, i1, i0)
-        weight = np.where(on_second, 0.0, weight)
-        i1 = np.where(weight == 0.0, i0, i1)
-        return i0.astype(np.int64), i1.astype(np.int64), weight
 
     # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, x, y, z, i0, i1, weight) -> tuple[np.ndarray, ...]:
-        """u, v, w at flat points x, y, z for snapshot pairs (length 1 or N)."""
+    def _needed(self, t_first: float, t_last: float) -> np.ndarray:
+        """Indices of the snapshots that times in [t_first, t_last] (s) interpolate between
+        (a contiguous run, wrapping round a cyclic record)."""
         nt = self.times.size
-        counts = np.bincount(i0, minlength=nt) + np.bincount(i1, minlength=nt)
-        needed = np.flatnonzero(counts)
-        if needed.size <= self._capacity:
-            return self._run_kernel(x, y, z, i0, i1, weight, needed)
-        # More snapshots than the cache holds: process the points in groups of time intervals.
+        first, _, _ = self._time_brackets(np.array([t_first], dtype=np.float64))
+        _, last, _ = self._time_brackets(np.array([t_last], dtype=np.float64))
+        if t_last - t_first >= self.period:
+            return np.arange(nt)
+        return (int(first[0]) + np.arange((int(last[0]) - int(first[0])) % nt + 1)) % nt
+
+    def view(self, t_first: float, t_last: float) -> FlowView:
+        """The flow for compiled kernels at any time in [t_first, t_last] (s): the snapshots
+        those times need made resident (validated), with their slots. A time outside a
+        non-cyclic record is a ``FlowTimeError``; more snapshots than the cache holds, a
+        ValueError."""
+        needed = self._needed(t_first, t_last)
+        if needed.size > self._capacity:
+            raise ValueError(
+                f"{self.where}: times [{t_first:.10g}, {t_last:.10g}] s need {needed.size} "
+                f"snapshots, more than the cache's {self._capacity}")
+        slot_map = self._resident(needed)
+        return FlowView(self.times, self.period, self.cyclic, slot_map, *self._blocks,
+                        self._open_u, self._open_v, self._open_w, self._x_u, self._x_c,
+                        self._y_c, self._y_v, self._depth_c, self._depth_f)
+
+    @staticmethod
+    def _run_kernel(view: FlowView, x, y, z, t) -> tuple[np.ndarray, ...]:
+        kernel = _interpolate_parallel if x.size >= PARALLEL_MIN_POINTS else _interpolate_serial
+        return tuple(kernel(view, x, y, z, t))
+
+    def _evaluate(self, x, y, z, t) -> tuple[np.ndarray, ...]:
+        """u, v, w at flat points x, y, z and times ``t`` (length 1 or N, s)."""
+        t_first, t_last = float(t.min()), float(t.max())
+        if self._needed(t_first, t_last).size <= self._capacity:
+            return self._run_kernel(self.view(t_first, t_last), x, y, z, t)
+        # More snapshots than the cache holds: the points in groups of at most capacity − 1
+        # snapshot intervals, in record order (times reduced to the record's first period).
+        tau = t
+        if self.cyclic:
+            tau = self.times[0] + np.mod(t - self.times[0], self.period)
+        first, _, _ = self._time_brackets(tau)
+        group = first // (self._capacity - 1)
         out = tuple(np.empty(x.size) for _ in COMPONENTS)
-        groups: list[list[int]] = [[]]
-        members: set[int] = set()
-        for first in np.flatnonzero(np.bincount(i0, minlength=nt)):
-            pair = {int(first), int((first + 1) % nt)}
-            if groups[-1] and len(members | pair) > self._capacity:
-                groups.append([])
-                members = set()
-            groups[-1].append(int(first))
-            members |= pair
-        for group in groups:
-            points = np.flatnonzero(np.isin(i0, group))
-            a, b = i0[points], i1[points]
-            needed = np.flatnonzero(np.bincount(a, minlength=nt) + np.bincount(b, minlength=nt))
-            values = self._run_kernel(x[points], y[points], z[points], a, b, weight[points],
-                                      needed)
+        for g in np.unique(group):
+            points = np.flatnonzero(group == g)
+            times = tau[points]
+            values = self._run_kernel(self.view(float(times.min()), float(times.max())),
+                                      x[points], y[points], z[points], times)
             for target, value in zip(out, values, strict=True):
                 target[points] = value
         return out
-
-    def _run_kernel(self, x, y, z, i0, i1, weight, needed) -> tuple[np.ndarray, ...]:
-        slot_map = self._resident(needed)
-        u_block, v_block, w_block = self._blocks
-        kernel = _interpolate_parallel if x.size >= PARALLEL_MIN_POINTS else _interpolate_serial
-        return kernel(
-            x, y, z, slot_map[i0], slot_map[i1], np.ascontiguousarray(weight, dtype=np.float64),
-            u_block, v_block, w_block, self._open_u, self._open_v, self._open_w,
-            self._x_u, self._x_c, self._y_c, self._y_v, self._depth_c, self._depth_f)
 
     @staticmethod
     def _flat_points(x, y, z, t=None):
@@ -558,8 +623,8 @@ class FlowField:
             tf = np.array([t], dtype=np.float64)
         else:
             shape, (xf, yf, zf, tf) = self._flat_points(x, y, z, t)
-        i0, i1, weight = self._time_brackets(tf)
-        u, v, w = self._evaluate(xf, yf, zf, i0, i1, weight)
+        self._check_times(tf)
+        u, v, w = self._evaluate(xf, yf, zf, tf)
         return u.reshape(shape), v.reshape(shape), w.reshape(shape)
 
     def rates(self, x, y, z, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -575,8 +640,9 @@ class FlowField:
             raise CavityDataError(
                 f"{self.where}: snapshot index {index!r} out of range 0..{nt - 1}")
         shape, (xf, yf, zf) = self._flat_points(x, y, z)
-        pair = np.array([index], dtype=np.int64)
-        u, v, w = self._evaluate(xf, yf, zf, pair, pair, np.zeros(1))
+        t = self.times[index]
+        view = self.view(t, t)._replace(cyclic=False)  # its own time, exactly: weight 0
+        u, v, w = self._run_kernel(view, xf, yf, zf, np.array([t]))
         return self._projected(u.reshape(shape), v.reshape(shape), w.reshape(shape), x, y)
 
     def _projected(self, u, v, w, x, y):

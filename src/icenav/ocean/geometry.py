@@ -25,12 +25,14 @@ quarter of the drafts along the walls and whose water column has thinned out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from icenav.errors import CavityDataError
+from icenav.ocean.cells import bilinear, locate_point
 from icenav.ocean.grid import CGrid
 
 #: Thin: a wall column's water column is at most this fraction of the thickest ice-covered
@@ -43,29 +45,40 @@ GROUNDING_LINE_THIN_FRACTION = 0.25
 GROUNDING_LINE_DEEP_FRACTION = 0.25
 
 
-@dataclass(frozen=True)
-class CellLocation:
-    """Where points fall among the cell centres.
+class ColumnView(NamedTuple):
+    """What a compiled kernel needs for the point queries of ``point_bounds``: the cell
+    centres (local m), the wet columns and the ceiling and floor there (z, m)."""
 
-    Attributes:
-        i, j: index of the south-west of the four surrounding centres (0..nx-2, 0..ny-2).
-        fx, fy: fractional position between centres i and i+1 (j and j+1), 0..1.
-        inside: whether the point lies within the outer cell centres.
-    """
-
-    i: np.ndarray
-    j: np.ndarray
-    fx: np.ndarray
-    fy: np.ndarray
-    inside: np.ndarray
+    xc: np.ndarray
+    yc: np.ndarray
+    wet: np.ndarray
+    ceiling: np.ndarray
+    floor: np.ndarray
 
 
-def locate(centres: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bracket ``values`` in increasing ``centres``: (index, fraction, inside)."""
-    index = np.clip(np.searchsorted(centres, values, side="right") - 1, 0, centres.size - 2)
-    fraction = (values - centres[index]) / (centres[index + 1] - centres[index])
-    inside = (values >= centres[0]) & (values <= centres[-1])
-    return index, np.clip(fraction, 0.0, 1.0), inside
+@njit(cache=True, inline="always")
+def point_bounds(columns, x, y):
+    """(column navigable, ceiling z, floor z) at one point (local m) of a ``ColumnView``:
+    navigable when it lies within the outer centres and its four surrounding columns are wet;
+    ceiling and floor bilinear between the centres."""
+    i, fx, inside_x = locate_point(columns.xc, x)
+    j, fy, inside_y = locate_point(columns.yc, y)
+    wet = columns.wet
+    ok = (inside_x and inside_y and wet[j, i] and wet[j, i + 1] and wet[j + 1, i]
+          and wet[j + 1, i + 1])
+    return ok, bilinear(columns.ceiling, i, j, fx, fy), bilinear(columns.floor, i, j, fx, fy)
+
+
+@njit(cache=True, error_model="numpy")
+def _bounds_of(columns, x, y):
+    """``point_bounds`` of every point of flat ``x``, ``y``."""
+    n = x.shape[0]
+    ok = np.empty(n, dtype=np.bool_)
+    top = np.empty(n)
+    bottom = np.empty(n)
+    for p in range(n):
+        ok[p], top[p], bottom[p] = point_bounds(columns, x[p], y[p])
+    return ok, top, bottom
 
 
 def grounding_line_columns(ice_wall: np.ndarray, draft: np.ndarray, thickness: np.ndarray,
@@ -163,6 +176,9 @@ class Geometry:
                              np.where(single, ceiling - h_top * drf[k_top], floor))
         self.ceiling = np.where(self.wet, ceiling, 0.0)
         self.floor = np.where(self.wet, floor, 0.0)
+        self.columns = ColumnView(np.ascontiguousarray(grid.xc, dtype=np.float64),
+                                  np.ascontiguousarray(grid.yc, dtype=np.float64),
+                                  np.ascontiguousarray(self.wet), self.ceiling, self.floor)
         self.thickness = self.ceiling - self.floor
         self.ice = self.wet & (self.ceiling < zf[0] - 1e-3)
         open_water = self.wet & ~self.ice
@@ -174,30 +190,14 @@ class Geometry:
             self.ice_wall, -self.ceiling, self.thickness, thickest, float(drf.max()))
 
     # ---------------------------------------------------------------- point queries
-    def locate(self, x, y) -> CellLocation:
-        """Find the cell-centre quad around each (x, y) point (local metres)."""
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        i, fx, inside_x = locate(self.grid.xc, x)
-        j, fy, inside_y = locate(self.grid.yc, y)
-        return CellLocation(i=i, j=j, fx=fx, fy=fy, inside=inside_x & inside_y)
-
-    def _bilinear(self, field: np.ndarray, loc: CellLocation) -> np.ndarray:
-        i, j, fx, fy = loc.i, loc.j, loc.fx, loc.fy
-        return (
-            field[j, i] * (1 - fx) * (1 - fy)
-            + field[j, i + 1] * fx * (1 - fy)
-            + field[j + 1, i] * (1 - fx) * fy
-            + field[j + 1, i + 1] * fx * fy
-        )
-
     def bounds_at(self, x, y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(column navigable, ceiling z, floor z) at points (x, y) in one pass."""
-        loc = self.locate(x, y)
-        w = self.wet
-        i, j = loc.i, loc.j
-        ok = loc.inside & w[j, i] & w[j, i + 1] & w[j + 1, i] & w[j + 1, i + 1]
-        return ok, self._bilinear(self.ceiling, loc), self._bilinear(self.floor, loc)
+        """(column navigable, ceiling z, floor z) at points (x, y) in one pass
+        (``point_bounds``)."""
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
+                                   np.asarray(y, dtype=np.float64))
+        ok, top, bottom = _bounds_of(self.columns, np.ascontiguousarray(x).ravel(),
+                                     np.ascontiguousarray(y).ravel())
+        return ok.reshape(x.shape), top.reshape(x.shape), bottom.reshape(x.shape)
 
     def navigable(self, x, y, z) -> np.ndarray:
         """Whether points (x, y, z) lie in navigable water (boundaries included)."""

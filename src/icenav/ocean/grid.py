@@ -9,11 +9,15 @@ on a curvilinear grid (``icenav.ocean.curvilinear``); z is metres, negative down
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 import xarray as xr
+from numba import njit
 
 from icenav.errors import CavityDataError
+from icenav.ocean.cells import bilinear, locate_point
 from icenav.ocean.curvilinear import CurvilinearMap, frame_axis
 from icenav.ocean.projection import METRES_PER_DEGREE, from_plane, to_plane
 
@@ -72,6 +76,47 @@ def _curvilinear_fields(ds: xr.Dataset, where: str) -> dict[str, np.ndarray]:
     if np.abs(fields["latC"]).max() >= 90:
         raise CavityDataError(f"{where}: latC must lie within (-90, 90) degrees")
     return fields
+
+
+METRIC_CARTESIAN, METRIC_SPHERICAL, METRIC_CURVILINEAR = 0, 1, 2
+
+
+class MetricView(NamedTuple):
+    """What a compiled kernel needs for ``point_metric``: the kind (``METRIC_*``), the
+    reference latitude (degrees, spherical-polar) and, on a curvilinear grid, its frame's
+    centres (local m) and the factors there (ny, nx)."""
+
+    kind: int
+    lat0: float
+    xc: np.ndarray
+    yc: np.ndarray
+    metric_x: np.ndarray
+    metric_y: np.ndarray
+
+
+@njit(cache=True, inline="always")
+def point_metric(view, x, y):
+    """(mx, my) at one local point: Cartesian 1, 1; spherical-polar cos φ0 / cos φ, 1 (φ the
+    latitude of y); curvilinear the index frame's factors, bilinear between its centres
+    (clamped to the outer ones)."""
+    if view.kind == METRIC_SPHERICAL:
+        lat = view.lat0 + y / METRES_PER_DEGREE
+        return np.cos(np.radians(view.lat0)) / np.cos(np.radians(lat)), 1.0
+    if view.kind == METRIC_CURVILINEAR:
+        i, fx, _ = locate_point(view.xc, x)
+        j, fy, _ = locate_point(view.yc, y)
+        return (bilinear(view.metric_x, i, j, fx, fy), bilinear(view.metric_y, i, j, fx, fy))
+    return 1.0, 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _metric_of(view, x, y):
+    """``point_metric`` at every point of flat ``x``, ``y``."""
+    mx = np.empty(x.shape[0])
+    my = np.empty(x.shape[0])
+    for p in range(x.shape[0]):
+        mx[p], my[p] = point_metric(view, x[p], y[p])
+    return mx, my
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,16 +223,25 @@ class CGrid:
 
     def metric_factors(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """(mx, my): local-x rate per physical m/s of U and local-y rate per m/s of V at local
-        points. Cartesian: 1, 1; spherical-polar: cos φ0 / cos φ, 1; curvilinear: the index
-        frame's factors (``icenav.ocean.curvilinear``)."""
+        points (``point_metric``)."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
                                    np.asarray(y, dtype=np.float64))
+        mx, my = _metric_of(self.metric_view, np.ascontiguousarray(x).ravel(),
+                            np.ascontiguousarray(y).ravel())
+        return mx.reshape(x.shape), my.reshape(x.shape)
+
+    @cached_property
+    def metric_view(self) -> MetricView:
+        """The metric factors for compiled kernels (``point_metric``)."""
         if self.curvilinear is not None:
-            return self.curvilinear.metric_factors(x, y)
-        if not self.spherical:
-            return np.ones_like(x), np.ones_like(y)
-        lat = self.lat0 + y / METRES_PER_DEGREE
-        return np.cos(np.radians(self.lat0)) / np.cos(np.radians(lat)), np.ones_like(y)
+            c = self.curvilinear
+            return MetricView(METRIC_CURVILINEAR, float("nan"), *(
+                np.ascontiguousarray(a, dtype=np.float64)
+                for a in (c.xc, c.yc, c.metric_x, c.metric_y)))
+        kind = METRIC_SPHERICAL if self.spherical else METRIC_CARTESIAN
+        empty = np.zeros(2)
+        return MetricView(kind, float(self.lat0), empty, empty, np.zeros((2, 2)),
+                          np.zeros((2, 2)))
 
     @property
     def cell_area(self) -> np.ndarray:

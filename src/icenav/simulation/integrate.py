@@ -1,12 +1,11 @@
-"""Time integration of many vehicles at once, and the internal step that resolves the flow.
+"""The simulator's integrators and the internal step that resolves the flow.
 
-Integrators advance a state tuple (arrays of equal length, one entry per vehicle) with a
-right-hand side ``f(t, *state) -> derivatives`` whose time argument is per vehicle (s):
+Integrators (``simulation.kernel`` runs them, compiled):
 
 - ``"rk4"`` (default): classical fourth-order Runge–Kutta in space *and* time — the stages
   sample the flow at t, t + dt/2 (twice) and t + dt, so a flow interpolated linearly between
   snapshots is integrated exactly where it is polynomial (degree ≤ 4) in time.
-- ``"euler"``: forward Euler, f sampled once at the start of the step (first order).
+- ``"euler"``: forward Euler, the rates sampled once at the start of the step (first order).
 
 Internal step: a vehicle may move at most ``ExperimentConfig.max_cell_fraction`` of the
 smallest horizontal cell per step at the fastest horizontal current of the record, and no
@@ -18,7 +17,6 @@ from __future__ import annotations
 
 import math
 import weakref
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -28,38 +26,6 @@ INTEGRATORS = ("rk4", "euler")
 
 #: Bytes of one component's snapshots read at a time when scanning a record held in memory.
 SCAN_BLOCK_BYTES = 256 * 1024**2
-
-RightHandSide = Callable[..., tuple[np.ndarray, ...]]
-
-
-def euler_step(f: RightHandSide, t: np.ndarray, state: tuple[np.ndarray, ...],
-               dt: float) -> tuple[np.ndarray, ...]:
-    """One forward-Euler step of length dt (s)."""
-    k1 = f(t, *state)
-    return tuple(s + dt * d for s, d in zip(state, k1, strict=True))
-
-
-def rk4_step(f: RightHandSide, t: np.ndarray, state: tuple[np.ndarray, ...],
-             dt: float) -> tuple[np.ndarray, ...]:
-    """One classical Runge–Kutta step of length dt (s), stages in space and time."""
-    half = 0.5 * dt
-    k1 = f(t, *state)
-    k2 = f(t + half, *(s + half * d for s, d in zip(state, k1, strict=True)))
-    k3 = f(t + half, *(s + half * d for s, d in zip(state, k2, strict=True)))
-    k4 = f(t + dt, *(s + dt * d for s, d in zip(state, k3, strict=True)))
-    sixth = dt / 6.0
-    return tuple(s + sixth * (a + 2.0 * b + 2.0 * c + d)
-                 for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True))
-
-
-STEPPERS = {"rk4": rk4_step, "euler": euler_step}
-
-
-def stepper(method: str):
-    """The step function of integrator ``method``."""
-    if method not in STEPPERS:
-        raise ValueError(f"integrator {method!r} is not known; allowed: {', '.join(INTEGRATORS)}")
-    return STEPPERS[method]
 
 
 # ----------------------------------------------------------------------------- the record's speed

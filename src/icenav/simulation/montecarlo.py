@@ -6,11 +6,15 @@ their model times differ by their start times. Where the record does not fit the
 cache, a batch is flown as groups of nearby release times (``release_batches``) so that each
 step needs only a cache of snapshots, and the groups are interleaved in model time
 (``_Flight.interleave``): a group joins when the groups under way reach its release times,
-and from then on every group under way takes each internal step together, in one vectorised
+and from then on every group under way takes each internal step together, in one compiled
 step, so the cache slides along the record once instead of once per group. Each group has its
-own copy of the controller and sensor state (``copy.copy``) and decides on its own. The Python
-loop runs over decisions and internal steps (and, at a decision, over groups) only; every
-operation inside is vectorised over the vehicles still under way.
+own copy of the controller and sensor state (``copy.copy``) and decides on its own.
+
+The steps themselves are compiled (``simulation.kernel``): where the record is held whole, the
+vehicles under way take a whole decision period's internal steps in one call, parallel over
+vehicles, and every step's positions are then classified at once; interleaved groups take one
+internal step per call. So the Python loop runs over decisions (and, interleaved, internal
+steps) only, and everything inside is compiled or vectorised over the vehicles under way.
 
 Per internal step (``integrate.internal_step``) each running vehicle is advanced by the chosen
 integrator, then classified:
@@ -55,10 +59,11 @@ from icenav.config import ExperimentConfig, PlannerConfig, VehicleConfig
 from icenav.guidance.base import Controller, Observation
 from icenav.ocean.geometry import Geometry
 from icenav.ocean.regions import Region, start_problem
-from icenav.simulation.integrate import internal_step, stepper
+from icenav.simulation.integrate import internal_step
+from icenav.simulation.kernel import FlightKernel
 from icenav.simulation.outcomes import Outcome, Rollouts
 from icenav.simulation.sensing import PerfectSensor, Sensor
-from icenav.simulation.vehicle import VehicleDynamics, clip_to_rating, energy_used
+from icenav.simulation.vehicle import clip_to_rating, energy_used
 from icenav.streams import Stream, VehicleStreams
 
 SECONDS_PER_DAY = 86400.0
@@ -287,14 +292,19 @@ def simulate(
 
 
 class _StepRequest(NamedTuple):
-    """One group's next internal step: vehicles at ``state`` (x, y, z, ascent; local m, m)
-    and model times ``t`` (s), steered to ``target`` (m; NaN uncontrolled), for ``h`` s;
-    ``elapsed`` (s) since the group's release when the step begins."""
+    """One group's next ``steps`` internal steps: vehicles at ``state`` (x, y, z, ascent;
+    local m, m) under ``ceiling`` (z, m), released at ``t0`` (s), steered to ``target`` (m; NaN
+    uncontrolled); steps of ``h`` s from step ``first_step`` of the decision period that began
+    at ``elapsed0`` s after release; ``elapsed`` (s) since release when they begin."""
 
     elapsed: float
-    t: np.ndarray
-    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    steps: int
+    t0: np.ndarray
+    elapsed0: float
+    first_step: int
     h: float
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    ceiling: np.ndarray
     target: np.ndarray
 
 
@@ -311,8 +321,10 @@ class _Flight:
         self.domain = Domain(cavity.geometry, planner.sea_margin_km)
         self.step = internal_step(cavity, self.period, experiment.max_cell_fraction,
                                   vehicle.depth_time_constant_s)
-        self.advance = stepper(experiment.integrator)
-        self.dynamics = VehicleDynamics(cavity.flow, vehicle)
+        self.kernel = FlightKernel(cavity, vehicle, experiment.integrator)
+        # a group asks for a whole decision period's steps at once where the record is held
+        # whole (then there is one group); interleaved groups take one step at a time
+        self.whole_periods = cavity.flow.cache_info().whole_record or cavity.flow.times.size == 1
         self.n_decisions = max(1, math.ceil(self.horizon / self.period * (1 - 1e-12)))
 
     def interleave(self, flights: list[Generator[_StepRequest, tuple, Rollouts]],
@@ -351,25 +363,36 @@ class _Flight:
         return results
 
     def take_steps(self, requests: list[_StepRequest]) -> list[tuple]:
-        """Take the groups' internal steps in one vectorised step: for each group, its vehicles'
-        new (x, y, held z, ascent, outcome, region index, ceiling) (see ``classify``)."""
-        sizes = [request.t.size for request in requests]
-        if len(requests) == 1:
-            t, state, h, target = requests[0].t, requests[0].state, requests[0].h, \
-                requests[0].target
-        else:
-            t = np.concatenate([request.t for request in requests])
-            state = tuple(np.concatenate(parts) for parts in zip(
-                *(request.state for request in requests), strict=True))
-            steps = np.array([request.h for request in requests])
-            h = steps[0] if np.all(steps == steps[0]) else np.repeat(steps, sizes)
-            target = np.concatenate([request.target for request in requests])
-        self.dynamics.target = target
-        x, y, z, ascent = self.advance(self.dynamics, t, state, h)
-        outcome, index, z, ceiling = self.classify(x, y, z)
+        """Take the groups' internal steps (as many for each) in one compiled call
+        (``simulation.kernel``) and classify every step's positions (``classify``): for each
+        group, its vehicles' (x, y, held z, ascent, ceiling) at their end or after the last
+        step, their outcome and region index there, and the steps they took."""
+        sizes = [request.t0.size for request in requests]
+        steps = requests[0].steps
+        if any(request.steps != steps for request in requests):
+            raise RuntimeError("groups flown together must take the same number of steps")
+
+        def joined(field):
+            return np.concatenate([np.broadcast_to(getattr(request, field), size)
+                                   for request, size in zip(requests, sizes, strict=True)])
+
+        state = tuple(np.concatenate(parts) for parts in zip(
+            *(request.state for request in requests), strict=True))
+        # the latest start of a step, t_end, absorbs the rounding of t0 + elapsed at the end
+        records = self.kernel.advance(steps, state, joined("ceiling"), joined("target"),
+                                      joined("t0"), joined("elapsed0"), joined("first_step"),
+                                      joined("h"), self.cavity.flow.t_end)
+        n = state[0].size
+        outcome, index, _, _ = self.classify(records.x.ravel(), records.y.ravel(),
+                                             records.z.ravel())
+        outcome, index = outcome.reshape(n, steps), index.reshape(n, steps)
+        ended = outcome != Outcome.RUNNING
+        last = np.where(ended.any(axis=1), np.argmax(ended, axis=1), steps - 1)
+        rows = np.arange(n)
+        result = (*(a[rows, last] for a in (records.x, records.y, records.z, records.ascent,
+                                            records.ceiling, outcome, index)), last + 1)
         bounds = np.cumsum(sizes)[:-1]
-        return list(zip(*(np.split(a, bounds) for a in (x, y, z, ascent, outcome, index,
-                                                         ceiling)), strict=True))
+        return list(zip(*(np.split(a, bounds) for a in result), strict=True))
 
     def classify(self, px, py, pz):
         """(outcome, region index, depth held within the column, ceiling) of points."""
@@ -399,7 +422,7 @@ class _Flight:
         vehicle, step = self.vehicle, self.step
         horizon, period, n_decisions = self.horizon, self.period, self.n_decisions
         classify = self.classify
-        t_limit = self.cavity.flow.t_end  # absorbs rounding of t0 + elapsed at the record's end
+        max_steps = self.kernel.max_steps(n)
         controller.reset(n, streams)
         sensor.reset(streams)
         n_obs = n_decisions + 1
@@ -456,21 +479,22 @@ class _Flight:
 
             wx, wy, wz, wa = x[run], y[run], z[run], ascent[run]
             wt0, wtarget, wceiling = t0[run], target[run], ceiling[run]
-            for s in range(n_steps):
-                t = np.minimum(wt0 + (elapsed0 + s * h), t_limit)
-                wx, wy, wz, wa, outcome, index, wceiling = yield _StepRequest(
-                    elapsed0 + s * h, t, (wx, wy, wz, wa), h,
-                    np.minimum(wtarget, wceiling))  # NaN (uncontrolled) propagates
-                elapsed = elapsed0 + (s + 1) * h
+            s = 0
+            while s < n_steps:
+                steps = min(n_steps - s, max_steps) if self.whole_periods else 1
+                wx, wy, wz, wa, wceiling, outcome, index, taken = yield _StepRequest(
+                    elapsed0 + s * h, steps, wt0, elapsed0, s, h, (wx, wy, wz, wa), wceiling,
+                    wtarget)
                 ended = outcome != Outcome.RUNNING
                 if ended.any():
                     rows = run[ended]
+                    elapsed = elapsed0 + (s + taken[ended]) * h
                     x[rows], y[rows], z[rows], ascent[rows] = wx[ended], wy[ended], \
                         wz[ended], wa[ended]
                     status[rows] = outcome[ended]
                     end_time[rows] = t0[rows] + elapsed
                     reached = outcome[ended] == Outcome.REACHED
-                    arrival[rows[reached]] = elapsed
+                    arrival[rows[reached]] = elapsed[reached]
                     region_index[rows] = index[ended]
                     record(rows, k + 1, elapsed)
                     keep = ~ended
@@ -479,6 +503,7 @@ class _Flight:
                     wt0, wtarget, wceiling = wt0[keep], wtarget[keep], wceiling[keep]
                     if run.size == 0:
                         break
+                s += steps
             x[run], y[run], z[run], ascent[run], ceiling[run] = wx, wy, wz, wa, wceiling
             bar.update(1)
             bar.set_postfix(running=int(run.size), refresh=False)

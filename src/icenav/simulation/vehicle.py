@@ -22,9 +22,9 @@ ascent relative to the water, ∫ max(c, 0) dt). Descent is free.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from icenav.config import VehicleConfig
-from icenav.ocean.flow import FlowField
 
 
 def clip_to_rating(target: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
@@ -33,13 +33,33 @@ def clip_to_rating(target: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
     return np.where(np.isnan(target), np.nan, np.maximum(target, -vehicle.depth_rating_m))
 
 
+@njit(cache=True, inline="always")
+def buoyancy_speed(z, w, target, time_constant_s, descent_rate_m_s, ascent_rate_m_s):
+    """Buoyancy-driven vertical speed c relative to the water (m/s, positive up) of a vehicle
+    at depth z (m) in vertical current w (m/s, up) steered to ``target`` (m; NaN: 0)."""
+    if np.isnan(target):
+        return 0.0
+    desired = (target - z) / time_constant_s
+    return min(max(desired - w, -descent_rate_m_s), ascent_rate_m_s)
+
+
+@njit(cache=True, error_model="numpy")
+def _buoyancy_speeds(z, w, target, time_constant_s, descent_rate_m_s, ascent_rate_m_s):
+    c = np.empty(z.shape[0])
+    for p in range(z.shape[0]):
+        c[p] = buoyancy_speed(z[p], w[p], target[p], time_constant_s, descent_rate_m_s,
+                              ascent_rate_m_s)
+    return c
+
+
 def relative_vertical_speed(z: np.ndarray, w: np.ndarray, target: np.ndarray,
                             vehicle: VehicleConfig) -> np.ndarray:
-    """Buoyancy-driven vertical speed c relative to the water (m/s, positive up); 0 where the
-    target is NaN."""
-    desired = (target - z) / vehicle.depth_time_constant_s
-    c = np.clip(desired - w, -vehicle.descent_rate_m_s, vehicle.ascent_rate_m_s)
-    return np.where(np.isnan(target), 0.0, c)
+    """``buoyancy_speed`` at every point (arrays broadcasting together)."""
+    z, w, target = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (z, w, target)))
+    c = _buoyancy_speeds(*(np.ascontiguousarray(a).ravel() for a in (z, w, target)),
+                         vehicle.depth_time_constant_s, vehicle.descent_rate_m_s,
+                         vehicle.ascent_rate_m_s)
+    return c.reshape(z.shape)
 
 
 def energy_used(elapsed_s: np.ndarray, ascent_m: np.ndarray,
@@ -47,22 +67,3 @@ def energy_used(elapsed_s: np.ndarray, ascent_m: np.ndarray,
     """Energy (J) for ``elapsed_s`` of hotel load and ``ascent_m`` of relative ascent."""
     return vehicle.hotel_power_w * np.asarray(elapsed_s) + (
         vehicle.ascent_energy_j_per_m * np.asarray(ascent_m))
-
-
-class VehicleDynamics:
-    """Right-hand side of the vehicle's state (x, y, z, ascent metres) for a working set.
-
-    ``target`` holds the effective target of each vehicle of the working set (NaN when
-    uncontrolled); the simulator sets it before each step.
-    """
-
-    def __init__(self, flow: FlowField, vehicle: VehicleConfig):
-        self.flow = flow
-        self.vehicle = vehicle
-        self.target = np.empty(0)
-
-    def __call__(self, t, x, y, z, ascent):
-        """(dx/dt, dy/dt, dz/dt, d ascent/dt) at times t (s) and positions (local m)."""
-        u, v, w = self.flow.rates(x, y, z, t)
-        c = relative_vertical_speed(z, w, self.target, self.vehicle)
-        return u, v, w + c, np.maximum(c, 0.0)

@@ -1,0 +1,198 @@
+"""The simulator's compiled step: every vehicle of a batch advanced through many internal steps in
+one numba kernel, parallel over vehicles.
+
+Per vehicle and internal step of length h (s), with the effective target min(target, ceiling)
+(the ceiling at the vehicle's last position; NaN target: uncontrolled):
+
+1. the state (x, y, z, ascent; local m, m) advances by one step of the integrator through
+   (dx/dt, dy/dt, dz/dt, d ascent/dt) = (u·mx, v·my, w + c, max(c, 0)) — the flow
+   interpolated on its C-grid at the stage's position and time (``ocean.flow.point_velocity``),
+   the grid's metric factors (``ocean.grid.point_metric``) and the buoyancy-driven speed c of the
+   depth-keeping law (``simulation.vehicle.buoyancy_speed``):
+
+   - ``rk4``: classical Runge–Kutta, stages at t, t + h/2 (twice) and t + h;
+   - ``euler``: forward Euler, the rates at t;
+
+2. the column's bounds are looked up (``ocean.geometry.point_bounds``): in a navigable column
+   the depth is held within [floor, ceiling] and the ceiling noted; outside one the vehicle
+   stops there (it has left navigable water: the caller classifies it).
+
+Step s of a vehicle begins at model time min(t0 + (elapsed0 + (first_step + s)·h), t_limit),
+exactly as the simulator counts it. Every step's state is recorded; after a vehicle stops its
+last state fills the remaining records. The caller classifies the records (regions, sea,
+walls) and takes each vehicle's first ending.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from icenav.config import VehicleConfig
+from icenav.ocean.flow import point_velocity
+from icenav.ocean.geometry import point_bounds
+from icenav.ocean.grid import point_metric
+from icenav.simulation.integrate import INTEGRATORS
+from icenav.simulation.vehicle import buoyancy_speed
+
+#: Ranges the vehicles are split into, run in parallel (a few per thread balances the load).
+KERNEL_CHUNKS = 64
+
+#: Fewer vehicle-steps than this in one call run on one thread.
+PARALLEL_MIN_STEPS = 256
+
+#: Largest size of one call's step records (six float64 per vehicle and step), bytes.
+RECORD_BYTES = 64 * 1024**2
+
+
+class StepRecords(NamedTuple):
+    """States after each of m internal steps of n vehicles.
+
+    Attributes:
+        x, y, z: (n, m) positions, local m (z held within the column where navigable).
+        ascent: (n, m) metres of buoyancy-driven ascent so far.
+        ceiling: (n, m) ceiling z of the column at that position, m.
+        taken: (n,) steps taken before the vehicle stopped out of navigable water (m if it
+            did not); later records repeat the last.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    ascent: np.ndarray
+    ceiling: np.ndarray
+    taken: np.ndarray
+
+
+@njit(cache=True, inline="always")
+def _rates(flow, metric, goal, tau, descent, ascent_rate, t, x, y, z):
+    """(dx/dt, dy/dt, dz/dt, d ascent/dt) of one vehicle, local m/s."""
+    u, v, w = point_velocity(flow, x, y, z, t)
+    mx, my = point_metric(metric, x, y)
+    c = buoyancy_speed(z, w, goal, tau, descent, ascent_rate)
+    return u * mx, v * my, w + c, max(c, 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, first_step,
+                   h, t_limit, flow, metric, columns, tau, descent, ascent_rate, out_x, out_y,
+                   out_z, out_ascent, out_ceiling, taken):
+    """Vehicles lo..hi−1 through m steps into the records; see ``advance``."""
+    for p in range(lo, hi):
+        px, py, pz, pa, top = x[p], y[p], z[p], ascent[p], ceiling[p]
+        dt = h[p]
+        half = 0.5 * dt
+        sixth = dt / 6.0
+        count = m
+        for s in range(m):
+            t = min(t0[p] + (elapsed0[p] + (first_step[p] + s) * dt), t_limit)
+            goal = target[p]
+            if not np.isnan(goal):
+                goal = min(goal, top)
+            # the stages in one loop, so the rates are compiled once (compile time)
+            a1 = b1 = c1 = d1 = a2 = b2 = c2 = d2 = a3 = b3 = c3 = d3 = 0.0
+            qt, qx, qy, qz = t, px, py, pz
+            for stage in range(4 if rk4 else 1):
+                a, b, c, d = _rates(flow, metric, goal, tau, descent, ascent_rate, qt, qx, qy,
+                                    qz)
+                if stage == 0:
+                    a1, b1, c1, d1 = a, b, c, d
+                    qt, qx, qy, qz = t + half, px + half * a, py + half * b, pz + half * c
+                elif stage == 1:
+                    a2, b2, c2, d2 = a, b, c, d
+                    qx, qy, qz = px + half * a, py + half * b, pz + half * c
+                elif stage == 2:
+                    a3, b3, c3, d3 = a, b, c, d
+                    qt, qx, qy, qz = t + dt, px + dt * a, py + dt * b, pz + dt * c
+                else:
+                    px = px + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a)
+                    py = py + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b)
+                    pz = pz + sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c)
+                    pa = pa + sixth * (d1 + 2.0 * d2 + 2.0 * d3 + d)
+            if not rk4:
+                px = px + dt * a1
+                py = py + dt * b1
+                pz = pz + dt * c1
+                pa = pa + dt * d1
+            ok, top, bottom = point_bounds(columns, px, py)
+            if ok:
+                pz = min(max(pz, bottom), top)
+            out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
+            out_ascent[p, s], out_ceiling[p, s] = pa, top
+            if not ok:
+                count = s + 1
+                break
+        for s in range(count, m):
+            out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
+            out_ascent[p, s], out_ceiling[p, s] = pa, top
+        taken[p] = count
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, first_step, h,
+                      t_limit, flow, metric, columns, tau, descent, ascent_rate, out_x, out_y,
+                      out_z, out_ascent, out_ceiling, taken):
+    """``_advance_range`` over all vehicles, split in ``KERNEL_CHUNKS`` ranges run in
+    parallel."""
+    n = x.shape[0]
+    size = (n + KERNEL_CHUNKS - 1) // KERNEL_CHUNKS
+    for chunk in prange(KERNEL_CHUNKS):
+        _advance_range(chunk * size, min(n, (chunk + 1) * size), m, rk4, x, y, z, ascent,
+                       ceiling, target, t0, elapsed0, first_step, h, t_limit, flow, metric,
+                       columns, tau, descent, ascent_rate, out_x, out_y, out_z, out_ascent,
+                       out_ceiling, taken)
+
+
+class FlightKernel:
+    """The compiled step of one cavity, vehicle and integrator (``advance``)."""
+
+    def __init__(self, cavity, vehicle: VehicleConfig, integrator: str):
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator {integrator!r} is not known; allowed: "
+                             f"{', '.join(INTEGRATORS)}")
+        self.flow = cavity.flow
+        self.metric = cavity.grid.metric_view
+        self.columns = cavity.geometry.columns
+        self.rk4 = integrator == "rk4"
+        self.rates = (float(vehicle.depth_time_constant_s), float(vehicle.descent_rate_m_s),
+                      float(vehicle.ascent_rate_m_s))
+
+    @staticmethod
+    def max_steps(n: int) -> int:
+        """Most steps one call records for n vehicles (``RECORD_BYTES``)."""
+        return max(1, RECORD_BYTES // (48 * max(1, n)))
+
+    def advance(self, steps: int, state: tuple[np.ndarray, ...], ceiling: np.ndarray,
+                target: np.ndarray, t0: np.ndarray, elapsed0: np.ndarray,
+                first_step: np.ndarray, h: np.ndarray, t_limit: float) -> StepRecords:
+        """``steps`` internal steps of n vehicles.
+
+        Args:
+            steps: number of steps m.
+            state: (x, y, z, ascent) (n,) each; local m, m.
+            ceiling: (n,) ceiling z at the current positions, m.
+            target: (n,) commanded depth, m (NaN: uncontrolled).
+            t0: (n,) release model times, s.
+            elapsed0: (n,) elapsed time at the decision the steps belong to, s.
+            first_step: (n,) index of the first step within that decision period.
+            h: (n,) step length, s.
+            t_limit: latest model time a step may begin at, s.
+        """
+        first = np.minimum(t0 + (elapsed0 + first_step * h), t_limit)
+        last = np.minimum(t0 + (elapsed0 + (first_step + steps - 1) * h), t_limit) + h
+        view = self.flow.view(float(first.min()), float(last.max()))
+        arrays = [np.ascontiguousarray(a, dtype=np.float64)
+                  for a in (*state, ceiling, target, t0, elapsed0)]
+        n = arrays[0].size
+        records = StepRecords(*(np.empty((n, steps)) for _ in range(5)),
+                              np.empty(n, dtype=np.int64))
+        common = (*arrays, np.ascontiguousarray(first_step, dtype=np.int64),
+                  np.ascontiguousarray(h, dtype=np.float64), float(t_limit), view, self.metric,
+                  self.columns, *self.rates, *records)
+        if n * steps >= PARALLEL_MIN_STEPS:
+            _advance_parallel(int(steps), self.rk4, *common)
+        else:  # waking the threads would cost more than it saves
+            _advance_range(0, n, int(steps), self.rk4, *common)
+        return records
