@@ -8,6 +8,9 @@ Scenario: the built-in synthetic cavity (``icenav.ocean.synthetic``; an analytic
 is not available), the automatic grounding-zone target and ice-front start of the experiment,
 a policy planned with the default ``PlannerConfig``. A vehicle-step is one internal step of one
 running vehicle (all four RK4 stages, the control law, boundary and outcome checks, records).
+Each policy's rate is also printed over a baseline measured in the same run: plain advection of
+N particles in vectorised numpy RK4 steps through ``FlowField.rates`` (the engine before the
+compiled kernel; see "Plain advection").
 
 Small cache: the same record read as one larger than memory (dask-backed, one snapshot a
 chunk, behind a snapshot cache of ``--cache-fraction`` of the record), MDP rollouts of N vehicles
@@ -252,8 +255,17 @@ def main() -> None:
         simulate(cavity, controller, sensor=sensor_for(name, localisation), n=WARM_N,
                  experiment=warm, **common)
 
-    print(f"\npolicy rollouts: N = {args.n}, {args.days:g} days (or until every vehicle ended)")
-    print(f"{'policy':>15} {'seconds':>9} {'vehicle-steps':>14} {'steps/s':>10}  outcomes")
+    points = interior_points(cavity, args.n)
+    t0 = float(cavity.flow.t_start)
+    numpy_advection(cavity, points, t0, step.dt_s, step.dt_s)  # warm-up
+    seconds_numpy, steps_numpy = numpy_advection(cavity, points, t0, step.dt_s,
+                                                 args.advection_days * DAY)
+    numpy_rate = steps_numpy / seconds_numpy
+
+    print(f"\npolicy rollouts: N = {args.n}, {args.days:g} days (or until every vehicle ended); "
+          f"baseline: plain advection in numpy RK4 steps, {numpy_rate:.0f} particle-steps/s")
+    print(f"{'policy':>15} {'seconds':>9} {'vehicle-steps':>14} {'steps/s':>10} "
+          f"{'x numpy':>8}  outcomes")
     for name, controller in controllers.items():
         clock = time.perf_counter()
         r = simulate(cavity, controller, sensor=sensor_for(name, localisation), n=args.n,
@@ -266,7 +278,8 @@ def main() -> None:
             extra = (f"  ({r.diagnostics['controller_quadrature']}, fallbacks "
                      f"{r.diagnostics['controller_fallback_decisions']}/"
                      f"{r.diagnostics['controller_decisions']})")
-        print(f"{name:>15} {seconds:9.2f} {steps:14d} {steps / seconds:10.0f}  reached "
+        print(f"{name:>15} {seconds:9.2f} {steps:14d} {steps / seconds:10.0f} "
+              f"{steps / seconds / numpy_rate:8.2f}  reached "
               f"{outcomes[0]}, swept {outcomes[1]}, grounded {outcomes[2]}, timeout "
               f"{outcomes[3]}{extra}")
 
@@ -275,8 +288,6 @@ def main() -> None:
 
     print(f"\nplain advection (RK4 with w, dt = {step.dt_s:.1f} s, N = {args.n}, "
           f"{args.advection_days:g} days, same release points and time)")
-    points = interior_points(cavity, args.n)
-    t0 = float(cavity.flow.t_start)
     advection = experiment.model_copy(update={"horizon_days": args.advection_days})
     simulate(cavity, Drift(), start_xyz=points[:WARM_N], n=WARM_N, regions=[], vehicle=vehicle,
              planner=planner, experiment=warm, start_times=t0, progress=False)
@@ -288,13 +299,10 @@ def main() -> None:
     icenav_rate = steps / seconds
     print(f"{'icenav':>15} {seconds:9.2f} s {steps:12d} vehicle-steps {icenav_rate:10.0f} /s "
           f"({int(np.sum(r.status == 4))} of {args.n} still under way at the end)")
-    numpy_advection(cavity, points, t0, step.dt_s, step.dt_s)  # warm-up
-    seconds_numpy, steps_numpy = numpy_advection(cavity, points, t0, step.dt_s,
-                                                 args.advection_days * DAY)
     print(f"{'numpy RK4':>15} {seconds_numpy:9.2f} s {steps_numpy:12d} particle-steps "
           f"{steps_numpy / seconds_numpy:10.0f} /s (vectorised numpy steps through "
           "FlowField.rates: the engine before the compiled kernel)")
-    print(f"ratio icenav / numpy RK4: {icenav_rate / (steps_numpy / seconds_numpy):.2f}")
+    print(f"ratio icenav / numpy RK4: {icenav_rate / numpy_rate:.2f}")
     if args.no_parcels:
         return
     try:
