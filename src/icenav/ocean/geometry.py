@@ -140,6 +140,8 @@ class Geometry:
         grounding_line_thins: whether the water column thins out at the grounding line (False:
             the cavity ends in vertical walls and the deep wall columns with the thinnest water
             column stand in for it).
+        columns: the centres, wet columns, ceiling and floor for compiled kernels
+            (``point_bounds``).
     """
 
     def __init__(self, grid: CGrid, ice_draft: np.ndarray | None = None):

@@ -239,8 +239,8 @@ class CGrid:
                 np.ascontiguousarray(a, dtype=np.float64)
                 for a in (c.xc, c.yc, c.metric_x, c.metric_y)))
         kind = METRIC_SPHERICAL if self.spherical else METRIC_CARTESIAN
-        empty = np.zeros(2)
-        return MetricView(kind, float(self.lat0), empty, empty, np.zeros((2, 2)),
+        unused = np.zeros(2)  # no frame: the kernel reads only kind and lat0
+        return MetricView(kind, float(self.lat0), unused, unused, np.zeros((2, 2)),
                           np.zeros((2, 2)))
 
     @property
