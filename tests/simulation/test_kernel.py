@@ -1,6 +1,7 @@
 """The simulator's compiled step (``simulation.kernel``) against the reference integrator: RK4
-(``support.rk4_step``) through ``FlowField.rates``, the depth-keeping law and the column's
-bounds, step by step, on Cartesian, spherical-polar and curvilinear grids."""
+(``support.rk4_step``) through ``FlowField.rates``, the depth-keeping law (``buoyancy_speed``
+point by point) and the column's bounds, step by step, on Cartesian, spherical-polar and
+curvilinear grids."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import FlowTimeError
 from icenav.simulation.kernel import FlightKernel
-from icenav.simulation.vehicle import relative_vertical_speed
+from icenav.simulation.vehicle import buoyancy_speed
 
 DAY = 86400.0
 VEHICLE = VehicleConfig(depth_time_constant_s=900.0)
@@ -51,7 +52,8 @@ def reference_steps(cavity, state, target, t0, h, steps, rk4=True):
 
         def rates(t, x, y, z, _ascent, goal=goal):
             u, v, w = cavity.flow.rates(x, y, z, t)
-            c = relative_vertical_speed(z, w, goal, VEHICLE)
+            c = np.vectorize(buoyancy_speed)(z, w, goal, VEHICLE.depth_time_constant_s,
+                                             VEHICLE.descent_rate_m_s, VEHICLE.ascent_rate_m_s)
             return u, v, w + c, np.maximum(c, 0.0)
 
         t = t0 + s * h
@@ -98,7 +100,7 @@ def test_the_kernel_takes_the_reference_steps_bitwise_on_a_cartesian_grid(integr
         for a, b in ((got.x, x), (got.y, y), (got.z, z), (got.ascent, ascent),
                      (got.ceiling, ceiling)):
             np.testing.assert_array_equal(a[:, s], b)
-    np.testing.assert_array_equal(got.taken, 20)
+    np.testing.assert_array_equal(got.left_at, 20)
     assert np.ptp(got.x[:, -1] - state[0]) > 1000.0  # the vehicles moved apart
     assert got.ascent[:, -1].max() > 1.0  # and some pumped
 
@@ -134,7 +136,7 @@ def test_the_kernel_takes_the_reference_steps_on_spherical_and_curvilinear_grids
 
 def test_a_vehicle_carried_out_of_navigable_water_stops_there():
     """A current into the dry corner: the vehicle stops at its first step outside navigable
-    water (``taken``) and its later records repeat it; the others go on."""
+    water (``left_at``) and its later records repeat it; the others go on."""
     steady_west = make_dataset(shape=(6, 8, 10), spacing=(20.0, 1000.0, 1000.0),
                                times=np.array([0.0, DAY]), u=lambda x, y, z, t: -0.5 + 0 * x,
                                hfac_c=np.concatenate([np.zeros((1, 8, 10)),
@@ -144,11 +146,14 @@ def test_a_vehicle_carried_out_of_navigable_water_stops_there():
              np.zeros(2))
     got = kernel_steps(cavity, state, np.full(2, np.nan), np.zeros(2), 600.0, 10)
     # navigable water ends at the first cell centre, x = 500 m
-    last = got.taken[0] - 1
-    assert got.taken[1] == 10 and 4 <= last < 9
+    last = got.left_at[0]
+    assert got.left_at[1] == 10 and 4 <= last < 9
     assert got.x[0, last] < 500.0 <= got.x[0, last - 1]
     np.testing.assert_array_equal(got.x[0, last:], got.x[0, last])
     np.testing.assert_allclose(got.x[1], 8000.0 - 300.0 * np.arange(1, 11))  # 0.5 m/s west
+    # leaving at the last step of a call is told apart from staying in the water
+    final = kernel_steps(cavity, state, np.full(2, np.nan), np.zeros(2), 600.0, last + 1)
+    assert final.left_at[0] == last and final.left_at[1] == last + 1
 
 
 def test_the_kernel_refuses_times_outside_the_record():

@@ -19,7 +19,7 @@ from icenav.simulation import Outcome, internal_step, montecarlo, simulate, star
 from icenav.simulation.integrate import max_horizontal_speed
 from icenav.simulation.montecarlo import release_batches
 from icenav.simulation.outcomes import ROW_FIELDS
-from icenav.simulation.vehicle import relative_vertical_speed
+from icenav.simulation.vehicle import buoyancy_speed
 
 DAY = 86400.0
 HOUR = 3600.0
@@ -393,13 +393,14 @@ def test_depth_fraction_policy_holds_three_quarters_of_the_column():
     np.testing.assert_allclose(r.track_z[0, 1:], -25.0 - 0.75 * 975.0, atol=1e-6)
 
 
-def test_relative_vertical_speed_is_the_clipped_control_law():
+def test_the_buoyancy_speed_is_the_clipped_control_law():
     vehicle = VehicleConfig(depth_time_constant_s=100.0)
     z = np.array([-100.0, -100.0, -100.0, -100.0])
     w = np.array([0.0, -0.05, 0.3, 0.0])
     target = np.array([-90.0, -100.0, -100.0, np.nan])
-    np.testing.assert_allclose(relative_vertical_speed(z, w, target, vehicle),
-                               [0.1, 0.05, -0.1, 0.0])
+    speeds = [buoyancy_speed(*point, vehicle.depth_time_constant_s, vehicle.descent_rate_m_s,
+                             vehicle.ascent_rate_m_s) for point in zip(z, w, target, strict=True)]
+    np.testing.assert_allclose(speeds, [0.1, 0.05, -0.1, 0.0])
 
 
 # ----------------------------------------------------------------------------- start times, seeds

@@ -451,10 +451,9 @@ class FlowField:
                 self._blocks = tuple(
                     np.ascontiguousarray(self._variables[name].values, dtype=self._dtype)
                     for name in COMPONENTS)
-            for index in needed:
-                if self._validated[index]:
-                    self._hits += 1
-                    continue
+            fresh = needed[~self._validated[needed]]
+            self._hits += needed.size - fresh.size
+            for index in fresh:
                 for name, block in zip(COMPONENTS, self._blocks, strict=True):
                     self._validate_snapshot(name, block[index], int(index))
                 self._validated[index] = True
@@ -574,6 +573,10 @@ class FlowField:
             raise ValueError(
                 f"{self.where}: times [{t_first:.10g}, {t_last:.10g}] s need {needed.size} "
                 f"snapshots, more than the cache's {self._capacity}")
+        return self._view_of(needed)
+
+    def _view_of(self, needed: np.ndarray) -> FlowView:
+        """The ``FlowView`` with snapshots ``needed`` (at most the capacity) resident."""
         slot_map = self._resident(needed)
         return FlowView(self.times, self.period, self.cyclic, slot_map, *self._blocks,
                         self._open_u, self._open_v, self._open_w, self._x_u, self._x_c,
@@ -587,8 +590,9 @@ class FlowField:
     def _evaluate(self, x, y, z, t) -> tuple[np.ndarray, ...]:
         """u, v, w at flat points x, y, z and times ``t`` (length 1 or N, s)."""
         t_first, t_last = float(t.min()), float(t.max())
-        if self._needed(t_first, t_last).size <= self._capacity:
-            return self._run_kernel(self.view(t_first, t_last), x, y, z, t)
+        needed = self._needed(t_first, t_last)
+        if needed.size <= self._capacity:
+            return self._run_kernel(self._view_of(needed), x, y, z, t)
         # More snapshots than the cache holds: the points in groups of at most capacity − 1
         # snapshot intervals, in record order (times reduced to the record's first period).
         tau = t

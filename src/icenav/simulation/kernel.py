@@ -54,8 +54,8 @@ class StepRecords(NamedTuple):
         x, y, z: (n, m) positions, local m (z held within the column where navigable).
         ascent: (n, m) metres of buoyancy-driven ascent so far.
         ceiling: (n, m) ceiling z of the column at that position, m.
-        taken: (n,) steps taken before the vehicle stopped out of navigable water (m if it
-            did not); later records repeat the last.
+        left_at: (n,) the step at which the vehicle left navigable water and stopped (m if
+            it did not); later records repeat that step's.
     """
 
     x: np.ndarray
@@ -63,7 +63,7 @@ class StepRecords(NamedTuple):
     z: np.ndarray
     ascent: np.ndarray
     ceiling: np.ndarray
-    taken: np.ndarray
+    left_at: np.ndarray
 
 
 @njit(cache=True, inline="always")
@@ -78,14 +78,14 @@ def _rates(flow, metric, goal, tau, descent, ascent_rate, t, x, y, z):
 @njit(cache=True, error_model="numpy")
 def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, first_step,
                    h, t_limit, flow, metric, columns, tau, descent, ascent_rate, out_x, out_y,
-                   out_z, out_ascent, out_ceiling, taken):
+                   out_z, out_ascent, out_ceiling, left_at):
     """Vehicles lo..hi−1 through m steps into the records; see ``advance``."""
     for p in range(lo, hi):
         px, py, pz, pa, top = x[p], y[p], z[p], ascent[p], ceiling[p]
         dt = h[p]
         half = 0.5 * dt
         sixth = dt / 6.0
-        count = m
+        left = m
         for s in range(m):
             t = min(t0[p] + (elapsed0[p] + (first_step[p] + s) * dt), t_limit)
             goal = target[p]
@@ -122,18 +122,18 @@ def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed
             out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
             out_ascent[p, s], out_ceiling[p, s] = pa, top
             if not ok:
-                count = s + 1
+                left = s
                 break
-        for s in range(count, m):
+        for s in range(left + 1, m):
             out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
             out_ascent[p, s], out_ceiling[p, s] = pa, top
-        taken[p] = count
+        left_at[p] = left
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, first_step, h,
                       t_limit, flow, metric, columns, tau, descent, ascent_rate, out_x, out_y,
-                      out_z, out_ascent, out_ceiling, taken):
+                      out_z, out_ascent, out_ceiling, left_at):
     """``_advance_range`` over all vehicles, split in ``KERNEL_CHUNKS`` ranges run in
     parallel."""
     n = x.shape[0]
@@ -142,7 +142,7 @@ def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, fi
         _advance_range(chunk * size, min(n, (chunk + 1) * size), m, rk4, x, y, z, ascent,
                        ceiling, target, t0, elapsed0, first_step, h, t_limit, flow, metric,
                        columns, tau, descent, ascent_rate, out_x, out_y, out_z, out_ascent,
-                       out_ceiling, taken)
+                       out_ceiling, left_at)
 
 
 class FlightKernel:

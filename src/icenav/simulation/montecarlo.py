@@ -383,8 +383,9 @@ class _Flight:
                                       joined("t0"), joined("elapsed0"), joined("first_step"),
                                       joined("h"), self.cavity.flow.t_end)
         n = state[0].size
-        outcome, index, _, _ = self.classify(records.x.ravel(), records.y.ravel(),
-                                             records.z.ravel())
+        navigable = np.arange(steps) < records.left_at[:, None]
+        outcome, index = self.classify(records.x.ravel(), records.y.ravel(), records.z.ravel(),
+                                       navigable.ravel())
         outcome, index = outcome.reshape(n, steps), index.reshape(n, steps)
         ended = outcome != Outcome.RUNNING
         last = np.where(ended.any(axis=1), np.argmax(ended, axis=1), steps - 1)
@@ -394,11 +395,10 @@ class _Flight:
         bounds = np.cumsum(sizes)[:-1]
         return list(zip(*(np.split(a, bounds) for a in result), strict=True))
 
-    def classify(self, px, py, pz):
-        """(outcome, region index, depth held within the column, ceiling) of points."""
+    def classify(self, px, py, pz, ok):
+        """(outcome, region index) of points whose column is navigable where ``ok``
+        (``Geometry.bounds_at``), their depth held within it there."""
         geometry = self.cavity.geometry
-        ok, top, bottom = geometry.bounds_at(px, py)
-        pz = np.where(ok, np.clip(pz, bottom, top), pz)
         outcome = np.zeros(px.size, dtype=np.int8)
         index = np.full(px.size, -1, dtype=np.int64)
         for r, region in enumerate(self.regions):
@@ -409,7 +409,7 @@ class _Flight:
         free = outcome == Outcome.RUNNING
         outcome[free & self.domain.swept(px, py)] = Outcome.SWEPT
         outcome[(outcome == Outcome.RUNNING) & ~ok] = Outcome.GROUNDED
-        return outcome, index, pz, top
+        return outcome, index
 
     def fly(self, controller: Controller, sensor: Sensor, start: np.ndarray, t0: np.ndarray,
             streams: VehicleStreams, bar: tqdm) -> Generator[_StepRequest, tuple, Rollouts]:
@@ -435,7 +435,7 @@ class _Flight:
         end_time = np.full(n, np.nan)
         arrival = np.full(n, np.nan)
         region_index = np.full(n, -1, dtype=np.int64)
-        _, ceiling, _ = self.cavity.geometry.bounds_at(x, y)
+        navigable, ceiling, _ = self.cavity.geometry.bounds_at(x, y)
 
         def record(rows, slot, elapsed):
             obs["time"][rows, slot] = elapsed
@@ -445,7 +445,7 @@ class _Flight:
             obs["target"][rows, slot] = target[rows]
 
         record(np.arange(n), 0, 0.0)
-        outcome, index, _, _ = classify(x, y, z)
+        outcome, index = classify(x, y, z, navigable)
         at_start = outcome == Outcome.REACHED
         status[at_start] = Outcome.REACHED
         region_index[at_start] = index[at_start]

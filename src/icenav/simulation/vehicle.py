@@ -43,25 +43,6 @@ def buoyancy_speed(z, w, target, time_constant_s, descent_rate_m_s, ascent_rate_
     return min(max(desired - w, -descent_rate_m_s), ascent_rate_m_s)
 
 
-@njit(cache=True, error_model="numpy")
-def _buoyancy_speeds(z, w, target, time_constant_s, descent_rate_m_s, ascent_rate_m_s):
-    c = np.empty(z.shape[0])
-    for p in range(z.shape[0]):
-        c[p] = buoyancy_speed(z[p], w[p], target[p], time_constant_s, descent_rate_m_s,
-                              ascent_rate_m_s)
-    return c
-
-
-def relative_vertical_speed(z: np.ndarray, w: np.ndarray, target: np.ndarray,
-                            vehicle: VehicleConfig) -> np.ndarray:
-    """``buoyancy_speed`` at every point (arrays broadcasting together)."""
-    z, w, target = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (z, w, target)))
-    c = _buoyancy_speeds(*(np.ascontiguousarray(a).ravel() for a in (z, w, target)),
-                         vehicle.depth_time_constant_s, vehicle.descent_rate_m_s,
-                         vehicle.ascent_rate_m_s)
-    return c.reshape(z.shape)
-
-
 def energy_used(elapsed_s: np.ndarray, ascent_m: np.ndarray,
                 vehicle: VehicleConfig) -> np.ndarray:
     """Energy (J) for ``elapsed_s`` of hotel load and ``ascent_m`` of relative ascent."""
