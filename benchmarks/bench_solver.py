@@ -6,7 +6,9 @@ Scales (both on the built-in synthetic Pine-Island-like cavity, 80 km x 48 km, 3
 
 - ``default``: ``PlannerConfig()`` as shipped on this scenario (its grid-fitted 1000 m x 25 m
   stride);
-- ``pig``: a 500 m x 25 m stride, ≥ 150 000 states (the paper's Pine Island problem size).
+- ``pig``: a 500 m x 25 m stride, ≥ 150 000 states (the paper's Pine Island problem size);
+- ``million``: a 190 m x 25 m stride, 1.09 M states (run it with
+  ``--methods modified-policy-iteration --no-toolbox``: the others take many minutes there).
 
 For each scale it builds lattice → flow statistics → MDP, solves with every method, writes and
 reads the policy store, then exports the MDP as mdptoolbox's per-action sparse matrices (plus
@@ -25,8 +27,9 @@ the stage (resource.getrusage), which includes everything.
 The toolbox comparison can use its own discount (``--toolbox-gamma``, default: the planner's):
 mdptoolbox needs as many sweeps as icenav's value iteration, thousands at γ = 0.998.
 
-Usage: python benchmarks/bench_solver.py [--scales default pig] [--gamma G]
+Usage: python benchmarks/bench_solver.py [--scales default pig million] [--gamma G]
                                          [--toolbox-gamma pig=0.99] [--no-toolbox]
+                                         [--methods M ...]
 
 Measured (2 shared cores, load average 2-6 from other jobs, γ = 0.998, tolerance 1e-4; one run,
 so ±30 %): default scale, 39 995 states — modified policy iteration 6.4 s, policy iteration
@@ -55,9 +58,18 @@ from hiive.mdptoolbox.mdp import ValueIteration
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.regions import grounding_zone
 from icenav.ocean.synthetic import synthetic_cavity
-from icenav.planning import METHODS, FlowStatistics, GuidanceMDP, Lattice, PolicyStore, solve
+from icenav.planning import (
+    DEFAULT_METHOD,
+    METHODS,
+    FlowStatistics,
+    GuidanceMDP,
+    Lattice,
+    PolicyStore,
+    solve,
+)
 
-SCALES = {"default": {"stride_xy_m": 1000.0}, "pig": {"stride_xy_m": 500.0}}
+SCALES = {"default": {"stride_xy_m": 1000.0}, "pig": {"stride_xy_m": 500.0},
+          "million": {"stride_xy_m": 190.0}}
 
 
 class _ToolboxValueIteration(ValueIteration):
@@ -81,7 +93,8 @@ def stage(name: str, rows: list):
           f"max RSS {rss / 2**20:8.1f} MiB  {info.get('note', '')}", flush=True)
 
 
-def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> None:
+def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None,
+              methods: list[str]) -> None:
     planner = PlannerConfig(discount=gamma, **SCALES[label])
     vehicle = VehicleConfig()
     print(f"\n== scale {label!r}: stride {planner.stride_xy_m:g} x {planner.stride_z_m:g} m, "
@@ -106,7 +119,7 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
         info["note"] = (f"{s['state_action_pairs']} (s, a) pairs, kernel {s['kernel_rows']} "
                         f"rows x {lattice.n_columns} columns, {s['kernel_nonzeros']} non-zeros")
     solutions = {}
-    for method in METHODS:
+    for method in methods:
         with stage(f"solve {method}", rows) as info:
             sol = solve(mdp, tolerance=planner.tolerance, max_iterations=planner.max_iterations,
                         method=method)
@@ -116,12 +129,12 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
                             + (f" + {sol.evaluation_sweeps} evaluation sweeps"
                                if sol.evaluation_sweeps else "")
                             + f", residual {sol.residuals[-1]:.2e}, bound {sol.error_bound:.2e}")
-    reference = solutions["policy-iteration"]
+    reference = solutions.get("policy-iteration", solutions[methods[-1]])
     for method, sol in solutions.items():
         gap = np.max(np.abs(sol.value - reference.value))
-        print(f"    {method:<25s} max |V − V_PI| = {gap:.2e}  (bound {sol.error_bound:.2e}); "
+        print(f"    {method:<25s} max |V − V_ref| = {gap:.2e}  (bound {sol.error_bound:.2e}); "
               f"same action at {np.mean(sol.action == reference.action) * 100:.2f} % of states")
-    best = solutions["policy-iteration"]
+    best = reference
     with tempfile.TemporaryDirectory() as folder, stage("policy store save + load", rows) as info:
         store = PolicyStore(lattice=lattice, value=best.value, q=best.q, action=best.action,
                             failure_penalty=planner.failure_penalty, discount=gamma,
@@ -137,7 +150,7 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
                       for m, s in solutions.items() if m != fastest))
     if toolbox_gamma is None:
         return
-    if toolbox_gamma != gamma:
+    if toolbox_gamma != gamma or "value-iteration" not in solutions:
         mdp = dataclasses.replace(mdp, discount=toolbox_gamma)
         print(f"  -- mdptoolbox comparison at γ = {toolbox_gamma} (same MDP otherwise)")
         with stage(f"solve value-iteration γ={toolbox_gamma}", rows) as info:
@@ -167,6 +180,11 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
           f"mdptoolbox {tool_seconds:.2f} s ({tool.iter} sweeps): "
           f"{tool_seconds / ours.seconds:.1f}x faster per solve, "
           f"{(tool_seconds / tool.iter) / (ours.seconds / ours.iterations):.1f}x per sweep")
+    if toolbox_gamma == planner.discount and DEFAULT_METHOD in solutions:
+        default = solutions[DEFAULT_METHOD]
+        print(f"    default solver ({DEFAULT_METHOD}) {default.seconds:.2f} s vs mdptoolbox "
+              f"{tool_seconds:.2f} s: {tool_seconds / default.seconds:.1f}x faster; same action "
+              f"at {np.mean(tool_a == default.action) * 100:.3f} % of states")
     print(f"    policy: same action at {same.mean() * 100:.3f} % of states; where they differ, "
           f"the toolbox action loses at most {loss.max():.2e} in icenav's Q (error bound "
           f"{ours.error_bound:.2e}); max |V_icenav − V_toolbox| = "
@@ -175,11 +193,15 @@ def run_scale(label: str, cavity, gamma: float, toolbox_gamma: float | None) -> 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scales", nargs="+", choices=list(SCALES), default=list(SCALES))
+    parser.add_argument("--scales", nargs="+", choices=list(SCALES),
+                        default=["default", "pig"])
     parser.add_argument("--gamma", type=float, default=PlannerConfig().discount)
     parser.add_argument("--toolbox-gamma", nargs="*", default=[],
                         help="SCALE=GAMMA discount of the mdptoolbox comparison per scale")
     parser.add_argument("--no-toolbox", action="store_true", help="skip mdptoolbox-hiive")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
+                        help="solvers to run (the reference of the comparisons: policy "
+                             "iteration when run, else the last)")
     args = parser.parse_args()
     toolbox_gamma = {label: args.gamma for label in SCALES}
     toolbox_gamma.update({k: float(v) for k, v in (item.split("=") for item in args.toolbox_gamma)})
@@ -190,7 +212,8 @@ def main() -> None:
           f"built in {time.perf_counter() - start:.1f} s; load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", flush=True)
     for label in args.scales:
-        run_scale(label, cavity, args.gamma, None if args.no_toolbox else toolbox_gamma[label])
+        run_scale(label, cavity, args.gamma, None if args.no_toolbox else toolbox_gamma[label],
+                  args.methods)
     print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
 
 

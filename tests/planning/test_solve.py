@@ -1,8 +1,10 @@
 """Solving the guidance MDP: hand-solvable channel, dense linear solve of the returned policy,
-mdptoolbox-hiive's value iteration, the stopping bound, and monotonicity in the end reward."""
+mdptoolbox-hiive's value iteration, the stopping bound, monotonicity in the end reward, and the
+block policy evaluation of modified policy iteration."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 from hiive.mdptoolbox.mdp import ValueIteration
@@ -11,6 +13,7 @@ from support import channel_cavity, dense_model, random_problem
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.regions import Region
 from icenav.planning.lattice import Lattice
+from icenav.planning.mdp import evaluate_policy, policy_rows
 from icenav.planning.solve import METHODS, plan, solve
 
 TIGHT = 1e-11
@@ -164,3 +167,46 @@ def test_bad_arguments_are_rejected(problems):
     with pytest.warns(RuntimeWarning, match="still above tolerance"):
         sol = solve(problems[0].mdp, tolerance=1e-12, max_iterations=2, method="value-iteration")
     assert not sol.converged and sol.iterations == 2
+
+
+# ----------------------------------------------------------------------------- policy evaluation
+@pytest.mark.parametrize("blocks", [1, 2, 5])
+def test_block_evaluation_converges_to_the_policys_exact_value(problems, references, blocks):
+    """Block Gauss–Seidel sweeps of the policy's state-space system (``policy_rows``) reach
+    V_π of the dense model, (I − γ·P_π)·V_π = R_π, whatever the number of blocks."""
+    for problem, (P, R, _) in zip(problems, references, strict=True):
+        mdp = problem.mdp
+        n, gamma, penalty = mdp.n_states, mdp.discount, mdp.failure_penalty
+        action = solve(mdp, tolerance=1e-3, max_iterations=500).action
+        states = np.arange(n)
+        exact = np.linalg.solve(np.eye(n) - gamma * P[action, states, :n], R[states, action])
+        pointer, target, weight, offset = policy_rows(
+            *mdp.backup_arguments()[:6], mdp.offset_field(np.zeros(n)),
+            mdp.lattice.column_states(), action)
+        for s in range(n):  # merged per target and sorted by it
+            assert np.all(np.diff(target[pointer[s]:pointer[s + 1]]) > 0)
+        offsets = np.full(n, mdp.value_lower_bound() - penalty)
+        base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
+        sweeps, change = evaluate_policy(pointer, target, weight, offset, base, gamma, offsets,
+                                         blocks, 100_000, 1e-13)
+        assert change < 1e-13 and sweeps < 100_000
+        assert np.allclose(offsets + penalty, exact, rtol=0, atol=1e-9)
+
+
+def test_block_evaluation_does_not_depend_on_the_thread_count(problems):
+    mdp = problems[1].mdp
+    n, gamma, penalty = mdp.n_states, mdp.discount, mdp.failure_penalty
+    action = solve(mdp, tolerance=1e-3, max_iterations=500).action
+    system = policy_rows(*mdp.backup_arguments()[:6], mdp.offset_field(np.zeros(n)),
+                         mdp.lattice.column_states(), action)
+    base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
+    results = []
+    for threads in (1, numba.config.NUMBA_NUM_THREADS):
+        offsets = np.full(n, mdp.value_lower_bound() - penalty)
+        numba.set_num_threads(threads)
+        try:
+            evaluate_policy(*system, base, gamma, offsets, 3, 7, 0.0)
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        results.append(offsets)
+    assert np.array_equal(results[0], results[1])

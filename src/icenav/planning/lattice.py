@@ -445,6 +445,12 @@ class Lattice:
         """(n_columns, n_levels) node kinds, indexed [column, level]."""
         return self.kind.transpose(1, 2, 0).reshape(self.n_columns, self.n_levels)
 
+    def column_states(self) -> np.ndarray:
+        """(n_columns, n_levels) int32 state index of every node, −1 where it is no state,
+        indexed [column, level]."""
+        return np.ascontiguousarray(
+            self.state_index.transpose(1, 2, 0).reshape(self.n_columns, self.n_levels))
+
     def terminal_values(self, failure_penalty: float) -> np.ndarray:
         """(n_columns, n_levels) value of every node that is not a state: the failure penalty
         at ``OUTSIDE`` nodes, the region's reward at ``END`` nodes; NaN at states."""

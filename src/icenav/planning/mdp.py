@@ -337,35 +337,120 @@ def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_ma
 
 
 @njit(cache=True)
-def sweep_policy(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
-                 w_field, action, state_column, state_level, gamma, penalty, hotel,
-                 ascent_cost, stride_z, alpha, risk_weight, value):
-    """One in-place Gauss–Seidel sweep of V ← r_π + γ·P_π·V (with α < 1: r_π + γ·CVaR_α) for
-    the fixed policy ``action`` (a policy-evaluation sweep: one action per state, so far
-    cheaper than a Bellman sweep); returns ‖ΔV‖∞."""
+def sweep_policy_risk(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+                      w_field, action, state_column, state_level, gamma, penalty, hotel,
+                      ascent_cost, stride_z, alpha, risk_weight, value):
+    """One in-place Gauss–Seidel sweep of V ← r_π + γ·(penalty + ρ[W]) for the fixed policy
+    ``action`` under the risk-averse backup (α < 1, ``_accumulate_risk``; the expectation's
+    linear system is swept by ``evaluate_policy``); returns ‖ΔV‖∞."""
     residual = 0.0
     n_levels = w_field.shape[1]
-    risk_acc = np.empty(n_levels)
+    acc = np.empty(n_levels)
     sample_values, tail_values, tail_masses = _scratch(max_rows, n_levels, alpha)
     for s in range(action.size):
         a = action[s]
-        acc = 0.0
-        if alpha < 1.0:
-            _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
-                             w_field, a, a, alpha, risk_weight, risk_acc, sample_values,
-                             tail_values, tail_masses)
-            acc = risk_acc[a]
-        else:
-            for r in range(state_rows[s], state_rows[s + 1]):
-                if row_lo[r] <= a <= row_hi[r]:
-                    for e in range(indptr[r], indptr[r + 1]):
-                        acc += data[e] * w_field[indices[e], a]
-        rise = (state_level[s] - a) * stride_z
-        v = -hotel - ascent_cost * max(rise, 0.0) + gamma * (penalty + acc)
+        _accumulate_risk(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
+                         w_field, a, a, alpha, risk_weight, acc, sample_values, tail_values,
+                         tail_masses)
+        v = _q_value(a, state_level[s], acc, gamma, penalty, hotel, ascent_cost, stride_z)
         residual = max(residual, abs(v - value[s]))
         value[s] = v
         w_field[state_column[s], state_level[s]] = v - penalty
     return residual
+
+
+@njit(parallel=True, cache=True)
+def policy_rows(state_rows, row_lo, row_hi, indptr, indices, data, w_field, cell_state, action):
+    """The linear system of the fixed policy ``action`` in state space: for each state s, the
+    entries (target state, weight) of its kernel rows whose band holds a = action[s] at lattice
+    nodes that are states (``cell_state``: (columns, levels) state index, −1 at terminals),
+    merged per target and sorted by it, and the offset Σ weight · W of its entries at terminal
+    nodes (W of ``w_field``). Returns (pointer (n + 1,), target (nnz,) int32, weight (nnz,),
+    offset (n,)): with w = V − penalty at the states,
+    (K @ W)[rows of s holding a, a] = offset[s] + Σ weight · w[target]."""
+    n = action.size
+    bound = np.zeros(n + 1, dtype=np.int64)  # entries before merging
+    for s in prange(n):
+        a = action[s]
+        for r in range(state_rows[s], state_rows[s + 1]):
+            if row_lo[r] <= a <= row_hi[r]:
+                bound[s + 1] += indptr[r + 1] - indptr[r]
+    bound = np.cumsum(bound)
+    raw_target = np.empty(bound[n], dtype=np.int32)
+    raw_weight = np.empty(bound[n])
+    counts = np.zeros(n + 1, dtype=np.int64)
+    offset = np.zeros(n)
+    for s in prange(n):
+        a = action[s]
+        first = bound[s]
+        k = first
+        terminal = 0.0
+        for r in range(state_rows[s], state_rows[s + 1]):
+            if row_lo[r] <= a <= row_hi[r]:
+                for e in range(indptr[r], indptr[r + 1]):
+                    j = cell_state[indices[e], a]
+                    if j < 0:
+                        terminal += data[e] * w_field[indices[e], a]
+                        continue
+                    # insert (j, weight) into the sorted entries first..k-1, merging equal j
+                    p = k
+                    while p > first and raw_target[p - 1] > j:
+                        p -= 1
+                    if p > first and raw_target[p - 1] == j:
+                        raw_weight[p - 1] += data[e]
+                        continue
+                    for q in range(k, p, -1):
+                        raw_target[q] = raw_target[q - 1]
+                        raw_weight[q] = raw_weight[q - 1]
+                    raw_target[p] = j
+                    raw_weight[p] = data[e]
+                    k += 1
+        counts[s + 1] = k - first
+        offset[s] = terminal
+    pointer = np.cumsum(counts)
+    target = np.empty(pointer[n], dtype=np.int32)
+    weight = np.empty(pointer[n])
+    for s in prange(n):
+        m = pointer[s + 1] - pointer[s]
+        target[pointer[s]:pointer[s + 1]] = raw_target[bound[s]:bound[s] + m]
+        weight[pointer[s]:pointer[s + 1]] = raw_weight[bound[s]:bound[s] + m]
+    return pointer, target, weight, offset
+
+
+@njit(parallel=True, cache=True)
+def evaluate_policy(pointer, target, weight, offset, base, gamma, w, blocks, max_sweeps,
+                    stop_change):
+    """Block Gauss–Seidel sweeps of w ← base + γ · (offset + P·w) (the ``policy_rows`` system;
+    base = r_π + (γ − 1) · penalty, so w = V − penalty) in place, until a sweep changes w by
+    less than ``stop_change`` or after ``max_sweeps``; returns (sweeps, last change).
+
+    The states are split into ``blocks`` contiguous ranges swept in parallel, each in place in
+    its own order, reading the other ranges' values of the previous sweep: the result depends
+    on ``blocks``, never on the number of threads."""
+    n = w.size
+    previous = np.empty(n)
+    changes = np.zeros(blocks)
+    size = (n + blocks - 1) // blocks
+    change = 0.0
+    for sweep in range(max_sweeps):
+        previous[:] = w
+        for b in prange(blocks):
+            lo = b * size
+            hi = min(n, lo + size)
+            block_change = 0.0
+            for s in range(lo, hi):
+                acc = offset[s]
+                for e in range(pointer[s], pointer[s + 1]):
+                    j = target[e]
+                    acc += weight[e] * (w[j] if lo <= j < hi else previous[j])
+                new = base[s] + gamma * acc
+                block_change = max(block_change, abs(new - w[s]))
+                w[s] = new
+            changes[b] = block_change
+        change = changes.max()
+        if change < stop_change:
+            return sweep + 1, change
+    return max_sweeps, change
 
 
 @njit(parallel=True, cache=True)
@@ -500,8 +585,15 @@ class GuidanceMDP:
     # ---------------------------------------------------------------- rewards and values
     def rewards(self) -> np.ndarray:
         """(n_states, n_levels) r(s, a) = −e_h − α_b · max(z_a − z, 0) (also where infeasible)."""
-        rise = (self.lattice.state_level[:, None] - np.arange(self.n_levels)[None, :]) \
-            * self.lattice.stride_z_m
+        return self._step_reward(self.lattice.state_level[:, None],
+                                 np.arange(self.n_levels)[None, :])
+
+    def policy_rewards(self, action: np.ndarray) -> np.ndarray:
+        """(n_states,) r(s, action[s])."""
+        return self._step_reward(self.lattice.state_level, np.asarray(action))
+
+    def _step_reward(self, level: np.ndarray, target: np.ndarray) -> np.ndarray:
+        rise = (level - target) * self.lattice.stride_z_m  # level indices count downward
         return -self.hotel_cost - self.ascent_cost_per_m * np.maximum(rise, 0.0)
 
     def value_lower_bound(self) -> float:
@@ -553,9 +645,8 @@ class GuidanceMDP:
     def _targets(self, columns: np.ndarray, levels: np.ndarray):
         """State index (−1 if none), kind and terminal value of nodes (column, level)."""
         lat = self.lattice
-        index = lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels)
         terminal = lat.terminal_values(self.failure_penalty)
-        return (index[columns, levels], lat.column_kinds()[columns, levels],
+        return (lat.column_states()[columns, levels], lat.column_kinds()[columns, levels],
                 terminal[columns, levels])
 
     def policy_system(self, action: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -568,20 +659,14 @@ class GuidanceMDP:
         action = np.asarray(action, dtype=np.int64)
         if not self.feasible[np.arange(self.n_states), action].all():
             raise ValueError("policy_system: the policy takes an infeasible action")
-        state, lo, hi, column, weight = self._entries()
-        a = action[state]
-        keep = (lo <= a) & (a <= hi)
-        state, column, weight, a = state[keep], column[keep], weight[keep], a[keep]
-        target, _, terminal = self._targets(column, a)
-        to_state = target >= 0
+        pointer, target, weight, offset = policy_rows(
+            *self.backup_arguments()[:6], self.offset_field(np.zeros(self.n_states)),
+            self.lattice.column_states(), action)
         n = self.n_states
-        p = sp.csr_matrix((weight[to_state], (state[to_state], target[to_state])), shape=(n, n))
-        p.sum_duplicates()
-        end_mass = np.bincount(state[~to_state], weights=weight[~to_state] *
-                               (terminal[~to_state] - self.failure_penalty), minlength=n)
+        p = sp.csr_matrix((weight, target, pointer), shape=(n, n))
         # the failure penalty on all mass that does not reach a state; end nodes add R − penalty
         state_mass = np.asarray(p.sum(axis=1)).ravel()
-        c = self.failure_penalty * (1.0 - state_mass) + end_mass
+        c = self.failure_penalty * (1.0 - state_mass) + offset
         return p, c
 
     def reaches_end(self, state: int) -> bool:
@@ -594,7 +679,7 @@ class GuidanceMDP:
         """
         lat = self.lattice
         kinds = lat.column_kinds()
-        index = lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels)
+        index = lat.column_states()
         kernel = self.kernel
         seen = np.zeros(lat.n_states, dtype=bool)
         seen[state] = True

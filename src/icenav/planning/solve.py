@@ -14,13 +14,17 @@ shallower of two equal moves), so round-off cannot make a vehicle move for nothi
   end regions was measured and gave no fewer sweeps on the synthetic cavity — the slow modes are
   recirculations, not propagation — while costing memory locality; so the lattice order.)
 - ``"modified-policy-iteration"`` (Puterman 1994, §6.5): a Jacobi Bellman backup gives the
-  greedy policy and the Bellman residual; then the policy is evaluated approximately by in-place
-  Gauss–Seidel sweeps of V ← r_π + γ·P_π·V — one action per state, so each sweep costs a small
-  fraction of a Bellman backup — until a sweep changes V by less than
-  ``EVALUATION_FRACTION`` × the residual (at most ``EVALUATION_SWEEPS`` sweeps). It starts from
-  the lower bound ``GuidanceMDP.value_lower_bound`` (T·V0 ≥ V0), so the values rise
-  monotonically to V*. It stops on the Bellman residual exactly as value iteration does, with the
-  same bound.
+  greedy policy and the Bellman residual; then the policy is evaluated approximately by sweeps of
+  V ← r_π + γ·P_π·V — one action per state, so each sweep costs a small fraction of a Bellman
+  backup — until a sweep changes V by less than ``EVALUATION_FRACTION`` × the residual (at most
+  ``EVALUATION_SWEEPS`` sweeps). For the expectation the sweeps run on the policy's own system
+  in state space (``GuidanceMDP.policy_rows``: the kernel entries of its action only, merged
+  per target), block Gauss–Seidel in ``EVALUATION_BLOCKS`` ranges of states swept in parallel
+  (``evaluate_policy``; each range in place, reading the others' values of the sweep before,
+  so results do not depend on the thread count); for the risk-averse backup, serial in-place
+  Gauss–Seidel sweeps. It starts from the lower bound ``GuidanceMDP.value_lower_bound``
+  (T·V0 ≥ V0), so the values rise monotonically to V*. The evaluation only accelerates: the
+  method stops on the Bellman residual exactly as value iteration does, with the same bound.
 - ``"policy-iteration"``: exact policy evaluation by a sparse direct solve (SuperLU) of
   (I − γ·P_π)·V = r_π + γ·c_π, then greedy improvement, until the policy repeats (a change
   needs an improvement above ``POLICY_CHANGE_TOLERANCE`` relative, so near-ties cannot cycle);
@@ -50,8 +54,10 @@ from icenav.planning.lattice import Lattice
 from icenav.planning.mdp import (
     GuidanceMDP,
     backup_jacobi,
+    evaluate_policy,
+    policy_rows,
     sweep_gauss_seidel,
-    sweep_policy,
+    sweep_policy_risk,
 )
 from icenav.planning.store import PolicyStore
 
@@ -66,6 +72,10 @@ TIE_TOLERANCE = 1e-12
 EVALUATION_FRACTION = 0.01
 #: ... or at most this many evaluation sweeps per improvement.
 EVALUATION_SWEEPS = 100
+#: Ranges of states swept in parallel by a policy evaluation (fixed, so results do not depend
+#: on the machine's thread count; more ranges, more sweeps: 1 635 / 1 498 / 1 747 sweeps with
+#: 1 / 2 / 4 on the 158 k-state benchmark, ``benchmarks/bench_solver.py``).
+EVALUATION_BLOCKS = 2
 
 
 @dataclass(frozen=True)
@@ -172,6 +182,7 @@ def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
     converged = False
     new_value = np.empty_like(value)
     action = np.empty(mdp.n_states, dtype=np.int64)
+    evaluate = _PolicyEvaluation(mdp, arrays, scalars, w_field)
     bar = tqdm(total=max_iterations, desc=f"solve ({method})", disable=not progress)
     for _ in range(max_iterations):
         if method == "gauss-seidel":
@@ -191,12 +202,7 @@ def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
             converged = True
             break
         if method == "modified-policy-iteration":
-            for _ in range(EVALUATION_SWEEPS):
-                change = sweep_policy(*arrays, w_field, action, lat.state_column,
-                                      lat.state_level, *scalars, value)
-                evaluation_sweeps += 1
-                if change < EVALUATION_FRACTION * residual:
-                    break
+            evaluation_sweeps += evaluate(action, value, EVALUATION_FRACTION * residual)
     bar.close()
     if not converged:
         warnings.warn(f"solve ({method}): residual {residuals[-1]:.3g} still above tolerance "
@@ -204,6 +210,41 @@ def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
                       RuntimeWarning, stacklevel=2)
     return _finish(mdp, value, residuals, converged, method, tolerance, started,
                    evaluation_sweeps)
+
+
+class _PolicyEvaluation:
+    """Modified policy iteration's approximate evaluation of the greedy policy: sweeps until
+    one changes V by less than ``stop_change`` (at most ``EVALUATION_SWEEPS``), updating the
+    values and the state entries of the offset field W in place. The policy's system
+    (``policy_rows``) is kept while the policy repeats, as it does near convergence."""
+
+    def __init__(self, mdp: GuidanceMDP, arrays: tuple, scalars: tuple, w_field: np.ndarray):
+        self.mdp, self.arrays, self.scalars, self.w_field = mdp, arrays, scalars, w_field
+        self._action: np.ndarray | None = None
+        self._system: tuple = ()
+
+    def __call__(self, action: np.ndarray, value: np.ndarray, stop_change: float) -> int:
+        """Evaluate ``action`` from ``value`` (updated in place); returns the sweeps made."""
+        mdp, lat = self.mdp, self.mdp.lattice
+        if mdp.risk_level < 1.0:
+            for sweep in range(EVALUATION_SWEEPS):
+                change = sweep_policy_risk(*self.arrays, self.w_field, action, lat.state_column,
+                                           lat.state_level, *self.scalars, value)
+                if change < stop_change:
+                    return sweep + 1
+            return EVALUATION_SWEEPS
+        penalty, gamma = mdp.failure_penalty, mdp.discount
+        if self._action is None or not np.array_equal(action, self._action):
+            self._action = action.copy()
+            self._system = (*policy_rows(*self.arrays[:6], self.w_field, lat.column_states(),
+                                         action),
+                            mdp.policy_rewards(action) + (gamma - 1.0) * penalty)
+        offsets = value - penalty
+        sweeps, _ = evaluate_policy(*self._system, gamma, offsets, EVALUATION_BLOCKS,
+                                    EVALUATION_SWEEPS, stop_change)
+        value[:] = offsets + penalty
+        self.w_field[lat.state_column, lat.state_level] = offsets
+        return sweeps
 
 
 def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, max_iterations: int,
@@ -214,7 +255,6 @@ def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, max_iterations: int,
                          f"{mdp.risk_level:g}: use another method")
     n = mdp.n_states
     states = np.arange(n)
-    rewards = mdp.rewards()
     gamma = mdp.discount
     action = np.argmax(mdp.q_values(value), axis=1)
     identity = sp.identity(n, format="csr")
@@ -222,7 +262,7 @@ def _policy_iteration(mdp: GuidanceMDP, value: np.ndarray, max_iterations: int,
     converged = False
     for _ in tqdm(range(max_iterations), desc="solve (policy-iteration)", disable=not progress):
         p, c = mdp.policy_system(action)
-        value = spsolve((identity - gamma * p).tocsc(), rewards[states, action] + gamma * c)
+        value = spsolve((identity - gamma * p).tocsc(), mdp.policy_rewards(action) + gamma * c)
         value = np.atleast_1d(value)
         q = mdp.q_values(value)
         best = q.max(axis=1)

@@ -178,9 +178,7 @@ class PolicyStore:
     @cached_property
     def node_state(self) -> np.ndarray:
         """(n_columns, n_levels) state index of every lattice node, −1 where it is no state."""
-        lat = self.lattice
-        return lat.state_index.transpose(1, 2, 0).reshape(lat.n_columns, lat.n_levels).astype(
-            np.int64)
+        return self.lattice.column_states().astype(np.int64)
 
     def _cell_vertices(self, x, y, z):
         """(columns (n, 8), levels (n, 8), inverse-distance weights (n, 8), inside (n,)) of the
