@@ -188,7 +188,7 @@ def test_block_evaluation_converges_to_the_policys_exact_value(problems, referen
         offsets = np.full(n, mdp.value_lower_bound() - penalty)
         base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
         sweeps, change = evaluate_policy(pointer, target, weight, offset, base, gamma, offsets,
-                                         blocks, 100_000, 1e-13)
+                                         blocks, 100_000, 1e-13, True)
         assert change < 1e-13 and sweeps < 100_000
         assert np.allclose(offsets + penalty, exact, rtol=0, atol=1e-9)
 
@@ -205,8 +205,33 @@ def test_block_evaluation_does_not_depend_on_the_thread_count(problems):
         offsets = np.full(n, mdp.value_lower_bound() - penalty)
         numba.set_num_threads(threads)
         try:
-            evaluate_policy(*system, base, gamma, offsets, 3, 7, 0.0)
+            evaluate_policy(*system, base, gamma, offsets, 3, 7, 0.0, True)
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
         results.append(offsets)
     assert np.array_equal(results[0], results[1])
+
+
+def test_extrapolation_removes_the_slow_mode_a_capped_evaluation_leaves():
+    """A random sparse system whose rows keep 99.9 % of their mass (a recirculation vehicles
+    take thousands of steps to leave) at γ = 0.999: after 60 sweeps the error is the slow mode's,
+    and Aitken's extrapolation removes nearly all of it."""
+    rng = np.random.default_rng(5)
+    n, per_row, gamma = 400, 6, 0.999
+    pointer = np.arange(0, n * per_row + 1, per_row, dtype=np.int64)
+    target = np.sort(rng.integers(0, n, size=(n, per_row)), axis=1).astype(np.int32).ravel()
+    weight = rng.uniform(0.5, 1.0, size=(n, per_row))
+    weight = (0.999 * weight / weight.sum(axis=1, keepdims=True)).ravel()
+    offset, base = np.zeros(n), rng.uniform(-2.0, -1.0, n)
+    p = np.zeros((n, n))
+    np.add.at(p, (np.repeat(np.arange(n), per_row), target), weight)
+    exact = np.linalg.solve(np.eye(n) - gamma * p, base)
+    errors = {}
+    for extrapolate in (False, True):
+        w = np.zeros(n)
+        sweeps, _ = evaluate_policy(pointer, target, weight, offset, base, gamma, w, 2, 60, 0.0,
+                                    extrapolate)
+        assert sweeps == 60
+        errors[extrapolate] = np.max(np.abs(w - exact))
+    assert errors[False] > 100.0  # the slow mode: |exact| ≈ 750, 60 sweeps cover a small part
+    assert errors[True] < 1e-3 * errors[False]

@@ -417,21 +417,33 @@ def policy_rows(state_rows, row_lo, row_hi, indptr, indices, data, w_field, cell
     return pointer, target, weight, offset
 
 
+#: Extrapolation by ``evaluate_policy`` needs the last two sweeps' change ratios r to agree
+#: within this fraction of 1 − r.
+RATIO_AGREEMENT = 1e-3
+
+
 @njit(parallel=True, cache=True)
 def evaluate_policy(pointer, target, weight, offset, base, gamma, w, blocks, max_sweeps,
-                    stop_change):
+                    stop_change, extrapolate):
     """Block Gauss–Seidel sweeps of w ← base + γ · (offset + P·w) (the ``policy_rows`` system;
     base = r_π + (γ − 1) · penalty, so w = V − penalty) in place, until a sweep changes w by
     less than ``stop_change`` or after ``max_sweeps``; returns (sweeps, last change).
 
     The states are split into ``blocks`` contiguous ranges swept in parallel, each in place in
     its own order, reading the other ranges' values of the previous sweep: the result depends
-    on ``blocks``, never on the number of threads."""
+    on ``blocks``, never on the number of threads.
+
+    With ``extrapolate``, sweeps that stop at ``max_sweeps`` with a steady change ratio
+    r = ‖Δ_k‖∞ / ‖Δ_k−1‖∞ (one slow mode left: a recirculation the vehicles take many steps
+    to leave) add that mode's remaining geometric tail, w += Δ_k · r / (1 − r) (Aitken's
+    extrapolation)."""
     n = w.size
     previous = np.empty(n)
     changes = np.zeros(blocks)
     size = (n + blocks - 1) // blocks
     change = 0.0
+    ratio = 0.0
+    steady = False
     for sweep in range(max_sweeps):
         previous[:] = w
         for b in prange(blocks):
@@ -447,9 +459,17 @@ def evaluate_policy(pointer, target, weight, offset, base, gamma, w, blocks, max
                 block_change = max(block_change, abs(new - w[s]))
                 w[s] = new
             changes[b] = block_change
+        last = change
         change = changes.max()
         if change < stop_change:
             return sweep + 1, change
+        new_ratio = change / last if last > 0.0 else 0.0
+        steady = abs(new_ratio - ratio) < RATIO_AGREEMENT * (1.0 - new_ratio)
+        ratio = new_ratio
+    if extrapolate and steady and 0.0 < ratio < 1.0:
+        factor = ratio / (1.0 - ratio)
+        for s in prange(n):
+            w[s] += factor * (w[s] - previous[s])
     return max_sweeps, change
 
 

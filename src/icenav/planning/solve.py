@@ -21,10 +21,13 @@ shallower of two equal moves), so round-off cannot make a vehicle move for nothi
   in state space (``GuidanceMDP.policy_rows``: the kernel entries of its action only, merged
   per target), block Gauss–Seidel in ``EVALUATION_BLOCKS`` ranges of states swept in parallel
   (``evaluate_policy``; each range in place, reading the others' values of the sweep before,
-  so results do not depend on the thread count); for the risk-averse backup, serial in-place
-  Gauss–Seidel sweeps. It starts from the lower bound ``GuidanceMDP.value_lower_bound``
-  (T·V0 ≥ V0), so the values rise monotonically to V*. The evaluation only accelerates: the
-  method stops on the Bellman residual exactly as value iteration does, with the same bound.
+  so results do not depend on the thread count); an evaluation that ends at the sweep limit
+  with a steady change ratio adds the slow mode's geometric tail (Aitken's extrapolation:
+  1 064 instead of 1 498 sweeps on the 158 k-state benchmark, where the slow mode is the
+  recirculation). For the risk-averse backup: serial in-place Gauss–Seidel sweeps. It starts
+  from the lower bound ``GuidanceMDP.value_lower_bound`` (T·V0 ≥ V0); without extrapolation
+  the values rise monotonically to V*. The evaluation only accelerates: the method stops on
+  the Bellman residual exactly as value iteration does, with the same bound.
 - ``"policy-iteration"``: exact policy evaluation by a sparse direct solve (SuperLU) of
   (I − γ·P_π)·V = r_π + γ·c_π, then greedy improvement, until the policy repeats (a change
   needs an improvement above ``POLICY_CHANGE_TOLERANCE`` relative, so near-ties cannot cycle);
@@ -241,7 +244,7 @@ class _PolicyEvaluation:
                             mdp.policy_rewards(action) + (gamma - 1.0) * penalty)
         offsets = value - penalty
         sweeps, _ = evaluate_policy(*self._system, gamma, offsets, EVALUATION_BLOCKS,
-                                    EVALUATION_SWEEPS, stop_change)
+                                    EVALUATION_SWEEPS, stop_change, True)
         value[:] = offsets + penalty
         self.w_field[lat.state_column, lat.state_level] = offsets
         return sweeps
