@@ -170,6 +170,15 @@ def test_bad_arguments_are_rejected(problems):
 
 
 # ----------------------------------------------------------------------------- policy evaluation
+def policy_arrays(mdp, action):
+    """(begin, end, target, weight, offset) of the policy's state-space system."""
+    target, weight = np.empty(mdp.kernel.nnz, dtype=np.int32), np.empty(mdp.kernel.nnz)
+    begin, end, offset = policy_rows(*mdp.backup_arguments(),
+                                     mdp.offset_field(np.zeros(mdp.n_states)).T.copy(),
+                                     mdp.lattice.level_states(), action, target, weight)
+    return begin, end, target, weight, offset
+
+
 @pytest.mark.parametrize("blocks", [1, 2, 5])
 def test_block_evaluation_converges_to_the_policys_exact_value(problems, references, blocks):
     """Block Gauss–Seidel sweeps of the policy's state-space system (``policy_rows``) reach
@@ -180,15 +189,13 @@ def test_block_evaluation_converges_to_the_policys_exact_value(problems, referen
         action = solve(mdp, tolerance=1e-3, max_iterations=500).action
         states = np.arange(n)
         exact = np.linalg.solve(np.eye(n) - gamma * P[action, states, :n], R[states, action])
-        pointer, target, weight, offset = policy_rows(
-            *mdp.backup_arguments()[:6], mdp.offset_field(np.zeros(n)),
-            mdp.lattice.column_states(), action)
-        for s in range(n):  # merged per target and sorted by it
-            assert np.all(np.diff(target[pointer[s]:pointer[s + 1]]) > 0)
+        begin, end, target, weight, offset = policy_arrays(mdp, action)
+        for s in range(n):  # merged per target, in order
+            assert np.all(np.diff(target[begin[s]:end[s]]) > 0)
         offsets = np.full(n, mdp.value_lower_bound() - penalty)
         base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
-        sweeps, change = evaluate_policy(pointer, target, weight, offset, base, gamma, offsets,
-                                         blocks, 100_000, 1e-13, True)
+        sweeps, change = evaluate_policy(begin, end, target, weight, offset, base, gamma,
+                                         offsets, blocks, 100_000, 1e-13, True)
         assert change < 1e-13 and sweeps < 100_000
         assert np.allclose(offsets + penalty, exact, rtol=0, atol=1e-9)
 
@@ -197,15 +204,15 @@ def test_block_evaluation_does_not_depend_on_the_thread_count(problems):
     mdp = problems[1].mdp
     n, gamma, penalty = mdp.n_states, mdp.discount, mdp.failure_penalty
     action = solve(mdp, tolerance=1e-3, max_iterations=500).action
-    system = policy_rows(*mdp.backup_arguments()[:6], mdp.offset_field(np.zeros(n)),
-                         mdp.lattice.column_states(), action)
+    begin, end, target, weight, offset = policy_arrays(mdp, action)
     base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
     results = []
     for threads in (1, numba.config.NUMBA_NUM_THREADS):
         offsets = np.full(n, mdp.value_lower_bound() - penalty)
         numba.set_num_threads(threads)
         try:
-            evaluate_policy(*system, base, gamma, offsets, 3, 7, 0.0, True)
+            evaluate_policy(begin, end, target, weight, offset, base, gamma, offsets, 3, 7,
+                            0.0, True)
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
         results.append(offsets)
@@ -218,7 +225,8 @@ def test_extrapolation_removes_the_slow_mode_a_capped_evaluation_leaves():
     and Aitken's extrapolation removes nearly all of it."""
     rng = np.random.default_rng(5)
     n, per_row, gamma = 400, 6, 0.999
-    pointer = np.arange(0, n * per_row + 1, per_row, dtype=np.int64)
+    begin = np.arange(0, n * per_row, per_row, dtype=np.int64)
+    end = begin + per_row
     target = np.sort(rng.integers(0, n, size=(n, per_row)), axis=1).astype(np.int32).ravel()
     weight = rng.uniform(0.5, 1.0, size=(n, per_row))
     weight = (0.999 * weight / weight.sum(axis=1, keepdims=True)).ravel()
@@ -229,8 +237,8 @@ def test_extrapolation_removes_the_slow_mode_a_capped_evaluation_leaves():
     errors = {}
     for extrapolate in (False, True):
         w = np.zeros(n)
-        sweeps, _ = evaluate_policy(pointer, target, weight, offset, base, gamma, w, 2, 60, 0.0,
-                                    extrapolate)
+        sweeps, _ = evaluate_policy(begin, end, target, weight, offset, base, gamma, w, 2, 60,
+                                    0.0, extrapolate)
         assert sweeps == 60
         errors[extrapolate] = np.max(np.abs(w - exact))
     assert errors[False] > 100.0  # the slow mode: |exact| ≈ 750, 60 sweeps cover a small part

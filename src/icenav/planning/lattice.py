@@ -448,8 +448,12 @@ class Lattice:
     def column_states(self) -> np.ndarray:
         """(n_columns, n_levels) int32 state index of every node, −1 where it is no state,
         indexed [column, level]."""
-        return np.ascontiguousarray(
-            self.state_index.transpose(1, 2, 0).reshape(self.n_columns, self.n_levels))
+        return self.level_states().T
+
+    def level_states(self) -> np.ndarray:
+        """(n_levels, n_columns) int32 state index of every node, −1 where it is no state,
+        indexed [level, column] (C-contiguous)."""
+        return self.state_index.reshape(self.n_levels, self.n_columns)
 
     def terminal_values(self, failure_penalty: float) -> np.ndarray:
         """(n_columns, n_levels) value of every node that is not a state: the failure penalty

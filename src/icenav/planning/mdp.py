@@ -360,61 +360,63 @@ def sweep_policy_risk(state_rows, row_lo, row_hi, indptr, indices, data, row_mas
 
 
 @njit(parallel=True, cache=True)
-def policy_rows(state_rows, row_lo, row_hi, indptr, indices, data, w_field, cell_state, action):
-    """The linear system of the fixed policy ``action`` in state space: for each state s, the
-    entries (target state, weight) of its kernel rows whose band holds a = action[s] at lattice
-    nodes that are states (``cell_state``: (columns, levels) state index, −1 at terminals),
-    merged per target and sorted by it, and the offset Σ weight · W of its entries at terminal
-    nodes (W of ``w_field``). Returns (pointer (n + 1,), target (nnz,) int32, weight (nnz,),
-    offset (n,)): with w = V − penalty at the states,
-    (K @ W)[rows of s holding a, a] = offset[s] + Σ weight · w[target]."""
+def policy_rows(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+                level_w, level_state, action, target, weight):
+    """The linear system of the fixed policy ``action`` in state space, from the model arrays
+    of the backups (``GuidanceMDP.backup_arguments``; the row masses unused), written into
+    ``target`` (int32) and ``weight`` (float64), each as long as the kernel's non-zeros: for
+    each state s, ``target[begin[s]:end[s]]`` and ``weight[begin[s]:end[s]]`` are the entries
+    (target state, weight) of its kernel rows whose band holds a = action[s] at nodes that are
+    states (``level_state``: (levels, columns) state index, −1 at terminals), merged per target
+    in column order (the kernel's rows hold sorted columns: a k-way merge of the state's rows),
+    and ``offset[s]`` is Σ weight · W of its entries at terminal nodes (``level_w``: the offset
+    field W, (levels, columns)). Returns (begin, end, offset); with w = V − penalty at the
+    states, (K @ W)[rows of s holding a, a] = offset[s] + Σ weight · w[target]."""
     n = action.size
-    bound = np.zeros(n + 1, dtype=np.int64)  # entries before merging
+    begin = np.zeros(n + 1, dtype=np.int64)  # room for the entries before merging
     for s in prange(n):
         a = action[s]
         for r in range(state_rows[s], state_rows[s + 1]):
             if row_lo[r] <= a <= row_hi[r]:
-                bound[s + 1] += indptr[r + 1] - indptr[r]
-    bound = np.cumsum(bound)
-    raw_target = np.empty(bound[n], dtype=np.int32)
-    raw_weight = np.empty(bound[n])
-    counts = np.zeros(n + 1, dtype=np.int64)
+                begin[s + 1] += indptr[r + 1] - indptr[r]
+    begin = np.cumsum(begin)
+    end = np.empty(n, dtype=np.int64)
     offset = np.zeros(n)
-    for s in prange(n):
-        a = action[s]
-        first = bound[s]
-        k = first
-        terminal = 0.0
-        for r in range(state_rows[s], state_rows[s + 1]):
-            if row_lo[r] <= a <= row_hi[r]:
-                for e in range(indptr[r], indptr[r + 1]):
-                    j = cell_state[indices[e], a]
-                    if j < 0:
-                        terminal += data[e] * w_field[indices[e], a]
-                        continue
-                    # insert (j, weight) into the sorted entries first..k-1, merging equal j
-                    p = k
-                    while p > first and raw_target[p - 1] > j:
-                        p -= 1
-                    if p > first and raw_target[p - 1] == j:
-                        raw_weight[p - 1] += data[e]
-                        continue
-                    for q in range(k, p, -1):
-                        raw_target[q] = raw_target[q - 1]
-                        raw_weight[q] = raw_weight[q - 1]
-                    raw_target[p] = j
-                    raw_weight[p] = data[e]
+    n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
+    for chunk in prange(n_chunks):
+        head = np.empty(max(max_rows, 1), dtype=np.int64)  # next entry of each row
+        stop = np.empty(max(max_rows, 1), dtype=np.int64)
+        for s in range(chunk * BACKUP_CHUNK, min(n, (chunk + 1) * BACKUP_CHUNK)):
+            a = action[s]
+            n_rows = 0
+            for r in range(state_rows[s], state_rows[s + 1]):
+                if row_lo[r] <= a <= row_hi[r]:
+                    head[n_rows], stop[n_rows] = indptr[r], indptr[r + 1]
+                    n_rows += 1
+            k = begin[s]
+            terminal = 0.0
+            while True:  # the entry of least column among the rows' heads
+                best = -1
+                column = 0
+                for q in range(n_rows):
+                    if head[q] < stop[q] and (best < 0 or indices[head[q]] < column):
+                        best, column = q, indices[head[q]]
+                if best < 0:
+                    break
+                e = head[best]
+                head[best] += 1
+                j = level_state[a, column]
+                if j < 0:
+                    terminal += data[e] * level_w[a, column]
+                elif k > begin[s] and target[k - 1] == j:
+                    weight[k - 1] += data[e]
+                else:
+                    target[k] = j
+                    weight[k] = data[e]
                     k += 1
-        counts[s + 1] = k - first
-        offset[s] = terminal
-    pointer = np.cumsum(counts)
-    target = np.empty(pointer[n], dtype=np.int32)
-    weight = np.empty(pointer[n])
-    for s in prange(n):
-        m = pointer[s + 1] - pointer[s]
-        target[pointer[s]:pointer[s + 1]] = raw_target[bound[s]:bound[s] + m]
-        weight[pointer[s]:pointer[s + 1]] = raw_weight[bound[s]:bound[s] + m]
-    return pointer, target, weight, offset
+            end[s] = k
+            offset[s] = terminal
+    return begin[:n], end, offset
 
 
 #: Extrapolation by ``evaluate_policy`` needs the last two sweeps' change ratios r to agree
@@ -423,7 +425,7 @@ RATIO_AGREEMENT = 1e-3
 
 
 @njit(parallel=True, cache=True)
-def evaluate_policy(pointer, target, weight, offset, base, gamma, w, blocks, max_sweeps,
+def evaluate_policy(begin, end, target, weight, offset, base, gamma, w, blocks, max_sweeps,
                     stop_change, extrapolate):
     """Block Gauss–Seidel sweeps of w ← base + γ · (offset + P·w) (the ``policy_rows`` system;
     base = r_π + (γ − 1) · penalty, so w = V − penalty) in place, until a sweep changes w by
@@ -452,7 +454,7 @@ def evaluate_policy(pointer, target, weight, offset, base, gamma, w, blocks, max
             block_change = 0.0
             for s in range(lo, hi):
                 acc = offset[s]
-                for e in range(pointer[s], pointer[s + 1]):
+                for e in range(begin[s], end[s]):
                     j = target[e]
                     acc += weight[e] * (w[j] if lo <= j < hi else previous[j])
                 new = base[s] + gamma * acc
@@ -504,9 +506,9 @@ class GuidanceMDP:
 
     Attributes:
         lattice: the states, end nodes and failure nodes.
-        kernel: (n_rows, n_columns) CSR float64; row r holds, for the samples of state
-            ``row_state[r]`` whose band is ``row_lo[r]..row_hi[r]``, the sum of their vertex
-            weights λ × the sample's weight on each lattice column.
+        kernel: (n_rows, n_columns) CSR float64, columns sorted in each row; row r holds, for
+            the samples of state ``row_state[r]`` whose band is ``row_lo[r]..row_hi[r]``, the
+            sum of their vertex weights λ × the sample's weight on each lattice column.
         row_state, row_lo, row_hi: (n_rows,) int64 state and band (level indices, inclusive)
             of each row; rows are sorted by state.
         state_rows: (n_states + 1,) int64 row pointer: rows of state s are
@@ -679,11 +681,15 @@ class GuidanceMDP:
         action = np.asarray(action, dtype=np.int64)
         if not self.feasible[np.arange(self.n_states), action].all():
             raise ValueError("policy_system: the policy takes an infeasible action")
-        pointer, target, weight, offset = policy_rows(
-            *self.backup_arguments()[:6], self.offset_field(np.zeros(self.n_states)),
-            self.lattice.column_states(), action)
-        n = self.n_states
-        p = sp.csr_matrix((weight, target, pointer), shape=(n, n))
+        n, nnz = self.n_states, self.kernel.nnz
+        target, weight = np.empty(nnz, dtype=np.int32), np.empty(nnz)
+        begin, end, offset = policy_rows(
+            *self.backup_arguments(), self.offset_field(np.zeros(n)).T.copy(),
+            self.lattice.level_states(), action, target, weight)
+        counts = end - begin
+        entries = np.repeat(begin - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        p = sp.csr_matrix((weight[entries], target[entries], np.concatenate(([0], np.cumsum(
+            counts)))), shape=(n, n))
         # the failure penalty on all mass that does not reach a state; end nodes add R − penalty
         state_mass = np.asarray(p.sum(axis=1)).ravel()
         c = self.failure_penalty * (1.0 - state_mass) + offset
@@ -916,4 +922,5 @@ def horizontal_kernel(lattice: Lattice, geometry: Geometry, statistics: FlowStat
         row_lo.append(los)
         row_hi.append(his)
     kernel = sp.vstack(blocks, format="csr")
+    kernel.sort_indices()  # ``policy_rows`` merges a state's rows by column
     return (kernel, np.concatenate(row_state), np.concatenate(row_lo), np.concatenate(row_hi))

@@ -18,7 +18,7 @@ shallower of two equal moves), so round-off cannot make a vehicle move for nothi
   V ← r_π + γ·P_π·V — one action per state, so each sweep costs a small fraction of a Bellman
   backup — until a sweep changes V by less than ``EVALUATION_FRACTION`` × the residual (at most
   ``EVALUATION_SWEEPS`` sweeps). For the expectation the sweeps run on the policy's own system
-  in state space (``GuidanceMDP.policy_rows``: the kernel entries of its action only, merged
+  in state space (``policy_rows``: the kernel entries of its action only, merged
   per target), block Gauss–Seidel in ``EVALUATION_BLOCKS`` ranges of states swept in parallel
   (``evaluate_policy``; each range in place, reading the others' values of the sweep before,
   so results do not depend on the thread count); an evaluation that ends at the sweep limit
@@ -224,6 +224,7 @@ class _PolicyEvaluation:
     def __init__(self, mdp: GuidanceMDP, arrays: tuple, scalars: tuple, w_field: np.ndarray):
         self.mdp, self.arrays, self.scalars, self.w_field = mdp, arrays, scalars, w_field
         self._action: np.ndarray | None = None
+        self._entries: tuple = ()
         self._system: tuple = ()
 
     def __call__(self, action: np.ndarray, value: np.ndarray, stop_change: float) -> int:
@@ -238,9 +239,13 @@ class _PolicyEvaluation:
             return EVALUATION_SWEEPS
         penalty, gamma = mdp.failure_penalty, mdp.discount
         if self._action is None or not np.array_equal(action, self._action):
+            if self._action is None:  # room for the entries, reused by every policy
+                self._entries = (np.empty(mdp.kernel.nnz, dtype=np.int32),
+                                 np.empty(mdp.kernel.nnz))
             self._action = action.copy()
-            self._system = (*policy_rows(*self.arrays[:6], self.w_field, lat.column_states(),
-                                         action),
+            begin, end, offset = policy_rows(*self.arrays, self.w_field.T.copy(),
+                                             lat.level_states(), action, *self._entries)
+            self._system = (begin, end, *self._entries, offset,
                             mdp.policy_rewards(action) + (gamma - 1.0) * penalty)
         offsets = value - penalty
         sweeps, _ = evaluate_policy(*self._system, gamma, offsets, EVALUATION_BLOCKS,
