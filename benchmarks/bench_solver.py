@@ -31,13 +31,21 @@ Usage: python benchmarks/bench_solver.py [--scales default pig million] [--gamma
                                          [--toolbox-gamma pig=0.99] [--no-toolbox]
                                          [--methods M ...]
 
-Measured (2 shared cores, load average 2-6 from other jobs, γ = 0.998, tolerance 1e-4; one run,
-so ±30 %): default scale, 39 995 states — modified policy iteration 6.4 s, policy iteration
-8.2 s, Gauss–Seidel 15.1 s, value iteration 27.1 s (793 sweeps), mdptoolbox 41.0 s (793 sweeps);
-pig scale, 158 521 states, 3.35 M kernel non-zeros — modified policy iteration 16.2 s, value
-iteration 55.6 s (1592 sweeps), Gauss–Seidel 62.0 s, policy iteration 69.7 s, mdptoolbox
-280.8 s (1592 sweeps, 57.5 M non-zeros in its 44 matrices; 2.9 GB max RSS); both toolbox runs
-gave icenav's value-iteration policy at 100 % of states.
+Measured (2 shared cores of a virtual machine whose speed varies by ±30 % from run to run,
+γ = 0.998, tolerance 1e-4; each ratio from one run of both solvers in the same process):
+default scale, 39 995 states — modified policy iteration 0.56 s (22 backups + 968 evaluation
+sweeps), policy iteration 2.3 s, value iteration 5.9 s (917 sweeps), mdptoolbox 17.3 s
+(917 sweeps): the default solver 30.7x mdptoolbox; pig scale, 158 521 states, 3.35 M kernel
+non-zeros — modified policy iteration 5.1 s (23 + 1064), value iteration 37 s (1670 sweeps),
+policy iteration 39 s, mdptoolbox 184 s (1670 sweeps, 57.5 M non-zeros in its 44 matrices;
+2.8 GB max RSS): the default solver 36.0x; mdptoolbox's policy is icenav value iteration's at
+100 % of states and modified policy iteration's at 99.999 % (2 near-ties within the error
+bound); million scale, 1 094 012 states, 53.9 M non-zeros — modified policy iteration 78 s
+(33 + 1318), 5.4 GB max RSS for the whole benchmark. Before the policy evaluations swept the
+policy's own state-space system in parallel (they swept the kernel's rows, serially): pig scale
+10.5 s (25 + 1635) against mdptoolbox 154 s (14.6x) on the same machine; with the parallel
+sweeps but before the extrapolation and the merge into kept buffers, million scale 117 s
+(39 + 2016).
 """
 
 from __future__ import annotations

@@ -48,7 +48,9 @@ BASELINE_BYTES = 0.6e9
 #: (measured 9.4-13 s); the record scan, once and per byte of U, V and W; the flow statistics
 #: per state and sampled snapshot (3.3e-7 to 9e-7) and per byte of the sampled snapshots; the
 #: MDP's kernel per state and per state and flow sample; the solve per state and evaluation
-#: sweep of modified policy iteration (2.8e-8 to 4.8e-8).
+#: sweep of modified policy iteration (5e-9 to 1.5e-8 since its evaluations sweep the policy's
+#: own system on both cores, measured on a machine about 1.5x the reference's speed at
+#: start-up; 2.8e-8 to 4.8e-8 before).
 STARTUP_S = 10.5
 SCAN_S = 0.4
 SCAN_S_PER_BYTE = 1.0e-9
@@ -56,20 +58,22 @@ STATISTICS_S_PER_STATE_SNAPSHOT = 5.0e-7
 READ_S_PER_BYTE = 2.0e-9
 MDP_S_PER_STATE = 1.6e-6
 MDP_S_PER_STATE_SAMPLE = 1.85e-7
-SOLVE_S_PER_STATE_SWEEP = 3.5e-8
+SOLVE_S_PER_STATE_SWEEP = 1.2e-8
 #: Evaluation sweeps per effective horizon 1/(1 - γ): measured 1.5 (piglike), 2.5 (built-in)
 #: and 11 (isomip's closed basin, whose slow recirculations take longest to evaluate); the
 #: solve's estimate is within a factor 3 of those.
 SWEEPS_PER_HORIZON = 4.0
-#: The rollouts per vehicle and decision flown, by policy (measured 6e-5 to 1.7e-4 for the
-#: first three, 1.1e-4 to 1.3e-4 for QMDP, 2.6e-4 to 5.9e-4 for qmdp_pf and 3.4e-4 to 6.4e-4
-#: for lookahead_pf, built-in to piglike), at the default belief sizes (QMDP: the quadrature
+#: The rollouts per vehicle and decision flown, by policy (measured since the simulator's
+#: steps are compiled, on the machine 1.5x the reference's speed: 9e-6 to 5.7e-5 for the
+#: first three, 1.9e-5 to 4.1e-5 for QMDP, 1.1e-4 to 1.4e-4 for qmdp_pf and 1.5e-4 to 1.7e-4
+#: for lookahead_pf, built-in, piglike and isomip; before: 6e-5 to 1.7e-4, 1.1e-4 to 1.3e-4,
+#: 2.6e-4 to 5.9e-4 and 3.4e-4 to 6.4e-4), at the default belief sizes (QMDP: the quadrature
 #: points cubed, 27; the particle policies: 300 particles) and assumed proportional to
 #: the mission's; below ``VECTOR_VEHICLES`` vehicles a decision costs as much as for that many
 #: (the per-step work is vectorised over vehicles). Vehicles fly ``FLOWN_FRACTION`` of the
 #: horizon on average (measured 0.23-1.0: most land or fail sooner, isomip's time out).
-ROLLOUT_S_PER_VEHICLE_DECISION = {"uncontrolled": 8e-5, "depth_fraction": 8e-5, "mdp": 8e-5,
-                                  "qmdp": 1.2e-4, "qmdp_pf": 4e-4, "lookahead_pf": 5e-4}
+ROLLOUT_S_PER_VEHICLE_DECISION = {"uncontrolled": 5e-5, "depth_fraction": 5e-5, "mdp": 4e-5,
+                                  "qmdp": 6e-5, "qmdp_pf": 2e-4, "lookahead_pf": 2.5e-4}
 DEFAULT_BELIEF_SIZE = {"qmdp": 27, "qmdp_pf": 300, "lookahead_pf": 300}
 VECTOR_VEHICLES = 150
 FLOWN_FRACTION = 0.5

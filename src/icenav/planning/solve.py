@@ -77,7 +77,8 @@ EVALUATION_FRACTION = 0.01
 EVALUATION_SWEEPS = 100
 #: Ranges of states swept in parallel by a policy evaluation (fixed, so results do not depend
 #: on the machine's thread count; more ranges, more sweeps: 1 635 / 1 498 / 1 747 sweeps with
-#: 1 / 2 / 4 on the 158 k-state benchmark, ``benchmarks/bench_solver.py``).
+#: 1 / 2 / 4 on the 158 k-state benchmark, ``benchmarks/bench_solver.py``, before the
+#: extrapolation).
 EVALUATION_BLOCKS = 2
 
 
