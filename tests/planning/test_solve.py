@@ -13,7 +13,7 @@ from support import channel_cavity, dense_model, random_problem
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.regions import Region
 from icenav.planning.lattice import Lattice
-from icenav.planning.mdp import evaluate_policy, policy_rows
+from icenav.planning.mdp import evaluate_policy
 from icenav.planning.solve import METHODS, plan, solve
 
 TIGHT = 1e-11
@@ -170,15 +170,6 @@ def test_bad_arguments_are_rejected(problems):
 
 
 # ----------------------------------------------------------------------------- policy evaluation
-def policy_arrays(mdp, action):
-    """(begin, end, target, weight, offset) of the policy's state-space system."""
-    target, weight = np.empty(mdp.kernel.nnz, dtype=np.int32), np.empty(mdp.kernel.nnz)
-    begin, end, offset = policy_rows(*mdp.backup_arguments(),
-                                     mdp.offset_field(np.zeros(mdp.n_states)).T.copy(),
-                                     mdp.lattice.level_states(), action, target, weight)
-    return begin, end, target, weight, offset
-
-
 @pytest.mark.parametrize("blocks", [1, 2, 5])
 def test_block_evaluation_converges_to_the_policys_exact_value(problems, references, blocks):
     """Block Gauss–Seidel sweeps of the policy's state-space system (``policy_rows``) reach
@@ -189,7 +180,7 @@ def test_block_evaluation_converges_to_the_policys_exact_value(problems, referen
         action = solve(mdp, tolerance=1e-3, max_iterations=500).action
         states = np.arange(n)
         exact = np.linalg.solve(np.eye(n) - gamma * P[action, states, :n], R[states, action])
-        begin, end, target, weight, offset = policy_arrays(mdp, action)
+        begin, end, target, weight, offset = mdp.policy_entries(action)
         for s in range(n):  # merged per target, in order
             assert np.all(np.diff(target[begin[s]:end[s]]) > 0)
         offsets = np.full(n, mdp.value_lower_bound() - penalty)
@@ -204,7 +195,7 @@ def test_block_evaluation_does_not_depend_on_the_thread_count(problems):
     mdp = problems[1].mdp
     n, gamma, penalty = mdp.n_states, mdp.discount, mdp.failure_penalty
     action = solve(mdp, tolerance=1e-3, max_iterations=500).action
-    begin, end, target, weight, offset = policy_arrays(mdp, action)
+    begin, end, target, weight, offset = mdp.policy_entries(action)
     base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
     results = []
     for threads in (1, numba.config.NUMBA_NUM_THREADS):

@@ -50,6 +50,7 @@ exact, linear policy iteration applies unchanged; α = 1 is the expectation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -637,12 +638,34 @@ class GuidanceMDP:
     def backup_arguments(self) -> tuple:
         """The model arrays the compiled backups take, in order (up to the value field): the
         row pointers and bands, the CSR kernel, each row's probability mass and the most rows
-        of a state."""
+        of a state (made once per model)."""
+        return self._backup_arrays
+
+    @cached_property
+    def _backup_arrays(self) -> tuple:
         k = self.kernel
         row_mass = np.asarray(k.sum(axis=1), dtype=np.float64).ravel()
         max_rows = int(np.max(np.diff(self.state_rows), initial=0))
         return (self.state_rows, self.row_lo, self.row_hi, k.indptr.astype(np.int64),
                 k.indices.astype(np.int64), k.data, row_mass, max_rows)
+
+    @cached_property
+    def _terminal_offsets_by_level(self) -> np.ndarray:
+        """W = Vext − penalty at the terminal nodes, (n_levels, n_columns) (states: 0)."""
+        return np.ascontiguousarray(self.offset_field(np.full(self.n_states,
+                                                              self.failure_penalty)).T)
+
+    def policy_entries(self, action: np.ndarray, entries: tuple | None = None) -> tuple:
+        """The linear system of the policy ``action`` in state space (``policy_rows``):
+        (begin, end, target, weight, offset). ``entries``: the (target int32, weight float64)
+        buffers to write into, each ``kernel.nnz`` long (new ones when None)."""
+        if entries is None:
+            entries = (np.empty(self.kernel.nnz, dtype=np.int32), np.empty(self.kernel.nnz))
+        begin, end, offset = policy_rows(*self.backup_arguments(),
+                                         self._terminal_offsets_by_level,
+                                         self.lattice.level_states(),
+                                         np.asarray(action, dtype=np.int64), *entries)
+        return begin, end, *entries, offset
 
     def scalar_arguments(self) -> tuple:
         return (float(self.discount), float(self.failure_penalty), float(self.hotel_cost),
@@ -681,11 +704,8 @@ class GuidanceMDP:
         action = np.asarray(action, dtype=np.int64)
         if not self.feasible[np.arange(self.n_states), action].all():
             raise ValueError("policy_system: the policy takes an infeasible action")
-        n, nnz = self.n_states, self.kernel.nnz
-        target, weight = np.empty(nnz, dtype=np.int32), np.empty(nnz)
-        begin, end, offset = policy_rows(
-            *self.backup_arguments(), self.offset_field(np.zeros(n)).T.copy(),
-            self.lattice.level_states(), action, target, weight)
+        n = self.n_states
+        begin, end, target, weight, offset = self.policy_entries(action)
         counts = end - begin
         entries = np.repeat(begin - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
         p = sp.csr_matrix((weight[entries], target[entries], np.concatenate(([0], np.cumsum(

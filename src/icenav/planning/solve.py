@@ -58,7 +58,6 @@ from icenav.planning.mdp import (
     GuidanceMDP,
     backup_jacobi,
     evaluate_policy,
-    policy_rows,
     sweep_gauss_seidel,
     sweep_policy_risk,
 )
@@ -225,8 +224,8 @@ class _PolicyEvaluation:
     def __init__(self, mdp: GuidanceMDP, arrays: tuple, scalars: tuple, w_field: np.ndarray):
         self.mdp, self.arrays, self.scalars, self.w_field = mdp, arrays, scalars, w_field
         self._action: np.ndarray | None = None
-        self._entries: tuple = ()
-        self._system: tuple = ()
+        self._system: tuple = ()  # (begin, end, target, weight, offset); its buffers reused
+        self._base = np.empty(0)
 
     def __call__(self, action: np.ndarray, value: np.ndarray, stop_change: float) -> int:
         """Evaluate ``action`` from ``value`` (updated in place); returns the sweeps made."""
@@ -240,17 +239,12 @@ class _PolicyEvaluation:
             return EVALUATION_SWEEPS
         penalty, gamma = mdp.failure_penalty, mdp.discount
         if self._action is None or not np.array_equal(action, self._action):
-            if self._action is None:  # room for the entries, reused by every policy
-                self._entries = (np.empty(mdp.kernel.nnz, dtype=np.int32),
-                                 np.empty(mdp.kernel.nnz))
             self._action = action.copy()
-            begin, end, offset = policy_rows(*self.arrays, self.w_field.T.copy(),
-                                             lat.level_states(), action, *self._entries)
-            self._system = (begin, end, *self._entries, offset,
-                            mdp.policy_rewards(action) + (gamma - 1.0) * penalty)
+            self._system = mdp.policy_entries(action, self._system[2:4] or None)
+            self._base = mdp.policy_rewards(action) + (gamma - 1.0) * penalty
         offsets = value - penalty
-        sweeps, _ = evaluate_policy(*self._system, gamma, offsets, EVALUATION_BLOCKS,
-                                    EVALUATION_SWEEPS, stop_change, True)
+        sweeps, _ = evaluate_policy(*self._system, self._base, gamma, offsets,
+                                    EVALUATION_BLOCKS, EVALUATION_SWEEPS, stop_change, True)
         value[:] = offsets + penalty
         self.w_field[lat.state_column, lat.state_level] = offsets
         return sweeps
