@@ -18,7 +18,14 @@ from typing import Any
 
 from icenav.config import DataConfig, Mission
 from icenav.errors import InputError, MissionError
-from icenav.experiment import ExperimentResult, redraw_report, run_experiment, solve_guidance
+from icenav.experiment import (
+    ExperimentResult,
+    ReleasePlan,
+    plan_release,
+    redraw_report,
+    run_experiment,
+    solve_guidance,
+)
 from icenav.mission import load_mission, resolve, write_mission
 from icenav.mission.keys import parse_value
 from icenav.ocean.dataset import validate_record
@@ -113,6 +120,15 @@ def run(mission: Mission, out_dir: str | Path, *, progress: bool = True,
         resolved = resolve(mission, "run", source)
         with open_cluster(mission.data, scheduler, workers, worker_memory) as dask_cluster:
             return run_experiment(resolved, out_dir, progress=progress, cluster=dask_cluster)
+
+
+def release(mission: Mission, out_dir: str | Path, *, progress: bool = True,
+            source: str = "mission") -> ReleasePlan:
+    """``icenav release``: check the mission, then plan where to release the floats into
+    ``out_dir`` (``icenav.experiment.release``; the stage cache in ``<out>/cache``)."""
+    with output_lock(out_dir):
+        resolved = resolve(mission, "run", source)
+        return plan_release(resolved, out_dir, progress=progress)
 
 
 @dataclass(frozen=True)

@@ -140,6 +140,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_release(args: argparse.Namespace) -> int:
+    from icenav import app
+
+    result = app.release(_mission(args), args.out, progress=not args.quiet, source=_source(args))
+    print(result.text)
+    print(f"\nOutputs written to {args.out} (release.csv, release.json, release_map.png, "
+          "release_times.png)")
+    return EXIT_OK
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from icenav import app
 
@@ -278,6 +288,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.set_defaults(func=cmd_run)
 
+    p = sub.add_parser("release", help="where to release the floats: the MDP's exact reach "
+                                       "probability from every open-water point, the best one "
+                                       "and the mission's start confirmed by rollouts")
+    _add_data_options(p, plan=True)
+    _add_out(p)
+    _add_flight_options(p)
+    _add_target(p)
+    _add_common(p)
+    p.set_defaults(func=cmd_release)
+
     p = sub.add_parser("sweep", help="run the experiment for each value of a mission key: one "
                                      "table and figure of the reached fractions against it")
     p.add_argument("keys", metavar="KEY[,KEY...]",
@@ -301,8 +321,6 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     """The options of ``run`` (and ``sweep``)."""
     _add_data_options(p, plan=True)
     _add_out(p)
-    p.add_argument("--rollouts", type=int, metavar="N",
-                   help="vehicles per policy (experiment.rollouts)")
     p.add_argument("--compare-in-sample", action="store_true",
                    help="with --plan-data (or [plan]): also fly the policies in the planning "
                         "model and report in- and out-of-sample rows side by side "
@@ -310,15 +328,22 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oracle", action="store_true",
                    help="also compute the clairvoyant oracle and each policy's regret against "
                         "it (experiment.oracle)")
+    _add_flight_options(p)
+    _add_target(p)
+    _add_cluster_options(p)
+    _add_common(p)
+
+
+def _add_flight_options(p: argparse.ArgumentParser) -> None:
+    """How many vehicles fly, from where, for how long (``run``, ``sweep``, ``release``)."""
+    p.add_argument("--rollouts", type=int, metavar="N",
+                   help="vehicles per policy (experiment.rollouts)")
     p.add_argument("--seed", type=int, help="random seed (experiment.seed)")
     p.add_argument("--horizon-days", type=float, metavar="D",
                    help="time limit of each rollout (experiment.horizon_days)")
     p.add_argument("--start", metavar="X,Y,Z",
                    help="release point in the dataset's horizontal coordinates, z in m "
                         "(start.position; default: the strongest inflow at the ice front)")
-    _add_target(p)
-    _add_cluster_options(p)
-    _add_common(p)
 
 
 def _is_user_error(error: BaseException) -> bool:

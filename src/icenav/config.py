@@ -747,11 +747,16 @@ class StartConfig(_Strict):
     Attributes:
         position: [x, y, z]: x, y in the dataset's horizontal coordinates (degrees east and
             north on a spherical grid, metres on a Cartesian one), z in m, negative downward.
-            Not set: automatic, on the ice-front face with the strongest time-mean inflow.
+            Not set: automatic (``automatic``).
+        automatic: how the automatic start is chosen: "inflow", on the ice-front face with
+            the strongest time-mean inflow; "forecast", the lattice state over open water
+            from which the solved MDP policy's exact probability of arrival within the
+            horizon is highest (``icenav release`` ranks them all and flies the best).
     """
 
     position: tuple[float, float, float] | None = Field(
         None, examples=[(25000.0, 10000.0, -450.0)])
+    automatic: Literal["inflow", "forecast"] = "inflow"
 
 
 #: Characters allowed in an end region's name (they name CF flags in the trajectory file).

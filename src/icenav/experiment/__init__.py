@@ -8,7 +8,8 @@ from icenav.experiment.protocol import (
     solve_guidance,
     start_outlook,
 )
+from icenav.experiment.release import ReleasePlan, plan_release
 from icenav.experiment.stages import PlanningStages, StageCache
 
-__all__ = ["ExperimentResult", "PlanningStages", "StageCache", "redraw_report",
-           "run_experiment", "solve_guidance", "start_outlook"]
+__all__ = ["ExperimentResult", "PlanningStages", "ReleasePlan", "StageCache", "plan_release",
+           "redraw_report", "run_experiment", "solve_guidance", "start_outlook"]

@@ -34,18 +34,19 @@ import json
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from icenav._version import __version__
 from icenav.config import ExperimentConfig
+from icenav.errors import MissionError
 from icenav.experiment.stages import PlanningStages, StageCache
 from icenav.guidance.registry import build_controller
-from icenav.mission.resolve import ResolvedMission
+from icenav.mission.resolve import FORECAST_START, ResolvedMission
 from icenav.ocean.cavity import Cavity
-from icenav.ocean.regions import Region
+from icenav.ocean.regions import Region, start_problem
 from icenav.outputs import (
     data_record,
     output_folder,
@@ -57,6 +58,12 @@ from icenav.outputs import (
     write_provenance,
 )
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
+from icenav.planning.reach import (
+    ReachForecast,
+    forecast_reach,
+    rank_candidates,
+    release_candidates,
+)
 from icenav.report import (
     format_table,
     oracle_summary,
@@ -71,7 +78,7 @@ from icenav.report import (
     write_table,
     write_trajectories,
 )
-from icenav.simulation.montecarlo import simulate
+from icenav.simulation.montecarlo import decision_count, simulate
 from icenav.simulation.outcomes import Outcome
 from icenav.simulation.sensing import sensor_for
 
@@ -93,25 +100,73 @@ class ExperimentResult:
     out_dir: Path
 
 
-def _model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
+def model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
     """The release point in the planning model's local metres."""
     x, y, z = resolved.start
     mx, my = resolved.cavity.grid.local_to(resolved.model.grid, x, y)
     return float(mx), float(my), z
 
 
-def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
-    """Whether an end region is reachable from the lattice state nearest the start (see
-    ``GuidanceMDP.reaches_end``, on the MDP rebuilt from the flow statistics), with V* there."""
+def policy_forecast(resolved: ResolvedMission, stages: PlanningStages,
+             tracked_states=()) -> tuple[GuidanceMDP, ReachForecast]:
+    """The planning model's MDP (rebuilt from the flow statistics) and the solved policy's
+    exact outcome probabilities within the experiment's horizon (``planning.reach``)."""
     m = resolved.mission
+    mdp = GuidanceMDP.build(stages.store.lattice, resolved.model.geometry,
+                            stages.flow_statistics, m.planner, m.vehicle)
+    return mdp, forecast_reach(mdp, stages.store.action, decision_count(m.experiment, m.planner),
+                               tracked_states=tracked_states)
+
+
+def with_forecast_start(resolved: ResolvedMission, stages: PlanningStages) -> ResolvedMission:
+    """``resolved`` with the start of ``start.automatic = "forecast"``: the release candidate
+    (``planning.reach.release_candidates``) of best forecast that is navigable and outside the
+    end regions in the truth, at its lattice node; unchanged when it has a start already."""
+    if resolved.start is not None:
+        return resolved
+    store, model, cavity = stages.store, resolved.model, resolved.cavity
+    _, outcomes = policy_forecast(resolved, stages)
+    ranked = rank_candidates(outcomes, release_candidates(store.lattice, model.geometry))
+    x, y, z = (a[ranked] for a in store.lattice.state_positions())
+    tx, ty = model.grid.local_to(cavity.grid, x, y)
+    usable = [k for k in range(ranked.size)
+              if start_problem(cavity.geometry, resolved.regions, tx[k], ty[k], z[k]) is None]
+    if not usable:
+        raise MissionError([f"start.automatic = \"forecast\": no lattice state over open water "
+                            f"of the planning model {model.source} is a usable start in the "
+                            f"truth {cavity.source}: give start.position or widen "
+                            "planner.sea_margin_km"])
+    k = usable[0]
+    xn, yn = (float(v) for v in cavity.grid.to_native(tx[k], ty[k]))
+    text = (f"{FORECAST_START}: x = {xn:.6g}, y = {yn:.6g}, z = {z[k]:.1f} m (forecast "
+            f"{100 * outcomes.reach_any[ranked[k]]:.1f} % within the horizon)")
+    return replace(resolved, start=(float(tx[k]), float(ty[k]), float(z[k])), start_text=text)
+
+
+def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
+    """What the planning model expects from the lattice state nearest the start, on the MDP
+    rebuilt from the flow statistics: whether an end region is reachable at all
+    (``GuidanceMDP.reaches_end``), V* there, and the solved policy's exact probabilities of
+    reaching, being lost and timing out within the experiment's horizon, with its arrival
+    times (``planning.reach``: the ``mdp`` policy's forecast, before any vehicle flies)."""
     store: PolicyStore = stages.store
-    statistics: FlowStatistics = stages.flow_statistics
-    state, distance = store.nearest_state(*_model_start(resolved))
-    mdp = GuidanceMDP.build(store.lattice, resolved.model.geometry, statistics, m.planner,
-                            m.vehicle)
-    return {"start_state": int(state[0]), "nearest_state_distance_m": float(distance[0]),
-            "v_star_at_start": float(store.value[int(state[0])]),
-            "reaches_end_region": mdp.reaches_end(int(state[0]))}
+    state, distance = store.nearest_state(*model_start(resolved))
+    start = int(state[0])
+    mdp, outcomes = policy_forecast(resolved, stages, tracked_states=[start])
+    return {"start_state": start, "nearest_state_distance_m": float(distance[0]),
+            "v_star_at_start": float(store.value[start]),
+            "reaches_end_region": mdp.reaches_end(start),
+            "mdp_forecast": outcomes.at(start)}
+
+
+def forecast_text(outlook: dict) -> str:
+    """The ``mdp`` policy's forecast (``start_outlook``) as a line under the results table."""
+    forecast = outlook["mdp_forecast"]
+    median = forecast.get("median_arrival_h")
+    return (f"Planning model's exact forecast for MDP (its chain on the lattice, from the state "
+            f"nearest the start): reached {100 * forecast['reached']:.1f} %, lost "
+            f"{100 * forecast['lost']:.1f} %, timed out {100 * forecast['timed_out']:.1f} %"
+            + ("" if median is None else f", median arrival {median:.0f} h") + ".")
 
 
 def _planning_summary(stages: PlanningStages) -> str:
@@ -130,7 +185,7 @@ def _planning_summary(stages: PlanningStages) -> str:
     )
 
 
-def _plan(resolved: ResolvedMission, out: Path, progress: bool, cluster,
+def plan_stages(resolved: ResolvedMission, out: Path, progress: bool, cluster,
           run_id: str) -> PlanningStages:
     """Provenance (of run ``run_id``), the record scans and the planning stages (on the model),
     through the stage cache."""
@@ -177,7 +232,7 @@ def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     """
     out = output_folder(out_dir)
     with outputs_in_progress(out, "solve") as outputs:
-        stages = _plan(resolved, out, progress, cluster, outputs.run_id)
+        stages = plan_stages(resolved, out, progress, cluster, outputs.run_id)
         maps = write_policy_maps(out, stages.store, resolved.model,
                                  regions=resolved.model_regions,
                                  caption=f"Planned on {resolved.model.source}")
@@ -204,7 +259,7 @@ def acoustic_sources(resolved: ResolvedMission, cavity: Cavity
                  for c in (cavity, resolved.model))
 
 
-def _fly(resolved: ResolvedMission, store: PolicyStore, statistics: FlowStatistics,
+def fly_policies(resolved: ResolvedMission, store: PolicyStore, statistics: FlowStatistics,
          cavity: Cavity, regions: list[Region], start: tuple[float, float, float],
          progress: bool, cluster, timings: dict, label: str = "",
          experiment: ExperimentConfig | None = None) -> tuple[dict, dict]:
@@ -339,19 +394,20 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     ``results.json``) when the solved policy expects no arrival from the start
     (``start_outlook``).
     """
-    if resolved.start is None:
+    if resolved.start is None and resolved.start_text != FORECAST_START:
         raise ValueError("the mission was resolved without a start: resolve it for 'run'")
     cavity, m = resolved.cavity, resolved.mission
     regions = list(resolved.regions)
-    start = resolved.start
     experiment = m.experiment
     out = output_folder(out_dir)
     with outputs_in_progress(out, "run") as outputs:
         timings: dict[str, float] = {}
 
         clock = time.perf_counter()
+        stages = plan_stages(resolved, out, progress, cluster, outputs.run_id)
+        resolved = with_forecast_start(resolved, stages)
+        start = resolved.start
         log.info(resolved.start_text)
-        stages = _plan(resolved, out, progress, cluster, outputs.run_id)
         store = stages.store
         timings["planning"] = time.perf_counter() - clock
         log.info(_planning_summary(stages))
@@ -364,19 +420,22 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                        "region; every vehicle will time out or fail")
             log.warning(warning)
 
-        rollouts, diagnostics = _fly(resolved, store, stages.flow_statistics, resolved.cavity,
-                                     regions, start, progress, cluster, timings)
+        rollouts, diagnostics = fly_policies(resolved, store, stages.flow_statistics,
+                                             resolved.cavity, regions, start, progress, cluster,
+                                             timings)
         in_sample = None
         if experiment.compare_in_sample and not resolved.in_sample:
             log.info("in-sample comparison: %s", _in_sample_text(resolved))
             if not resolved.model_in_truth_record:
-                in_sample, _ = _fly(resolved, store, stages.flow_statistics, resolved.model,
-                                    list(resolved.model_regions), _model_start(resolved),
-                                    progress, None, timings, "in_sample_")
+                in_sample, _ = fly_policies(resolved, store, stages.flow_statistics,
+                                            resolved.model, list(resolved.model_regions),
+                                            model_start(resolved), progress, None, timings,
+                                            "in_sample_")
             else:  # a window of the truth's own record: released inside the planning window
                 inside = experiment.model_copy(update={"release_window_days": m.plan.windows[0]})
-                in_sample, _ = _fly(resolved, store, stages.flow_statistics, cavity, regions,
-                                    start, progress, None, timings, "in_sample_", inside)
+                in_sample, _ = fly_policies(resolved, store, stages.flow_statistics, cavity,
+                                            regions, start, progress, None, timings,
+                                            "in_sample_", inside)
 
         oracle = None
         if experiment.oracle:
@@ -426,7 +485,8 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         title = _table_title(parameters)
         sources = _sources(parameters)
         flight_caption, map_caption = _captions(parameters)
-        table_text = _titled(format_table(summaries, oracle), title)
+        forecast = [forecast_text(outlook)]
+        table_text = _titled(format_table(summaries, oracle) + forecast[0], title)
         if in_sample is not None:
             in_sample_summaries = summarise_all(in_sample)
             in_sample_title = f"In sample: {_in_sample_text(resolved)}:"
@@ -439,10 +499,11 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         outputs.add(write_trajectories(out / "trajectories.nc", rollouts,
                                        parameters=parameters, grid=cavity.grid,
                                        regions=regions))
-        outputs.add(*write_table(out, summaries, title=title, sources=sources, oracle=oracle))
+        outputs.add(*write_table(out, summaries, title=title, sources=sources, oracle=oracle,
+                                 notes=forecast))
         outputs.add(*write_policy_maps(out, store, resolved.model,
                                        regions=resolved.model_regions,
-                                       start_xy=_model_start(resolved)[:2],
+                                       start_xy=model_start(resolved)[:2],
                                        caption=map_caption).values())
         outputs.add(*write_figures(out, rollouts, cavity, regions=regions,
                                    caption=flight_caption).values())
@@ -494,9 +555,10 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
     notes = _changed_since_the_run(out, parameters)
     title = _table_title(parameters)
     flight_caption, map_caption = _captions(parameters)
+    forecast = _recorded_forecast(parameters)
     with outputs_in_progress(out, "report") as outputs:
         outputs.add(*write_table(out, summaries, title=title, sources=_sources(parameters),
-                                 oracle=oracle))
+                                 oracle=oracle, notes=forecast))
         outputs.add(*write_figures(out, rollouts, cavity, regions=regions,
                                    caption=flight_caption).values())
         store_path = out / "cache" / Path(parameters["policy_store"]["path"]).name
@@ -511,7 +573,17 @@ def redraw_report(out_dir: str | Path, *, cavity: Cavity | None = None,
                 regions=regions if model_regions is None else model_regions,
                 start_xy=tuple(parameters["start"]["local_m"][:2]),
                 caption=map_caption).values())
-    return "\n".join([_titled(format_table(summaries, oracle), title), *notes])
+    return "\n".join([_titled(format_table(summaries, oracle), title) + "".join(forecast),
+                      *notes])
+
+
+def _recorded_forecast(parameters: dict) -> list[str]:
+    """The forecast line of a finished run's recorded ``start_outlook`` (none for a run that
+    predates the forecast or whose record of it cannot be read)."""
+    try:
+        return [forecast_text(parameters["start_outlook"])]
+    except (KeyError, TypeError, ValueError):
+        return []
 
 
 def _changed_since_the_run(out: Path, parameters: dict) -> list[str]:

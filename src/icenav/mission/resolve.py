@@ -48,7 +48,8 @@ class ResolvedMission:
         regions: the end regions in the truth's local metres (empty for purpose ``"data"``).
         lattice: the planning lattice, on the model (purposes ``"solve"`` and ``"run"``).
         start: the release point (x, y, z) in the truth's local metres, z negative down
-            (purpose ``"run"``), else None.
+            (purpose ``"run"``; None until the plan is made with ``start.automatic =
+            "forecast"``, ``icenav.experiment.with_forecast_start``), else None.
         start_text: how the start was chosen, for the record.
         cavity_given: the cavity was handed to ``resolve`` rather than opened from
             ``mission.data`` (which then need not describe it).
@@ -176,12 +177,19 @@ def _region_problems(mission: Mission, cavity: Cavity, label: str = ""
     return problems, regions
 
 
+#: How the start is chosen with ``start.automatic = "forecast"`` (after planning).
+FORECAST_START = ("automatic start at the best exact forecast of the MDP policy among the "
+                  "lattice states over open water")
+
+
 def _start(mission: Mission, cavity: Cavity, regions: list[Region], model: Cavity,
            model_regions: list[Region]) -> tuple[tuple[float, float, float] | None, str,
                                                   list[str]]:
     """(start in the truth's local m, how it was chosen, problems). The automatic start is
     found on the model (what a mission planner has) and must be usable in the truth."""
     position = mission.start.position
+    if position is None and mission.start.automatic == "forecast":
+        return None, FORECAST_START, []
     if position is None:
         try:
             start, text = choose_start(model, model_regions, mission.planner.sample_fraction)

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -501,6 +502,23 @@ def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_row
 
 
 # ----------------------------------------------------------------------------- the model
+class PolicyChain(NamedTuple):
+    """A fixed policy on the guidance MDP as an absorbing Markov chain on its states.
+
+    Attributes:
+        transitions: (n_states, n_states) CSR P_π(s, s'), the probability that one decision
+            period from state s ends at state s' (row sums below 1 where mass is absorbed).
+        arrival: (n_states, n_regions) probability that the step from s ends in each end region.
+        lost: (n_states,) probability that the step from s ends in failure (outside navigable
+            water or the domain); each row of ``transitions`` plus ``arrival`` plus ``lost``
+            sums to 1.
+    """
+
+    transitions: sp.csr_matrix
+    arrival: np.ndarray
+    lost: np.ndarray
+
+
 @dataclass(frozen=True, eq=False)
 class GuidanceMDP:
     """The compact guidance MDP (see the module docstring).
@@ -655,14 +673,18 @@ class GuidanceMDP:
         return np.ascontiguousarray(self.offset_field(np.full(self.n_states,
                                                               self.failure_penalty)).T)
 
-    def policy_entries(self, action: np.ndarray, entries: tuple | None = None) -> tuple:
+    def policy_entries(self, action: np.ndarray, entries: tuple | None = None,
+                       terminal: np.ndarray | None = None) -> tuple:
         """The linear system of the policy ``action`` in state space (``policy_rows``):
         (begin, end, target, weight, offset). ``entries``: the (target int32, weight float64)
-        buffers to write into, each ``kernel.nnz`` long (new ones when None)."""
+        buffers to write into, each ``kernel.nnz`` long (new ones when None). ``terminal``:
+        the (n_levels, n_columns) field that ``offset`` sums over the entries at terminal nodes
+        (default: W = Vext − penalty, the terminal values less the failure penalty)."""
         if entries is None:
             entries = (np.empty(self.kernel.nnz, dtype=np.int32), np.empty(self.kernel.nnz))
+        field = self._terminal_offsets_by_level if terminal is None else terminal
         begin, end, offset = policy_rows(*self.backup_arguments(),
-                                         self._terminal_offsets_by_level,
+                                         np.ascontiguousarray(field, dtype=np.float64),
                                          self.lattice.level_states(),
                                          np.asarray(action, dtype=np.int64), *entries)
         return begin, end, *entries, offset
@@ -694,6 +716,35 @@ class GuidanceMDP:
         return (lat.column_states()[columns, levels], lat.column_kinds()[columns, levels],
                 terminal[columns, levels])
 
+    def policy_chain(self, action: np.ndarray) -> PolicyChain:
+        """The policy ``action`` as an absorbing Markov chain on the states (``PolicyChain``):
+        the kernel entries of each state's action, those at states merged per target state,
+        those at end nodes summed per region, and the rest of the state's unit mass (failure
+        nodes, samples that leave navigable water or the domain) lost."""
+        action = np.asarray(action, dtype=np.int64)
+        if action.shape != (self.n_states,):
+            raise ValueError(f"the policy must give one action per state ({self.n_states}), "
+                             f"got shape {action.shape}")
+        bad = ~self.feasible[np.arange(self.n_states), action]
+        if bad.any():
+            s = int(np.argmax(bad))
+            raise ValueError(f"the policy takes an infeasible action: level {int(action[s])} "
+                             f"at state {s}")
+        lat = self.lattice
+        n = self.n_states
+        begin, end, target, weight, _ = self.policy_entries(action)
+        counts = end - begin
+        entries = np.repeat(begin - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        transitions = sp.csr_matrix((weight[entries], target[entries], np.concatenate(
+            ([0], np.cumsum(counts)))), shape=(n, n))
+        regions = lat.region.reshape(self.n_levels, lat.n_columns)
+        arrival = np.column_stack([
+            self.policy_entries(action, terminal=(regions == r).astype(np.float64))[-1]
+            for r in range(len(lat.region_names))]).reshape(n, len(lat.region_names))
+        state_mass = np.asarray(transitions.sum(axis=1)).ravel()
+        lost = np.maximum(1.0 - state_mass - arrival.sum(axis=1), 0.0)
+        return PolicyChain(transitions, arrival, lost)
+
     def policy_system(self, action: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """(P_π, c_π) with V_π = r_π + γ · (P_π @ V_π + c_π) for the policy ``action``.
 
@@ -701,19 +752,9 @@ class GuidanceMDP:
         expected terminal reward collected on the step (failure and end regions): the policy's
         expected return, whatever the model's ``risk_level``.
         """
-        action = np.asarray(action, dtype=np.int64)
-        if not self.feasible[np.arange(self.n_states), action].all():
-            raise ValueError("policy_system: the policy takes an infeasible action")
-        n = self.n_states
-        begin, end, target, weight, offset = self.policy_entries(action)
-        counts = end - begin
-        entries = np.repeat(begin - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-        p = sp.csr_matrix((weight[entries], target[entries], np.concatenate(([0], np.cumsum(
-            counts)))), shape=(n, n))
-        # the failure penalty on all mass that does not reach a state; end nodes add R − penalty
-        state_mass = np.asarray(p.sum(axis=1)).ravel()
-        c = self.failure_penalty * (1.0 - state_mass) + offset
-        return p, c
+        chain = self.policy_chain(action)
+        lump = chain.arrival @ self.lattice.region_rewards
+        return chain.transitions, self.failure_penalty * chain.lost + lump
 
     def reaches_end(self, state: int) -> bool:
         """Whether some policy reaches an end region from ``state`` with positive probability.

@@ -492,6 +492,104 @@ def figure_policy_map(x, y, z_levels, depth_change, *, z_m: float, cavity=None,
     return fig
 
 
+def figure_release_map(lattice, reach_any: np.ndarray, candidates: np.ndarray, *,
+                       cavity=None, regions: Sequence[Region] = (),
+                       recommended_xy: tuple[float, float] | None = None,
+                       start_xy: tuple[float, float] | None = None,
+                       panel_width_in: float = 6.0) -> Figure:
+    """The release-probability map: for every lattice column, the highest probability over
+    its levels that the MDP policy reaches an end region within the horizon (exact, planning
+    model), with the candidate release columns (over open water) outlined, the recommended
+    release point and the mission's start.
+
+    Args:
+        lattice: the planning lattice (``icenav.planning.Lattice``), local m.
+        reach_any: (n_states,) reach probability of every state.
+        candidates: state indices of the candidate release points.
+        recommended_xy, start_xy: local m.
+    """
+    reach_any = np.asarray(reach_any, dtype=np.float64)
+    index = np.asarray(lattice.state_index)
+    field = np.full(index.shape, np.nan)
+    field[index >= 0] = reach_any[index[index >= 0]]
+    best = np.full(field.shape[1:], np.nan)
+    has_state = np.isfinite(field).any(axis=0)
+    best[has_state] = np.nanmax(field[:, has_state], axis=0)
+    x, y = np.asarray(lattice.x), np.asarray(lattice.y)
+    fig, ax = _map_figure(x, y, cavity, regions, panel_width_in)
+    mesh = ax.pcolormesh(x / 1000, y / 1000, np.ma.masked_invalid(best), shading="nearest",
+                         cmap=cmocean.cm.haline, vmin=0.0, vmax=1.0, rasterized=True)
+    fig.colorbar(mesh, ax=ax, shrink=0.85, label="P(reach) from the best depth")
+    columns = np.unique(lattice.state_column[np.asarray(candidates, dtype=np.int64)])
+    nx = x.size
+    ax.scatter(x[columns % nx] / 1000, y[columns // nx] / 1000, s=14, marker="s",
+               facecolors="none", edgecolors="black", linewidths=0.5, zorder=4)
+    handles = [Line2D([], [], color="black", marker="s", mfc="none", ls="", ms=5,
+                      label="candidate release column")]
+    if recommended_xy is not None:
+        ax.scatter([recommended_xy[0] / 1000], [recommended_xy[1] / 1000], s=160, marker="*",
+                   c="#ffd700", edgecolors="black", linewidths=0.8, zorder=6)
+        handles.append(Line2D([], [], color="black", marker="*", mfc="#ffd700", ls="", ms=11,
+                              label="recommended release"))
+    if start_xy is not None:
+        ax.scatter([start_xy[0] / 1000], [start_xy[1] / 1000], s=70, marker="^", c="white",
+                   edgecolors="black", linewidths=0.8, zorder=5)
+        handles.append(Line2D([], [], color="black", marker="^", mfc="white", ls="", ms=8,
+                              label="mission start"))
+    if cavity is not None:
+        handles += _cavity_legend_handles(_geometry(cavity), regions)
+    ax.legend(handles=handles, loc="best", fontsize="small", framealpha=0.8)
+    ax.set_title("Release map: exact reach probability of the MDP policy")
+    return fig
+
+
+def figure_release_times(by_release_time: Sequence[Mapping]) -> Figure:
+    """Reached fraction (Wilson 95 % intervals) of each flight by release time (days of the
+    record): ``by_release_time`` rows as ``icenav.experiment.release`` writes them."""
+    fig = Figure(figsize=(6.4, 3.6), layout="constrained")
+    ax = fig.add_subplot()
+    names = [k for k in by_release_time[0] if k not in ("from_day", "to_day")]
+    centre = np.array([0.5 * (row["from_day"] + row["to_day"]) for row in by_release_time])
+    width = np.array([row["to_day"] - row["from_day"] for row in by_release_time])
+    for offset, name in zip(np.linspace(-0.12, 0.12, len(names)), names, strict=True):
+        cells = [row[name] for row in by_release_time]
+        fraction = np.array([np.nan if c["reached_fraction"] is None else c["reached_fraction"]
+                             for c in cells])
+        ci = np.array([[np.nan, np.nan] if c["reached_ci95"] is None else c["reached_ci95"]
+                       for c in cells])
+        ax.errorbar(centre + offset * width, 100 * fraction,
+                    yerr=100 * np.abs(np.vstack([fraction - ci[:, 0], ci[:, 1] - fraction])),
+                    marker="o", capsize=3, ls="-", label=name)
+    ax.set_xlabel("release time [days of the record]")
+    ax.set_ylabel("reached [%]")
+    ax.set_ylim(0, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    ax.set_title("MDP flown in the truth, by release time")
+    return fig
+
+
+def write_release_figures(folder: str | Path, lattice, reach_any: np.ndarray,
+                          candidates: np.ndarray, cavity=None, *,
+                          regions: Sequence[Region] = (),
+                          recommended_xy: tuple[float, float] | None = None,
+                          start_xy: tuple[float, float] | None = None,
+                          by_release_time: Sequence[Mapping] = (), caption: str | None = None,
+                          dpi: int = 150) -> dict[str, Path]:
+    """Write ``release_map.png`` (``figure_release_map``) and, with ``by_release_time``,
+    ``release_times.png`` into ``folder``, under ``caption``."""
+    folder = Path(folder)
+    paths = {"release_map": save_figure(_captioned(figure_release_map(
+        lattice, reach_any, candidates, cavity=cavity, regions=regions,
+        recommended_xy=recommended_xy, start_xy=start_xy), caption),
+        folder / "release_map.png", dpi)}
+    if by_release_time:
+        paths["release_times"] = save_figure(_captioned(figure_release_times(by_release_time),
+                                                        caption),
+                                             folder / "release_times.png", dpi)
+    return paths
+
+
 def lattice_maps(store) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A solved policy (``icenav.planning.store.PolicyStore``) as lattice arrays for the maps.
 

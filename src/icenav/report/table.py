@@ -10,7 +10,7 @@ import csv
 import io
 import json
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -389,12 +389,12 @@ def table_csv(summaries: Mapping[str, dict], sources: tuple[str, str] | None = N
 
 def write_table(folder: str | Path, summaries: Mapping[str, dict], stem: str = "table",
                 title: str | None = None, sources: tuple[str, str] | None = None,
-                oracle: Mapping | None = None) -> tuple[Path, Path]:
+                oracle: Mapping | None = None, notes: Sequence[str] = ()) -> tuple[Path, Path]:
     """Write ``<stem>.txt`` (text table, under ``title`` when given; the oracle's line with
-    ``oracle``) and ``<stem>.csv`` (with ``sources``, see ``table_csv``) into ``folder``
-    atomically."""
+    ``oracle``; ``notes`` as lines below it) and ``<stem>.csv`` (with ``sources``, see
+    ``table_csv``) into ``folder`` atomically."""
     folder = Path(folder)
-    table = format_table(summaries, oracle)
+    table = format_table(summaries, oracle) + "".join(f"{note}\n" for note in notes)
     text = table if title is None else f"{title}\n{table}"
     return (write_text(folder / f"{stem}.txt", text),
             write_text(folder / f"{stem}.csv", table_csv(summaries, sources)))

@@ -308,6 +308,13 @@ class _StepRequest(NamedTuple):
     target: np.ndarray
 
 
+def decision_count(experiment: ExperimentConfig, planner: PlannerConfig) -> int:
+    """Decisions a vehicle takes in the horizon: ⌈horizon_days · 86400 / decision_period_s⌉ (a
+    last, shorter period where they do not divide)."""
+    horizon = experiment.horizon_days * SECONDS_PER_DAY
+    return max(1, math.ceil(horizon / planner.decision_period_s * (1 - 1e-12)))
+
+
 class _Flight:
     """What the groups of one ``simulate`` call share: the cavity, the end regions, the
     domain and the internal step (each group flies with its own controller and sensor)."""
@@ -325,7 +332,7 @@ class _Flight:
         # a group asks for a whole decision period's steps at once where the record is held
         # whole (then there is one group); interleaved groups take one step at a time
         self.whole_periods = cavity.flow.cache_info().whole_record or cavity.flow.times.size == 1
-        self.n_decisions = max(1, math.ceil(self.horizon / self.period * (1 - 1e-12)))
+        self.n_decisions = decision_count(experiment, planner)
 
     def interleave(self, flights: list[Generator[_StepRequest, tuple, Rollouts]],
                    offsets: Sequence[float]) -> list[Rollouts]:

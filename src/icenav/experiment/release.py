@@ -1,0 +1,228 @@
+"""Release planning (``icenav release``): where along the ice front a ship should release the
+floats, from the solved policy's exact outcome probabilities, confirmed by Monte Carlo.
+
+Every lattice state over open water (a column of the planning model that is wet and not under
+the ice, inside the sea margin: where a ship can put a float in, at any depth the lattice holds
+above the vehicle's depth rating) is a candidate release point. Its probability of reaching an
+end region within the experiment's horizon under the MDP policy is exact on the planning model
+(``planning.reach``); the candidates are ranked by it (ties: the shorter mean arrival), and the
+best one is recommended. The recommendation and the mission's own start (given, or the
+automatic start at the strongest ice-front inflow) are then both flown by
+``experiment.rollouts`` vehicles in the truth under the MDP policy, released at the same random
+times, so the forecast is confirmed (or not) by the simulator: the chain ignores the flow's
+correlation in time and spreads each step over its lattice cell, and can be off by tens of
+percentage points at some places. The flights' outcomes by release time say when to release.
+
+Outputs: ``release.csv`` (every candidate, best first), ``release.json`` (the recommendation,
+the start, their forecasts and flights, the outcomes by release time, provenance),
+``release_map.png`` (the forecast over the cavity, best depth of each column, the candidates,
+the recommendation and the start) and ``release_times.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from icenav._version import __version__
+from icenav.atomic import write_text
+from icenav.errors import MissionError
+from icenav.experiment.protocol import (
+    fly_policies,
+    model_start,
+    plan_stages,
+    policy_forecast,
+    with_forecast_start,
+)
+from icenav.mission.resolve import ResolvedMission
+from icenav.ocean.regions import start_problem
+from icenav.outputs import data_record, output_folder, outputs_in_progress
+from icenav.planning.reach import ReachForecast, rank_candidates, release_candidates
+from icenav.report.figures import write_release_figures
+from icenav.report.table import jsonable, summarise, wilson_interval
+from icenav.simulation.outcomes import Outcome
+
+log = logging.getLogger("icenav")
+
+#: Candidates flown (the best depth of each of the best columns of the forecast).
+CONFIRMED = 3
+
+#: Release-time bins of the flights' outcomes over the release window.
+RELEASE_TIME_BINS = 5
+
+CSV_COLUMNS = ("rank", "x", "y", "z_m", "reached", "lost", "timed_out", "mean_arrival_h")
+
+
+@dataclass
+class ReleasePlan:
+    """What ``plan_release`` produced.
+
+    Attributes:
+        results: the content of ``release.json``.
+        text: a readable summary.
+        out_dir: the output folder.
+    """
+
+    results: dict
+    text: str
+    out_dir: Path
+
+
+def _candidates_csv(resolved: ResolvedMission, forecast: ReachForecast,
+                    ranked: np.ndarray) -> str:
+    lattice, grid = resolved.lattice, resolved.model.grid
+    x, y, z = (a[ranked] for a in lattice.state_positions())
+    xn, yn = grid.to_native(x, y)
+    mean_h = forecast.mean_arrival_decisions[ranked] * forecast.decision_period_s / 3600.0
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for rank, row in enumerate(zip(np.atleast_1d(xn), np.atleast_1d(yn), z,
+                                   forecast.reach_any[ranked], forecast.lost[ranked],
+                                   forecast.timed_out[ranked], mean_h, strict=True), start=1):
+        writer.writerow([rank, *(f"{v:.6g}" for v in row[:3]),
+                         *(f"{v:.6f}" for v in row[3:6]),
+                         "" if np.isnan(row[6]) else f"{row[6]:.1f}"])
+    return buffer.getvalue()
+
+
+def _by_release_time(rollouts: dict, record_start_s: float) -> list[dict]:
+    """Each flight's reached fraction (with its Wilson 95 % interval) in ``RELEASE_TIME_BINS``
+    equal bins of release time (days since the record's first snapshot)."""
+    times = np.concatenate([r.start_time_s for r in rollouts.values()])
+    edges = np.linspace(times.min(), times.max(), RELEASE_TIME_BINS + 1)
+    rows = []
+    for k in range(RELEASE_TIME_BINS):
+        row = {"from_day": (edges[k] - record_start_s) / 86400.0,
+               "to_day": (edges[k + 1] - record_start_s) / 86400.0}
+        for name, batch in rollouts.items():
+            t = batch.start_time_s
+            inside = (t >= edges[k]) & ((t < edges[k + 1]) if k + 1 < RELEASE_TIME_BINS
+                                        else (t <= edges[k + 1]))
+            n, reached = int(inside.sum()), int(((batch.status == Outcome.REACHED) & inside).sum())
+            row[name] = {"n": n, "reached_fraction": reached / n if n else None,
+                         "reached_ci95": list(wilson_interval(reached, n)) if n else None}
+        rows.append(row)
+    return rows
+
+
+def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
+                 progress: bool = True) -> ReleasePlan:
+    """``icenav release`` for a mission resolved for ``"run"`` (module docstring)."""
+    m = resolved.mission
+    out = output_folder(out_dir)
+    with outputs_in_progress(out, "release") as outputs:
+        stages = plan_stages(resolved, out, progress, None, outputs.run_id)
+        store, model = stages.store, resolved.model
+        candidates = release_candidates(store.lattice, model.geometry)
+        if candidates.size == 0:
+            raise MissionError([
+                f"{model.source}: no lattice state lies over open water (wet and not under "
+                "the ice) to release from: the planning model has no open water in front of "
+                "the ice inside the sea margin (planner.sea_margin_km = "
+                f"{m.planner.sea_margin_km:g}); widen the margin or refine the lattice"])
+        resolved = with_forecast_start(resolved, stages)
+        start_state = int(store.nearest_state(*model_start(resolved))[0][0])
+        _, outcomes = policy_forecast(resolved, stages)
+        ranked = rank_candidates(outcomes, candidates)
+        _, first = np.unique(store.lattice.state_column[ranked], return_index=True)
+        shortlist = ranked[np.sort(first)[:CONFIRMED]]  # the best depth of the best columns
+        _, tracked = policy_forecast(resolved, stages, tracked_states=[*shortlist, start_state])
+        experiment = m.experiment.model_copy(update={"policies": ("mdp",)})
+        timings: dict[str, float] = {}
+        positions = np.column_stack(store.lattice.state_positions())
+        grid = resolved.cavity.grid
+        points, flights = [], {}
+        for rank, state in enumerate([*shortlist, start_state], start=1):
+            x, y, z = (float(v) for v in positions[state])
+            if rank > shortlist.size:
+                label, (tx, ty, z) = "start", resolved.start
+                how = resolved.start_text
+            else:
+                label, how = f"candidate {rank}", f"rank {rank} of the forecast"
+                tx, ty = (float(v) for v in model.grid.local_to(grid, x, y))
+                problem = start_problem(resolved.cavity.geometry, resolved.regions, tx, ty, z)
+                if problem is not None:
+                    log.warning("release candidate %d (x = %.6g, y = %.6g m on the planning "
+                                "model, z = %g m) is not flown: in the truth %s it is %s",
+                                rank, x, y, z, resolved.cavity.source, problem)
+                    continue
+            log.info("release planning: the MDP flown from %s", label)
+            rollouts, _ = fly_policies(resolved, store, stages.flow_statistics, resolved.cavity,
+                                       list(resolved.regions), (tx, ty, z), progress, None,
+                                       timings, f"{label.replace(' ', '_')}_", experiment)
+            flights[label] = rollouts["mdp"]
+            points.append({"label": label, "state": int(state), "how": how,
+                           "native": [*map(float, grid.to_native(tx, ty)), z],
+                           "local_m": [tx, ty, z], "forecast": tracked.at(int(state)),
+                           "monte_carlo": summarise(rollouts["mdp"])})
+        flown = [p for p in points if p["label"] != "start"]
+        if not flown:
+            raise MissionError([f"none of the {shortlist.size} best release candidates of the "
+                                f"planning model lies in navigable water of the truth "
+                                f"{resolved.cavity.source} (see the warnings)"])
+        best = max(flown, key=lambda p: (p["monte_carlo"]["reached_fraction"], -(
+            np.inf if p["monte_carlo"]["median_time_h"] is None
+            else p["monte_carlo"]["median_time_h"])))
+        x, y, _ = positions[best["state"]]
+        results = jsonable({
+            "icenav_version": __version__,
+            "run_id": outputs.run_id,
+            "data": data_record(resolved.cavity),
+            **({} if resolved.in_sample else {"planning_data": data_record(model)}),
+            "policy_store": {"path": stages.report["path"], "array_hash": store.array_hash},
+            "candidates": {"count": int(candidates.size),
+                           "meaning": "lattice states over open water (wet, not under the "
+                                      "ice), every level above the depth rating"},
+            "horizon_decisions": outcomes.decisions,
+            "recommended": best["label"],
+            "points": points,
+            "by_release_time": _by_release_time(flights, float(resolved.cavity.flow.times[0])),
+            "timings_s": timings,
+        })
+        outputs.add(write_text(out / "release.csv", _candidates_csv(resolved, outcomes,
+                                                                     ranked)))
+        outputs.add(*write_release_figures(
+            out, store.lattice, outcomes.reach_any, candidates, model,
+            regions=resolved.model_regions, recommended_xy=(x, y),
+            start_xy=model_start(resolved)[:2],
+            by_release_time=[{k: v for k, v in row.items()
+                              if k in ("from_day", "to_day", best["label"], "start")}
+                             for row in results["by_release_time"]],
+            caption=f"Planned on {model.source}; flown in {resolved.cavity.source}").values())
+        outputs.add(write_text(out / "release.json", json.dumps(results, indent=2) + "\n"))
+    return ReleasePlan(results=results, text=release_text(results), out_dir=out)
+
+
+def release_text(results: dict) -> str:
+    """The flown candidates and the mission's start, the recommendation, and the outcomes by
+    release time, as lines of text."""
+    points = results["points"]
+    lines = [f"{results['candidates']['count']} candidate release states over open water; "
+             f"the best {len(points) - 1} of the exact forecast (planning model) and the "
+             f"mission's start, each flown by {points[0]['monte_carlo']['n']} MDP vehicles in "
+             "the truth:"]
+    for point in points:
+        mc, forecast = point["monte_carlo"], point["forecast"]
+        low, high = mc["reached_ci95"]
+        where = ", ".join(f"{v:.6g}" for v in point["native"])
+        mark = " <- recommended" if point["label"] == results["recommended"] else ""
+        lines.append(f"  {point['label']:<11} ({where}): forecast {100 * forecast['reached']:.1f}"
+                     f" %, flown {100 * mc['reached_fraction']:.1f} % ({100 * low:.1f}–"
+                     f"{100 * high:.1f} %), median "
+                     + ("—" if mc["median_time_h"] is None else f"{mc['median_time_h']:.0f} h")
+                     + mark)
+    lines.append(f"  the start: {points[-1]['how']}")
+    shown = (results["recommended"], "start")
+    lines.append("Reached by release time (days of the record; recommended / start): " + "; ".join(
+        f"{row['from_day']:.1f}–{row['to_day']:.1f}: "
+        + " / ".join("—" if row[k]["reached_fraction"] is None
+                     else f"{100 * row[k]['reached_fraction']:.0f} %" for k in shown)
+        for row in results["by_release_time"]))
+    return "\n".join(lines)

@@ -1,0 +1,130 @@
+"""Release planning (``icenav release``): the candidates over open water, their ranking by the
+exact forecast, the flights that confirm it, the outcomes by release time, and the mission
+problems it reports."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from support import TINY_DOCUMENT, assert_user_error, icenav, write_tiny_mission
+
+from icenav.app import release, run
+from icenav.config import Mission
+from icenav.experiment.release import CONFIRMED, RELEASE_TIME_BINS
+from icenav.mission import resolve
+from icenav.mission.resolve import FORECAST_START
+from icenav.planning import GuidanceMDP, plan
+from icenav.planning.reach import (
+    ReachForecast,
+    forecast_reach,
+    rank_candidates,
+    release_candidates,
+)
+from icenav.simulation import decision_count
+
+pytestmark = pytest.mark.slow
+
+
+def tiny(start: dict | None = None, **experiment) -> Mission:
+    document = {**TINY_DOCUMENT, "experiment": {**TINY_DOCUMENT["experiment"], **experiment},
+                "start": start or {}}
+    return Mission.model_validate(document)
+
+
+@pytest.fixture(scope="module")
+def released(tmp_path_factory):
+    mission = tiny(rollouts=60, horizon_days=2.0)
+    out = tmp_path_factory.mktemp("release")
+    return mission, release(mission, out, progress=False)
+
+
+def test_candidates_are_the_states_over_open_water():
+    resolved = resolve(tiny())
+    lattice, geometry = resolved.lattice, resolved.cavity.geometry
+    candidates = release_candidates(lattice, geometry)
+    x, y, _ = lattice.state_positions()
+    j, i = geometry.column_of(x, y)
+    open_water = geometry.wet[j, i] & ~geometry.ice[j, i]
+    assert candidates.size and np.array_equal(candidates, np.flatnonzero(open_water))
+    assert open_water.sum() < lattice.n_states  # the rest lie under the ice
+
+
+def test_candidates_rank_by_reach_then_by_mean_arrival():
+    reach = np.array([[0.2], [0.9], [0.9], [0.0], [0.9]])
+    forecast = ReachForecast(
+        reach=reach, lost=1 - reach[:, 0], mean_arrival_decisions=np.array(
+            [3.0, 7.0, 5.0, np.nan, np.nan]), tracked_states=np.array([], dtype=np.int64),
+        arrival_cdf=np.zeros((11, 0)), decisions=10, decision_period_s=3600.0,
+        region_names=("gz",))
+    assert rank_candidates(forecast, np.arange(5)).tolist() == [2, 1, 4, 0, 3]
+    assert rank_candidates(forecast, np.array([0, 3, 4])).tolist() == [4, 0, 3]
+
+
+def test_release_ranks_every_candidate_and_confirms_the_best_by_flights(released, tmp_path):
+    mission, result = released
+    out = result.out_dir
+    for name in ("release.csv", "release.json", "release_map.png", "release_times.png"):
+        assert (out / name).stat().st_size > 0
+    assert json.loads((out / "release.json").read_text()) == result.results
+    # the CSV is the exact forecast of every candidate, best first
+    resolved = resolve(mission)
+    planned = plan(resolved.cavity, resolved.lattice, mission.planner, mission.vehicle,
+                   progress=False)
+    mdp = GuidanceMDP.build(planned.store.lattice, resolved.cavity.geometry,
+                            planned.flow_statistics, mission.planner, mission.vehicle)
+    forecast = forecast_reach(mdp, planned.store.action,
+                              decision_count(mission.experiment, mission.planner))
+    with open(out / "release.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    candidates = release_candidates(planned.store.lattice, resolved.cavity.geometry)
+    assert len(rows) == candidates.size == result.results["candidates"]["count"]
+    reached = np.array([float(r["reached"]) for r in rows])
+    assert np.all(np.diff(reached) <= 0)
+    np.testing.assert_allclose(np.sort(reached), np.sort(forecast.reach_any[candidates]),
+                               atol=1e-6)
+    points = result.results["points"]
+    assert [p["label"] for p in points] == [f"candidate {k}" for k in
+                                            range(1, CONFIRMED + 1)] + ["start"]
+    for p in points[:-1]:
+        assert p["forecast"]["reached"] == pytest.approx(forecast.reach_any[p["state"]])
+    assert reached[0] == pytest.approx(points[0]["forecast"]["reached"], abs=1e-6)
+    # the recommendation is the flown candidate that delivered the most vehicles
+    flown = {p["label"]: p["monte_carlo"]["reached_fraction"] for p in points[:-1]}
+    assert flown[result.results["recommended"]] == max(flown.values())
+    # every flight has all its vehicles in the release-time bins
+    rows = result.results["by_release_time"]
+    assert len(rows) == RELEASE_TIME_BINS
+    for p in points:
+        assert sum(r[p["label"]]["n"] for r in rows) == p["monte_carlo"]["n"] == 60
+    assert result.results["recommended"] in result.text and "start" in result.text
+    # a rerun into the same folder gives the same plan
+    again = release(mission, out, progress=False)
+    assert again.results["points"] == points
+
+
+def test_no_open_water_is_a_mission_problem(tmp_path):
+    write_tiny_mission(tmp_path)
+    result = icenav("release", "--config", "tiny.toml", "--set", "planner.sea_margin_km=0",
+                    "--out", str(tmp_path / "out"), "--quiet", cwd=tmp_path)
+    assert_user_error(result, "no lattice state lies over open water", "sea_margin_km")
+
+
+def test_the_forecast_start_is_the_best_candidate_and_release_flies_it(released, tmp_path):
+    mission, result = released
+    automatic = tiny({"automatic": "forecast"}, rollouts=60, horizon_days=2.0)
+    assert resolve(automatic).start is None  # chosen once the plan is made
+    finished = run(automatic, tmp_path / "run", progress=False)
+    start = finished.results["parameters"]["start"]
+    best = result.results["points"][0]  # candidate 1: the best forecast
+    assert start["local_m"] == pytest.approx(best["local_m"])
+    assert start["how"].startswith(FORECAST_START)
+    outlook = finished.results["parameters"]["start_outlook"]
+    assert outlook["start_state"] == best["state"]
+    assert outlook["mdp_forecast"]["reached"] == pytest.approx(best["forecast"]["reached"])
+    assert f"{100 * best['forecast']['reached']:.1f} %" in finished.table_text
+    # release planning with that start flies it as the mission's start
+    again = release(automatic, tmp_path / "release", progress=False)
+    assert again.results["points"][-1]["local_m"] == pytest.approx(best["local_m"])

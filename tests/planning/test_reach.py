@@ -1,0 +1,167 @@
+"""Exact outcome probabilities of a solved policy (``planning.reach``): a hand-solvable chain, the
+dense model's chain, and a Monte Carlo of the planning model's chain on the built-in scenario."""
+
+from __future__ import annotations
+
+from math import comb
+
+import numpy as np
+import pytest
+from support import channel_cavity, dense_model, random_problem
+
+from icenav.config import Mission, PlannerConfig, VehicleConfig
+from icenav.mission import resolve
+from icenav.ocean.regions import Region
+from icenav.planning import FlowStatistics, GuidanceMDP, Lattice, plan
+from icenav.planning.reach import forecast_reach
+
+FORWARD, STAY, LOST = 0.5, 0.3, 0.2
+
+
+@pytest.fixture(scope="module")
+def corridor():
+    """A channel whose every state moves one stride east with probability FORWARD, stays with
+    STAY and is swept out of the domain with LOST (three flow samples of those weights); the
+    end region begins 1000 m east of the last column of states."""
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, decision_period_s=4000.0)
+    vehicle = VehicleConfig()
+    cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
+    end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
+    lattice = Lattice.for_planner(cavity.geometry, [end], planner, vehicle)
+    x, y, z = lattice.state_positions()
+    n = lattice.n_states
+    speed = planner.stride_xy_m / planner.decision_period_s  # 0.25 m/s: exact in float32
+    statistics = FlowStatistics(
+        u=np.tile([speed, 0.0, -1000.0], (n, 1)), v=np.zeros((n, 3)),
+        snapshot_index=np.arange(3), snapshot_time=np.arange(3.0), state_x=x, state_y=y,
+        state_z=z, sample_fraction=1.0, sample_weight=np.array([FORWARD, STAY, LOST]))
+    mdp = GuidanceMDP.build(lattice, cavity.geometry, statistics, planner, vehicle)
+    strides_to_go = np.rint((9500.0 - x) / 1000.0).astype(int)
+    return mdp, lattice.state_level, strides_to_go
+
+
+def hand_reach(m: int, horizon: int) -> float:
+    """P(the m-th step east comes at decision k ≤ horizon, with no loss before)."""
+    return sum(comb(k - 1, m - 1) * FORWARD ** m * STAY ** (k - m) for k in range(m, horizon + 1))
+
+
+def hand_lost(m: int, horizon: int) -> float:
+    """P(swept out at some decision k ≤ horizon while fewer than m steps east are done)."""
+    return sum(LOST * comb(k - 1, j) * FORWARD ** j * STAY ** (k - 1 - j)
+               for k in range(1, horizon + 1) for j in range(min(m, k)))
+
+
+def test_a_hand_solvable_chain_has_the_hand_computed_probabilities(corridor):
+    mdp, stay_level, to_go = corridor
+    horizon = 12
+    x_tracked = int(np.flatnonzero(to_go == 4)[0])
+    forecast = forecast_reach(mdp, stay_level, horizon, tracked_states=[x_tracked])
+    for m in range(1, 10):
+        states = to_go == m
+        assert states.any()
+        np.testing.assert_allclose(forecast.reach[states, 0], hand_reach(m, horizon), atol=1e-12)
+        np.testing.assert_allclose(forecast.lost[states], hand_lost(m, horizon), atol=1e-12)
+        np.testing.assert_allclose(forecast.timed_out[states],
+                                   1.0 - hand_reach(m, horizon) - hand_lost(m, horizon),
+                                   atol=1e-12)
+    # arrival times from 4 strides away: P(T = k) = C(k−1, 3)·q⁴·s^(k−4)
+    p_at = np.array([comb(k - 1, 3) * FORWARD ** 4 * STAY ** (k - 4) if k >= 4 else 0.0
+                     for k in range(horizon + 1)])
+    np.testing.assert_allclose(forecast.arrival_cdf[:, 0], np.cumsum(p_at), atol=1e-12)
+    mean_h = (p_at * np.arange(horizon + 1)).sum() / p_at.sum() * 4000.0 / 3600.0
+    median_h = np.argmax(np.cumsum(p_at) >= 0.5 * p_at.sum()) * 4000.0 / 3600.0
+    outlook = forecast.at(x_tracked)
+    assert outlook["mean_arrival_h"] == pytest.approx(mean_h, rel=1e-12)
+    assert outlook["median_arrival_h"] == pytest.approx(median_h, rel=1e-12)
+    assert outlook["reached_by_region"] == {"east_end": pytest.approx(hand_reach(4, horizon))}
+    # without a limit the chain reaches the region with probability (q / (q + r))^m
+    long = forecast_reach(mdp, stay_level, 2000)
+    np.testing.assert_allclose(long.reach[to_go == 3, 0], (FORWARD / (FORWARD + LOST)) ** 3,
+                               atol=1e-12)
+
+
+def test_the_chain_is_the_dense_models_under_the_policy():
+    problem = random_problem(21)
+    P, _, feasible = dense_model(problem)
+    n = problem.lattice.n_states
+    rng = np.random.default_rng(2)
+    action = np.array([rng.choice(np.flatnonzero(row)) for row in feasible])
+    chain = problem.mdp.policy_chain(action)
+    s = np.arange(n)
+    np.testing.assert_allclose(chain.transitions.toarray(), P[action, s, :n], atol=1e-12)
+    np.testing.assert_allclose(chain.arrival[:, 0], P[action, s, n + 1], atol=1e-12)
+    np.testing.assert_allclose(chain.lost, P[action, s, n], atol=1e-12)
+    # within H decisions: the dense chain iterated H times
+    horizon = 7
+    reach, lost = np.zeros(n), np.zeros(n)
+    for _ in range(horizon):
+        reach, lost = P[action, s, n + 1] + P[action, s, :n] @ reach, \
+            P[action, s, n] + P[action, s, :n] @ lost
+    forecast = forecast_reach(problem.mdp, action, horizon)
+    np.testing.assert_allclose(forecast.reach[:, 0], reach, atol=1e-12)
+    np.testing.assert_allclose(forecast.lost, lost, atol=1e-12)
+    with pytest.raises(ValueError, match="infeasible action: level"):
+        bad = action.copy()
+        row = int(np.flatnonzero((~feasible).any(axis=1))[0])
+        bad[row] = int(np.flatnonzero(~feasible[row])[0])
+        forecast_reach(problem.mdp, bad, horizon)
+    with pytest.raises(ValueError, match="decisions must be a positive"):
+        forecast_reach(problem.mdp, action, 0)
+
+
+def sample_chain(chain, starts: np.ndarray, horizon: int, rng: np.random.Generator
+                 ) -> np.ndarray:
+    """Outcome of each vehicle (region index, −1 lost, −2 timed out) by drawing every step of
+    the chain: the reference Monte Carlo of the planning model."""
+    n = chain.transitions.shape[0]
+    n_regions = chain.arrival.shape[1]
+    state = starts.copy()
+    outcome = np.full(starts.size, -2)
+    for _ in range(horizon):
+        alive = np.flatnonzero(outcome == -2)
+        if alive.size == 0:
+            break
+        draw = rng.random(alive.size)
+        for i, v in enumerate(alive):
+            s = state[v]
+            row = chain.transitions.getrow(s)
+            masses = np.concatenate([chain.arrival[s], [chain.lost[s]], row.data])
+            pick = min(int(np.searchsorted(np.cumsum(masses), draw[i], side="right")),
+                       masses.size - 1)
+            if pick < n_regions:
+                outcome[v] = pick
+            elif pick == n_regions:
+                outcome[v] = -1
+            else:
+                state[v] = row.indices[pick - n_regions - 1]
+    assert state.max() < n
+    return outcome
+
+
+def test_exact_reach_matches_a_monte_carlo_of_the_planning_model_on_the_built_in_scenario():
+    """Several start states of the built-in scenario's solved MDP: the exact probabilities of
+    reaching, being lost and timing out within the experiment's horizon lie within the 99.9 %
+    confidence interval of 400 vehicles drawn through the planning model's chain."""
+    mission = Mission()
+    resolved = resolve(mission)
+    planned = plan(resolved.cavity, resolved.lattice, mission.planner, mission.vehicle,
+                   progress=False)
+    mdp = GuidanceMDP.build(planned.store.lattice, resolved.cavity.geometry,
+                            planned.flow_statistics, mission.planner, mission.vehicle)
+    horizon = int(np.ceil(mission.experiment.horizon_days * 86400.0
+                          / mission.planner.decision_period_s))
+    forecast = forecast_reach(mdp, planned.store.action, horizon)
+    chain = mdp.policy_chain(planned.store.action)
+    rng = np.random.default_rng(5)
+    uncertain = np.flatnonzero((forecast.reach_any > 0.15) & (forecast.reach_any < 0.85)
+                               & (forecast.lost > 0.05))
+    starts = [int(planned.store.nearest_state(*resolved.start)[0][0]),
+              *rng.choice(uncertain, 3, replace=False)]
+    n = 400
+    for s in starts:
+        outcome = sample_chain(chain, np.full(n, s), horizon, rng)
+        for estimate, exact in ((np.mean(outcome >= 0), forecast.reach_any[s]),
+                                (np.mean(outcome == -1), forecast.lost[s]),
+                                (np.mean(outcome == -2), forecast.timed_out[s])):
+            sigma = np.sqrt(max(exact * (1 - exact), 1e-4) / n)
+            assert abs(estimate - exact) < 3.3 * sigma, (s, estimate, exact)
