@@ -91,8 +91,8 @@ def test_release_ranks_every_candidate_and_confirms_the_best_by_flights(released
     for p in points[:-1]:
         assert p["forecast"]["reached"] == pytest.approx(forecast.reach_any[p["state"]])
     assert reached[0] == pytest.approx(points[0]["forecast"]["reached"], abs=1e-6)
-    # the recommendation is the flown candidate that delivered the most vehicles
-    flown = {p["label"]: p["monte_carlo"]["reached_fraction"] for p in points[:-1]}
+    # the recommendation is the flown point that delivered the most vehicles
+    flown = {p["label"]: p["monte_carlo"]["reached_fraction"] for p in points}
     assert flown[result.results["recommended"]] == max(flown.values())
     # every flight has all its vehicles in the release-time bins
     rows = result.results["by_release_time"]

@@ -411,7 +411,10 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
         store = stages.store
         timings["planning"] = time.perf_counter() - clock
         log.info(_planning_summary(stages))
+        clock = time.perf_counter()
         outlook = start_outlook(resolved, stages)
+        timings["forecast"] = time.perf_counter() - clock
+        log.info(forecast_text(outlook))
         warning = None
         if not outlook["reaches_end_region"]:
             warning = (f"warning: no end region is reachable from the start: on this lattice no "

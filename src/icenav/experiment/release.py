@@ -5,13 +5,14 @@ Every lattice state over open water (a column of the planning model that is wet 
 the ice, inside the sea margin: where a ship can put a float in, at any depth the lattice holds
 above the vehicle's depth rating) is a candidate release point. Its probability of reaching an
 end region within the experiment's horizon under the MDP policy is exact on the planning model
-(``planning.reach``); the candidates are ranked by it (ties: the shorter mean arrival), and the
-best one is recommended. The recommendation and the mission's own start (given, or the
-automatic start at the strongest ice-front inflow) are then both flown by
-``experiment.rollouts`` vehicles in the truth under the MDP policy, released at the same random
-times, so the forecast is confirmed (or not) by the simulator: the chain ignores the flow's
-correlation in time and spreads each step over its lattice cell, and can be off by tens of
-percentage points at some places. The flights' outcomes by release time say when to release.
+(``planning.reach``); the candidates are ranked by it (ties: the shorter mean arrival). The
+best depth of each of the ``CONFIRMED`` best columns and the mission's own start (given, or
+automatic) are then flown by ``experiment.rollouts`` vehicles each in the truth under the MDP
+policy, released at the same random times, and the one that delivers the most vehicles (ties:
+the shorter median arrival) is recommended: the simulator confirms the forecast or overrules
+it, for the chain ignores the flow's correlation in time, spreads each step over its lattice
+cell and knows only the planning model, and can be off by tens of percentage points. The
+recommendation's outcomes by release time say when to release.
 
 Outputs: ``release.csv`` (every candidate, best first), ``release.json`` (the recommendation,
 the start, their forecasts and flights, the outcomes by release time, provenance),
@@ -162,15 +163,11 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
                            "native": [*map(float, grid.to_native(tx, ty)), z],
                            "local_m": [tx, ty, z], "forecast": tracked.at(int(state)),
                            "monte_carlo": summarise(rollouts["mdp"])})
-        flown = [p for p in points if p["label"] != "start"]
-        if not flown:
-            raise MissionError([f"none of the {shortlist.size} best release candidates of the "
-                                f"planning model lies in navigable water of the truth "
-                                f"{resolved.cavity.source} (see the warnings)"])
-        best = max(flown, key=lambda p: (p["monte_carlo"]["reached_fraction"], -(
+        best = max(points, key=lambda p: (p["monte_carlo"]["reached_fraction"], -(
             np.inf if p["monte_carlo"]["median_time_h"] is None
             else p["monte_carlo"]["median_time_h"])))
-        x, y, _ = positions[best["state"]]
+        best_xy = (model_start(resolved)[:2] if best["label"] == "start"
+                   else tuple(positions[best["state"], :2]))
         results = jsonable({
             "icenav_version": __version__,
             "run_id": outputs.run_id,
@@ -190,7 +187,7 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
                                                                      ranked)))
         outputs.add(*write_release_figures(
             out, store.lattice, outcomes.reach_any, candidates, model,
-            regions=resolved.model_regions, recommended_xy=(x, y),
+            regions=resolved.model_regions, recommended_xy=best_xy,
             start_xy=model_start(resolved)[:2],
             by_release_time=[{k: v for k, v in row.items()
                               if k in ("from_day", "to_day", best["label"], "start")}
@@ -219,8 +216,8 @@ def release_text(results: dict) -> str:
                      + ("—" if mc["median_time_h"] is None else f"{mc['median_time_h']:.0f} h")
                      + mark)
     lines.append(f"  the start: {points[-1]['how']}")
-    shown = (results["recommended"], "start")
-    lines.append("Reached by release time (days of the record; recommended / start): " + "; ".join(
+    shown = tuple(dict.fromkeys((results["recommended"], "start")))
+    lines.append(f"Reached by release time (days of the record; {' / '.join(shown)}): " + "; ".join(
         f"{row['from_day']:.1f}–{row['to_day']:.1f}: "
         + " / ".join("—" if row[k]["reached_fraction"] is None
                      else f"{100 * row[k]['reached_fraction']:.0f} %" for k in shown)
