@@ -20,7 +20,9 @@ from icenav.config import DataConfig, Mission
 from icenav.errors import InputError, MissionError
 from icenav.experiment import (
     ExperimentResult,
+    FleetPlan,
     ReleasePlan,
+    plan_fleet,
     plan_release,
     redraw_report,
     run_experiment,
@@ -129,6 +131,15 @@ def release(mission: Mission, out_dir: str | Path, *, progress: bool = True,
     with output_lock(out_dir):
         resolved = resolve(mission, "run", source)
         return plan_release(resolved, out_dir, progress=progress)
+
+
+def fleet(mission: Mission, out_dir: str | Path, *, progress: bool = True,
+          source: str = "mission") -> FleetPlan:
+    """``icenav fleet``: check the mission, then split a fleet over its end regions and fly it
+    into ``out_dir`` (``icenav.experiment.fleet``; the stage cache in ``<out>/cache``)."""
+    with output_lock(out_dir):
+        resolved = resolve(mission, "run", source)
+        return plan_fleet(resolved, out_dir, progress=progress)
 
 
 @dataclass(frozen=True)

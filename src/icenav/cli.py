@@ -49,7 +49,7 @@ DEFERRED_PACKAGES = ("numba", "llvmlite", "xarray", "dask", "xmitgcm", "netCDF4"
 #: Dedicated options and the mission key each one sets.
 OPTION_KEYS = {"data": "data.path", "delta_t": "data.delta_t_s",
                "rollouts": "experiment.rollouts", "seed": "experiment.seed",
-               "horizon_days": "experiment.horizon_days"}
+               "horizon_days": "experiment.horizon_days", "vehicles": "fleet.vehicles"}
 
 
 def _floats(text: str, counts: tuple[int, ...], option: str) -> list[float]:
@@ -147,6 +147,15 @@ def cmd_release(args: argparse.Namespace) -> int:
     print(result.text)
     print(f"\nOutputs written to {args.out} (release.csv, release.json, release_map.png, "
           "release_times.png)")
+    return EXIT_OK
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    from icenav import app
+
+    result = app.fleet(_mission(args), args.out, progress=not args.quiet, source=_source(args))
+    print(result.text)
+    print(f"\nOutputs written to {args.out} (fleet.json, fleet.csv, fleet.png)")
     return EXIT_OK
 
 
@@ -298,6 +307,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_release)
 
+    p = sub.add_parser("fleet", help="split a fleet released together over the end regions "
+                                     "(one policy per zone) and fly it: expected and simulated "
+                                     "zones reached")
+    _add_data_options(p, plan=True)
+    _add_out(p)
+    p.add_argument("--vehicles", type=_positive_int, metavar="N",
+                   help="vehicles in the fleet (fleet.vehicles)")
+    _add_flight_options(p, rollouts=False)
+    _add_common(p)
+    p.set_defaults(func=cmd_fleet)
+
     p = sub.add_parser("sweep", help="run the experiment for each value of a mission key: one "
                                      "table and figure of the reached fractions against it")
     p.add_argument("keys", metavar="KEY[,KEY...]",
@@ -334,10 +354,12 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     _add_common(p)
 
 
-def _add_flight_options(p: argparse.ArgumentParser) -> None:
-    """How many vehicles fly, from where, for how long (``run``, ``sweep``, ``release``)."""
-    p.add_argument("--rollouts", type=int, metavar="N",
-                   help="vehicles per policy (experiment.rollouts)")
+def _add_flight_options(p: argparse.ArgumentParser, rollouts: bool = True) -> None:
+    """How many vehicles fly, from where, for how long (``run``, ``sweep``, ``release``;
+    ``fleet`` without ``--rollouts``)."""
+    if rollouts:
+        p.add_argument("--rollouts", type=int, metavar="N",
+                       help="vehicles per policy (experiment.rollouts)")
     p.add_argument("--seed", type=int, help="random seed (experiment.seed)")
     p.add_argument("--horizon-days", type=float, metavar="D",
                    help="time limit of each rollout (experiment.horizon_days)")

@@ -795,6 +795,22 @@ class EndRegionConfig(_Strict):
     zmax_m: float | None = Field(None, le=0, examples=[-600.0])
 
 
+class FleetConfig(_Strict):
+    """A fleet released together, its vehicles assigned to the end regions (``icenav fleet``).
+
+    Attributes:
+        vehicles: vehicles in the fleet, released at the same time from the start.
+        releases: fleets simulated, each at a random release time (as ``experiment``
+            releases its vehicles), to count the distinct end regions each one reaches.
+        release_spread_m: standard deviation of each vehicle's horizontal release position
+            about the start, m (a ship does not drop every float on one spot; 0: all on it).
+    """
+
+    vehicles: int = Field(10, ge=1, le=1000)
+    releases: int = Field(100, ge=1, le=100_000)
+    release_spread_m: float = Field(200.0, ge=0, le=LENGTH_BOUND_M)
+
+
 class Mission(_Strict):
     """Everything a run needs.
 
@@ -808,6 +824,7 @@ class Mission(_Strict):
         experiment: the Monte Carlo protocol.
         start: the release point.
         end_regions: the end regions, each with its reward.
+        fleet: a fleet over the end regions (``icenav fleet``).
     """
 
     data: DataConfig = Field(default_factory=DataConfig)
@@ -819,6 +836,7 @@ class Mission(_Strict):
     start: StartConfig = Field(default_factory=StartConfig)
     end_regions: tuple[EndRegionConfig, ...] = Field(
         (EndRegionConfig(name="grounding_zone"),), min_length=1)
+    fleet: FleetConfig = Field(default_factory=FleetConfig)
 
     @property
     def senses_acoustically(self) -> bool:

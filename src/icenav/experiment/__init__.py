@@ -1,6 +1,7 @@
 """The experiment: the paper's protocol of stages (plan → roll out → report) over a resolved
 mission, and the stage cache that owns every cached stage."""
 
+from icenav.experiment.fleet import FleetPlan, plan_fleet
 from icenav.experiment.protocol import (
     ExperimentResult,
     redraw_report,
@@ -11,5 +12,6 @@ from icenav.experiment.protocol import (
 from icenav.experiment.release import ReleasePlan, plan_release
 from icenav.experiment.stages import PlanningStages, StageCache
 
-__all__ = ["ExperimentResult", "PlanningStages", "ReleasePlan", "StageCache", "plan_release",
-           "redraw_report", "run_experiment", "solve_guidance", "start_outlook"]
+__all__ = ["ExperimentResult", "FleetPlan", "PlanningStages", "ReleasePlan", "StageCache",
+           "plan_fleet", "plan_release", "redraw_report", "run_experiment", "solve_guidance",
+           "start_outlook"]

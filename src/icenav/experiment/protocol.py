@@ -260,12 +260,14 @@ def acoustic_sources(resolved: ResolvedMission, cavity: Cavity
 
 
 def fly_policies(resolved: ResolvedMission, store: PolicyStore, statistics: FlowStatistics,
-         cavity: Cavity, regions: list[Region], start: tuple[float, float, float],
-         progress: bool, cluster, timings: dict, label: str = "",
-         experiment: ExperimentConfig | None = None) -> tuple[dict, dict]:
+                 cavity: Cavity, regions: list[Region], start, progress: bool, cluster,
+                 timings: dict, label: str = "", experiment: ExperimentConfig | None = None,
+                 start_times=None) -> tuple[dict, dict]:
     """Every policy of the experiment flown in ``cavity`` (the truth, or the model for the
     in-sample comparison): (rollouts by policy, controller diagnostics by policy).
-    ``statistics``: the planning flow statistics (the particle belief's flow model)."""
+    ``statistics``: the planning flow statistics (the particle belief's flow model);
+    ``start``: the release point (x, y, z) or one per vehicle, ``start_times`` the release
+    times (``simulate``; default: drawn)."""
     m = resolved.mission
     experiment = experiment or m.experiment
     model = resolved.model
@@ -277,7 +279,7 @@ def fly_policies(resolved: ResolvedMission, store: PolicyStore, statistics: Flow
                  experiment.horizon_days)
         arguments = {"start_xyz": start, "n": experiment.rollouts, "regions": regions,
                      "vehicle": m.vehicle, "planner": m.planner, "experiment": experiment,
-                     "progress": progress}
+                     "start_times": start_times, "progress": progress}
         if cluster is None:
             controller = build_controller(name, store, model.geometry, experiment, m.vehicle,
                                           m.localisation, statistics=statistics,

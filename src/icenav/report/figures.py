@@ -590,6 +590,49 @@ def write_release_figures(folder: str | Path, lattice, reach_any: np.ndarray,
     return paths
 
 
+def figure_fleet(assignments: Mapping[str, Mapping]) -> Figure:
+    """The fleet's coverage: for each assignment (``icenav.experiment.fleet``), the expected
+    number of distinct zones reached (independent vehicles) beside the simulated one (mean
+    over the released fleets, 95 % interval), and each zone's simulated coverage."""
+    labels = list(assignments)
+    zones = list(next(iter(assignments.values()))["zones"])
+    fig = Figure(figsize=(9.0, 3.8), layout="constrained")
+    left, right = fig.subplots(1, 2)
+    where = np.arange(len(labels))
+    expected = [assignments[k]["expected_zones"] for k in labels]
+    simulated = np.array([assignments[k]["simulated_zones"] for k in labels])
+    ci = np.array([assignments[k]["simulated_zones_ci95"] for k in labels])
+    left.bar(where - 0.2, expected, 0.4, label="expected (independent vehicles)",
+             color="#9ecae1")
+    left.bar(where + 0.2, simulated, 0.4, label="simulated", color="#08519c",
+             yerr=np.abs(np.vstack([simulated - ci[:, 0], ci[:, 1] - simulated])), capsize=3)
+    names = [k.replace(" ", "\n") for k in labels]
+    left.set_xticks(where, [f"{name}\n" + "/".join(str(n) for n in assignments[k]["vehicles"]
+                                                    .values())
+                            for name, k in zip(names, labels, strict=True)])
+    left.set_ylabel("distinct zones reached")
+    left.set_ylim(0, len(zones) + 0.2)
+    left.legend(fontsize="small", loc="lower right")
+    left.set_title("Fleet coverage (vehicles per zone below)")
+    width = 0.8 / len(zones)
+    for z, name in enumerate(zones):
+        covered = [100 * assignments[k]["zones"][name]["simulated_covered"] for k in labels]
+        right.bar(where + (z - (len(zones) - 1) / 2) * width, covered, width, label=name)
+    right.set_xticks(where, names)
+    right.set_ylabel("fleets reaching the zone [%]")
+    right.set_ylim(0, 125)
+    right.set_yticks(np.arange(0, 101, 20))
+    right.legend(fontsize="small", loc="upper center", ncols=min(len(zones), 3))
+    right.set_title("Simulated coverage per zone")
+    return fig
+
+
+def write_fleet_figure(path: str | Path, assignments: Mapping[str, Mapping], *,
+                       caption: str | None = None, dpi: int = 150) -> Path:
+    """Write ``figure_fleet`` to ``path`` under ``caption``."""
+    return save_figure(_captioned(figure_fleet(assignments), caption), path, dpi)
+
+
 def lattice_maps(store) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A solved policy (``icenav.planning.store.PolicyStore``) as lattice arrays for the maps.
 
