@@ -21,7 +21,9 @@ from icenav.errors import InputError, MissionError
 from icenav.experiment import (
     ExperimentResult,
     FleetPlan,
+    FullMissionResult,
     ReleasePlan,
+    fly_full_mission,
     plan_fleet,
     plan_release,
     redraw_report,
@@ -140,6 +142,15 @@ def fleet(mission: Mission, out_dir: str | Path, *, progress: bool = True,
     with output_lock(out_dir):
         resolved = resolve(mission, "run", source)
         return plan_fleet(resolved, out_dir, progress=progress)
+
+
+def full_mission(mission: Mission, out_dir: str | Path, *, progress: bool = True,
+                 source: str = "mission") -> FullMissionResult:
+    """``icenav full-mission``: check the mission, then fly ingress, dwell and egress into
+    ``out_dir`` (``icenav.experiment.full_mission``; the stage cache in ``<out>/cache``)."""
+    with output_lock(out_dir):
+        resolved = resolve(mission, "run", source)
+        return fly_full_mission(resolved, out_dir, progress=progress)
 
 
 @dataclass(frozen=True)

@@ -159,6 +159,17 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_full_mission(args: argparse.Namespace) -> int:
+    from icenav import app
+
+    result = app.full_mission(_mission(args), args.out, progress=not args.quiet,
+                              source=_source(args))
+    print(result.text)
+    print(f"\nOutputs written to {args.out} (full_mission.json, full_mission.csv, "
+          "trajectories_ingress.png, trajectories_egress.png)")
+    return EXIT_OK
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from icenav import app
 
@@ -317,6 +328,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_flight_options(p, rollouts=False)
     _add_common(p)
     p.set_defaults(func=cmd_fleet)
+
+    p = sub.add_parser("full-mission", help="the whole mission: ingress, landed for "
+                                            "full_mission.dwell_days, egress to open water; "
+                                            "outcomes and energy per leg")
+    _add_data_options(p, plan=True)
+    _add_out(p)
+    _add_flight_options(p)
+    _add_target(p)
+    _add_common(p)
+    p.set_defaults(func=cmd_full_mission)
 
     p = sub.add_parser("sweep", help="run the experiment for each value of a mission key: one "
                                      "table and figure of the reached fractions against it")

@@ -811,6 +811,27 @@ class FleetConfig(_Strict):
     release_spread_m: float = Field(200.0, ge=0, le=LENGTH_BOUND_M)
 
 
+class FullMissionConfig(_Strict):
+    """The whole IceNode mission (``icenav full-mission``): ingress to the end regions, landed
+    there, egress to recovery.
+
+    Attributes:
+        dwell_days: time landed before the egress, days (IceNode: about a year); the flow
+            moves on in the record meanwhile (looped where the record is cyclic).
+        landed_power_w: power drawn while landed, W.
+        egress_horizon_days: time limit of the egress, days.
+        battery_kj: energy carried for the whole mission, kJ; a vehicle whose legs and dwell
+            need more runs out and fails. Not set: no limit.
+        recovery: the egress's end region. Not set: the open water in front of the ice.
+    """
+
+    dwell_days: float = Field(365.0, ge=0, le=36500)
+    landed_power_w: float = Field(0.02, ge=0, le=1000)
+    egress_horizon_days: float = Field(90.0, gt=0)
+    battery_kj: float | None = Field(None, gt=0, examples=[3000.0])
+    recovery: EndRegionConfig | None = None
+
+
 class Mission(_Strict):
     """Everything a run needs.
 
@@ -825,6 +846,7 @@ class Mission(_Strict):
         start: the release point.
         end_regions: the end regions, each with its reward.
         fleet: a fleet over the end regions (``icenav fleet``).
+        full_mission: ingress, landing and egress (``icenav full-mission``).
     """
 
     data: DataConfig = Field(default_factory=DataConfig)
@@ -837,6 +859,7 @@ class Mission(_Strict):
     end_regions: tuple[EndRegionConfig, ...] = Field(
         (EndRegionConfig(name="grounding_zone"),), min_length=1)
     fleet: FleetConfig = Field(default_factory=FleetConfig)
+    full_mission: FullMissionConfig = Field(default_factory=FullMissionConfig)
 
     @property
     def senses_acoustically(self) -> bool:

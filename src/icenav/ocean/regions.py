@@ -93,6 +93,24 @@ class Region:
         }
 
 
+def open_water(geometry: Geometry, reward: float) -> Region:
+    """Navigable water in the columns not under the ice (where a vehicle can surface): the
+    default recovery region of an egress.
+
+    Raises:
+        ValueError: the geometry has no open water.
+    """
+    mask = geometry.wet & ~geometry.ice
+    if not mask.any():
+        raise ValueError("this geometry has no open water (every water column is under the "
+                         "ice) for a vehicle to surface in: give the recovery region "
+                         "(full_mission.recovery)")
+    return Region(name="open_water", reward=reward, column_distance_m=geometry.distance_to(mask),
+                  max_distance_m=0.0,
+                  description=f"open water: the {int(mask.sum())} water columns not under "
+                              "the ice")
+
+
 def grounding_zone(geometry: Geometry, distance_km: float, reward: float) -> Region:
     """Navigable water within ``distance_km`` of the grounding line.
 

@@ -692,6 +692,16 @@ def write_policy_maps(folder: str | Path, store, cavity=None, *, z_m: float | No
     }
 
 
+def write_leg_trajectories(path: str | Path,
+                           rollouts: Mapping[str, Rollouts] | Iterable[Rollouts], cavity, *,
+                           regions: Sequence[Region] = (), caption: str | None = None,
+                           dpi: int = 150) -> Path:
+    """Write the trajectories of one leg of a mission (``figure_trajectories``) to ``path``
+    under ``caption``."""
+    return save_figure(_captioned(figure_trajectories(_batches(rollouts), cavity,
+                                                      regions=regions), caption), path, dpi)
+
+
 def write_figures(folder: str | Path, rollouts: Mapping[str, Rollouts] | Iterable[Rollouts],
                   cavity, *, regions: Sequence[Region] = (), caption: str | None = None,
                   dpi: int = 150) -> dict[str, Path]:
