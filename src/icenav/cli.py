@@ -308,15 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("release", help="where to release the floats: the MDP's exact reach "
-                                       "probability from every open-water point, the best one "
-                                       "and the mission's start confirmed by rollouts")
-    _add_data_options(p, plan=True)
-    _add_out(p)
-    _add_flight_options(p)
-    _add_target(p)
-    _add_common(p)
-    p.set_defaults(func=cmd_release)
+    _add_flight_command(sub, "release", cmd_release,
+                        "where to release the floats: the MDP's exact reach probability from "
+                        "every open-water point, the best one and the mission's start confirmed "
+                        "by rollouts")
 
     p = sub.add_parser("fleet", help="split a fleet released together over the end regions "
                                      "(one policy per zone) and fly it: expected and simulated "
@@ -329,15 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_fleet)
 
-    p = sub.add_parser("full-mission", help="the whole mission: ingress, landed for "
-                                            "full_mission.dwell_days, egress to open water; "
-                                            "outcomes and energy per leg")
-    _add_data_options(p, plan=True)
-    _add_out(p)
-    _add_flight_options(p)
-    _add_target(p)
-    _add_common(p)
-    p.set_defaults(func=cmd_full_mission)
+    _add_flight_command(sub, "full-mission", cmd_full_mission,
+                        "the whole mission: ingress, landed for full_mission.dwell_days, "
+                        "egress to open water; outcomes and energy per leg")
 
     p = sub.add_parser("sweep", help="run the experiment for each value of a mission key: one "
                                      "table and figure of the reached fractions against it")
@@ -373,6 +362,18 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     _add_target(p)
     _add_cluster_options(p)
     _add_common(p)
+
+
+def _add_flight_command(sub, name: str, func, help_text: str) -> None:
+    """A command that plans and flies the mission's policies in-process (``release``,
+    ``full-mission``): data, output folder, flight options, target, common options."""
+    p = sub.add_parser(name, help=help_text)
+    _add_data_options(p, plan=True)
+    _add_out(p)
+    _add_flight_options(p)
+    _add_target(p)
+    _add_common(p)
+    p.set_defaults(func=func)
 
 
 def _add_flight_options(p: argparse.ArgumentParser, rollouts: bool = True) -> None:

@@ -422,13 +422,19 @@ def _map_figure(x, y, cavity, regions, panel_width_in) -> tuple[Figure, object]:
     return fig, ax
 
 
+def _mark(ax, xy: tuple[float, float], marker: str, colour: str, size: float,
+          label: str) -> Line2D:
+    """A point (local m) drawn on a map in km, black-edged; its legend handle."""
+    ax.scatter([xy[0] / 1000], [xy[1] / 1000], s=size, marker=marker, c=colour,
+               edgecolors="black", linewidths=0.8, zorder=5)
+    return Line2D([], [], color="black", marker=marker, mfc=colour, ls="",
+                  ms=np.sqrt(size) * 0.9, label=label)
+
+
 def _finish_map(ax, cavity, regions, start_xy) -> None:
     handles = []
     if start_xy is not None:
-        ax.scatter([start_xy[0] / 1000], [start_xy[1] / 1000], s=120, marker="*", c="white",
-                   edgecolors="black", linewidths=0.8, zorder=5)
-        handles.append(Line2D([], [], color="black", marker="*", mfc="white", ls="", ms=10,
-                              label="release"))
+        handles.append(_mark(ax, start_xy, "*", "white", 120, "release"))
     if cavity is not None:
         handles += _cavity_legend_handles(_geometry(cavity), regions)
         handles.append(Patch(color=WATER_COLOUR, label="water, no state at this depth"))
@@ -526,16 +532,10 @@ def figure_release_map(lattice, reach_any: np.ndarray, candidates: np.ndarray, *
                facecolors="none", edgecolors="black", linewidths=0.5, zorder=4)
     handles = [Line2D([], [], color="black", marker="s", mfc="none", ls="", ms=5,
                       label="candidate release column")]
-    if recommended_xy is not None:
-        ax.scatter([recommended_xy[0] / 1000], [recommended_xy[1] / 1000], s=160, marker="*",
-                   c="#ffd700", edgecolors="black", linewidths=0.8, zorder=6)
-        handles.append(Line2D([], [], color="black", marker="*", mfc="#ffd700", ls="", ms=11,
-                              label="recommended release"))
     if start_xy is not None:
-        ax.scatter([start_xy[0] / 1000], [start_xy[1] / 1000], s=70, marker="^", c="white",
-                   edgecolors="black", linewidths=0.8, zorder=5)
-        handles.append(Line2D([], [], color="black", marker="^", mfc="white", ls="", ms=8,
-                              label="mission start"))
+        handles.append(_mark(ax, start_xy, "^", "white", 70, "mission start"))
+    if recommended_xy is not None:  # drawn over the start where they coincide
+        handles.append(_mark(ax, recommended_xy, "*", "#ffd700", 160, "recommended release"))
     if cavity is not None:
         handles += _cavity_legend_handles(_geometry(cavity), regions)
     ax.legend(handles=handles, loc="best", fontsize="small", framealpha=0.8)
