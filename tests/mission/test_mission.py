@@ -18,6 +18,8 @@ from icenav.config import (
     DataConfig,
     EndRegionConfig,
     ExperimentConfig,
+    FleetConfig,
+    FullMissionConfig,
     LocalisationConfig,
     Mission,
     PlanConfig,
@@ -40,7 +42,8 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region, build_region
 
 MODELS = (Mission, DataConfig, PlanConfig, StartConfig, EndRegionConfig, VehicleConfig,
-          PlannerConfig, LocalisationConfig, ExperimentConfig, SyntheticConfig)
+          PlannerConfig, LocalisationConfig, ExperimentConfig, SyntheticConfig, FleetConfig,
+          FullMissionConfig)
 
 
 def problems_of(document: dict) -> list[str]:
@@ -91,7 +94,10 @@ def test_a_full_mission_round_trips(tmp_path):
         data=DataConfig(path=str(data_file), delta_t_s=None, cyclic=True),
         planner=PlannerConfig(discount=0.95, stride_xy_m=840.0),
         experiment=ExperimentConfig(policies=("mdp", "qmdp"), rollouts=7),
-        start=StartConfig(position=(1.5, -2.25, -300.0)),
+        start=StartConfig(position=(1.5, -2.25, -300.0), automatic="forecast"),
+        fleet=FleetConfig(vehicles=7, release_spread_m=0.0),
+        full_mission=FullMissionConfig(dwell_days=30.0, battery_kj=2500.0, recovery=(
+            EndRegionConfig(name="ship", box=(0.0, 5.0, 0.0, 5.0)))),
         end_regions=(EndRegionConfig(name="a", box=(0.0, 1.0, 2.0, 3.0), zmin_m=-500.0),
                      EndRegionConfig(name="b", polygon=((0, 0), (1, 0), (0.5, 2)), reward=5.0),
                      EndRegionConfig(name="gz", grounding_zone_km=2.5)))
@@ -299,7 +305,7 @@ SECTION_KEYS = {name: list(model.model_fields) for name, model in (
     ("data", DataConfig), ("plan", PlanConfig), ("vehicle", VehicleConfig),
     ("planner", PlannerConfig),
     ("localisation", LocalisationConfig), ("experiment", ExperimentConfig),
-    ("start", StartConfig))}
+    ("start", StartConfig), ("fleet", FleetConfig), ("full_mission", FullMissionConfig))}
 REGION_KEYS = list(EndRegionConfig.model_fields)
 
 scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),

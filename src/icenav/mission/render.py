@@ -81,6 +81,17 @@ def render_mission(mission: Mission, *, comments: bool = True) -> str:
             blocks.append(synthetic)
         if name == "plan" and mission.plan.synthetic is not None:
             blocks.append(_table_lines(mission.plan.synthetic, "plan.synthetic", False, set()))
+    for name in ("fleet", "full_mission"):
+        block = _comment(f"[{name}] {field_docs(Mission)[name]}") if comments else []
+        block.extend(_table_lines(getattr(mission, name), name, comments, set()))
+        blocks.append(block)
+    recovery = mission.full_mission.recovery
+    if recovery is not None:
+        blocks.append(_table_lines(recovery, "full_mission.recovery", comments, set()))
+    elif comments:
+        blocks.append(_comment(
+            f"[full_mission.recovery] {field_docs(type(mission.full_mission))['recovery']} "
+            "A table with the keys of an [[end_regions]] block."))
     for k, region in enumerate(mission.end_regions):
         block = []
         if comments and k == 0:
