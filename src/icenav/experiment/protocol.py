@@ -108,7 +108,7 @@ def model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
 
 
 def policy_forecast(resolved: ResolvedMission, stages: PlanningStages,
-             tracked_states=()) -> tuple[GuidanceMDP, ReachForecast]:
+                    tracked_states=()) -> tuple[GuidanceMDP, ReachForecast]:
     """The planning model's MDP (rebuilt from the flow statistics) and the solved policy's
     exact outcome probabilities within the experiment's horizon (``planning.reach``)."""
     m = resolved.mission
@@ -186,7 +186,7 @@ def _planning_summary(stages: PlanningStages) -> str:
 
 
 def plan_stages(resolved: ResolvedMission, out: Path, progress: bool, cluster,
-          run_id: str) -> PlanningStages:
+                run_id: str) -> PlanningStages:
     """Provenance (of run ``run_id``), the record scans and the planning stages (on the model),
     through the stage cache."""
     cavity, model, m = resolved.cavity, resolved.model, resolved.mission
