@@ -22,6 +22,7 @@ from icenav.experiment.fleet import (
     tuned_assignment,
 )
 from icenav.mission import resolve
+from icenav.mission.resolve import FORECAST_START
 
 
 def every_split(vehicles: int, zones: int):
@@ -109,3 +110,7 @@ def test_a_fleet_over_two_zones(tmp_path):
     assert len(rows) == 4 * 3  # two zones and the fleet per assignment
     assert (tmp_path / "fleet.png").stat().st_size > 0
     assert "tuned on flights" in result.text
+    # the forecast start, chosen on a plan over both zones
+    automatic = Mission.model_validate({**document, "start": {"automatic": "forecast"}})
+    chosen = fleet(automatic, tmp_path / "forecast", progress=False).results["start"]
+    assert chosen["how"].startswith(FORECAST_START)

@@ -10,6 +10,7 @@ from support import TINY_DOCUMENT, assert_user_error, icenav, write_tiny_mission
 from icenav.app import full_mission
 from icenav.config import Mission
 from icenav.mission import resolve
+from icenav.mission.resolve import FORECAST_START
 from icenav.ocean.regions import open_water
 
 pytestmark = pytest.mark.slow
@@ -66,6 +67,14 @@ def test_each_policy_flies_ingress_dwell_and_egress(tmp_path):
         assert row["mission_completed"]["fraction"] == 0.0
         assert row["ran_out_ingress_or_dwell"]["fraction"] == pytest.approx(
             rows[name]["ingress_reached"]["fraction"])
+
+
+def test_the_forecast_start_is_chosen_before_the_ingress(tmp_path):
+    document = {**TINY_DOCUMENT, "start": {"automatic": "forecast"},
+                "full_mission": {"dwell_days": 1.0, "egress_horizon_days": 1.0}}
+    result = full_mission(Mission.model_validate(document), tmp_path, progress=False)
+    assert result.results["start"]["how"].startswith(FORECAST_START)
+    assert set(result.results["policies"]) == set(TINY_DOCUMENT["experiment"]["policies"])
 
 
 def test_a_record_that_does_not_loop_is_refused(tmp_path):

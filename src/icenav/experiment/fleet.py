@@ -46,6 +46,7 @@ from icenav.experiment.protocol import (
     model_start,
     plan_stages,
     policy_forecast,
+    with_forecast_start,
 )
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.geometry import Geometry
@@ -178,6 +179,9 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
     names = [r.name for r in resolved.regions]
     out = output_folder(out_dir)
     with outputs_in_progress(out, "fleet") as outputs:
+        if resolved.start is None:  # start.automatic = "forecast", on all the zones
+            resolved = with_forecast_start(
+                resolved, plan_stages(resolved, out, progress, None, outputs.run_id))
         n_fleets, n_vehicles = fleet.releases, fleet.vehicles
         rng = np.random.default_rng([experiment.seed, 0xF1EE7])
         starts = spread_starts(resolved.start, n_fleets * n_vehicles, fleet.release_spread_m,

@@ -31,7 +31,7 @@ import numpy as np
 from icenav._version import __version__
 from icenav.atomic import write_text
 from icenav.errors import MissionError
-from icenav.experiment.protocol import fly_policies, plan_stages
+from icenav.experiment.protocol import fly_policies, plan_stages, with_forecast_start
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.regions import build_region, open_water
 from icenav.outputs import data_record, output_folder, outputs_in_progress
@@ -111,6 +111,7 @@ def fly_full_mission(resolved: ResolvedMission, out_dir: str | Path, *,
     with outputs_in_progress(out, "full-mission") as outputs:
         timings: dict[str, float] = {}
         ingress_stages = plan_stages(resolved, out, progress, None, outputs.run_id)
+        resolved = with_forecast_start(resolved, ingress_stages)
         egress_stages = plan_stages(egress_mission, out, progress, None, outputs.run_id)
         ingress, _ = fly_policies(resolved, ingress_stages.store, ingress_stages.flow_statistics,
                                   resolved.cavity, list(resolved.regions), resolved.start,
