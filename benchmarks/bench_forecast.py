@@ -10,8 +10,10 @@ zone, the default planner and experiment (90 days). Prints the MDP build (the ba
 policy's chain and the forecast over the horizon (s and ratios to the baseline), then a table:
 the start's nearest lattice state and ``--starts`` states drawn at random (``--seed``) among
 those with a forecast between 20 and 95 %, each with the forecast (reached / lost / timed out,
-median arrival) and N MDP vehicles flown from it in the record (reached with its Wilson 95 %
-interval, lost, timed out, median arrival). The README's "Release planning" tables come from it.
+median arrival), N vehicles flown in the stochastic flow model itself in continuous space
+(``fly_flow_model``: independent samples each decision, no spreading over the lattice cell)
+and N MDP vehicles flown from it in the record (reached with its Wilson 95 % interval, lost,
+timed out, median arrival). The README's "Release planning" tables come from it.
 """
 
 from __future__ import annotations
@@ -28,6 +30,37 @@ from icenav.planning import GuidanceMDP, plan
 from icenav.planning.reach import forecast_reach
 from icenav.report.table import wilson_interval
 from icenav.simulation import Outcome, decision_count, simulate
+
+
+def fly_flow_model(store, statistics, geometry, regions, sea_margin_m: float, start: int,
+                   n: int, decisions: int, delta_s: float, rng: np.random.Generator):
+    """(reached, lost) fractions of n vehicles flown in the stochastic flow model itself,
+    in continuous space: each decision a vehicle takes the action of its nearest lattice
+    state, draws one of that state's flow samples (independent from one decision to the next,
+    with the samples' weights) and moves by (u·δ, v·δ) to the target level; it is lost
+    outside navigable water, the lattice or over the open sea, as the MDP counts it."""
+    lattice = store.lattice
+    x, y, z = (np.full(n, a[start]) for a in lattice.state_positions())
+    running = np.ones(n, dtype=bool)
+    reached = np.zeros(n, dtype=bool)
+    sea = geometry.sea(sea_margin_m)
+    for _ in range(decisions):
+        alive = np.flatnonzero(running)
+        if alive.size == 0:
+            break
+        state = store.nearest_state(x[alive], y[alive], z[alive])[0]
+        sample = rng.choice(statistics.n_samples, size=alive.size, p=statistics.sample_weight)
+        x[alive] += statistics.u[state, sample] * delta_s
+        y[alive] += statistics.v[state, sample] * delta_s
+        z[alive] = lattice.z[store.action[state]]
+        inside = lattice.locate(x[alive], y[alive]).inside
+        j, i = geometry.column_of(x[alive], y[alive])
+        ok = inside & geometry.navigable(x[alive], y[alive], z[alive]) & ~sea[j, i]
+        arrived = ok & np.any([r.contains(geometry, x[alive], y[alive], z[alive])
+                               for r in regions], axis=0)
+        reached[alive[arrived]] = True
+        running[alive[arrived | ~ok]] = False
+    return reached.mean(), (~reached & ~running).mean()
 
 
 def main() -> None:
@@ -72,8 +105,13 @@ def main() -> None:
     tracked = forecast_reach(mdp, store.action, decisions, tracked_states=states)
     x, y, z = store.lattice.state_positions()
     print("\n| state (x, y, z) | forecast reached / lost / timed out, median [h] | "
-          f"flown ({args.n}) reached (95 % CI) / lost / timed out, median [h] |")
-    print("|---|---|---|")
+          f"flow model, continuous ({args.n}): reached (95 % CI) / lost | "
+          f"flown in the record ({args.n}): reached (95 % CI) / lost / timed out, median [h] |")
+    print("|---|---|---|---|")
+    model_rng = np.random.default_rng(args.seed + 1)
+    statistics = planned.flow_statistics.pooled(
+        store.lattice, mission.planner.pool_radius_strides).spread(
+        mission.planner.flow_spread_factor)
     for s in states:
         flown = simulate(cavity, MDPController(store), start_xyz=(x[s], y[s], z[s]), n=args.n,
                          regions=resolved.regions, vehicle=mission.vehicle,
@@ -86,10 +124,17 @@ def main() -> None:
         median = np.median(flown.arrival_time_s[reached]) / 3600 if reached.any() else np.nan
         f = tracked.at(s)
         forecast_median = f["median_arrival_h"]
+        model_reached, model_lost = fly_flow_model(
+            store, statistics, cavity.geometry, resolved.regions,
+            mission.planner.sea_margin_km * 1000.0, s, args.n, decisions,
+            mission.planner.decision_period_s, model_rng)
+        m_low, m_high = wilson_interval(int(round(model_reached * args.n)), args.n)
         print(f"| ({x[s] / 1000:.0f} km, {y[s] / 1000:.0f} km, {z[s]:.0f} m)"
               f"{', the start' if s == start else ''} | {100 * f['reached']:.1f} / "
               f"{100 * f['lost']:.1f} / {100 * f['timed_out']:.1f} %, "
               f"{'—' if forecast_median is None else f'{forecast_median:.0f}'} | "
+              f"{100 * model_reached:.1f} % ({100 * m_low:.1f}–{100 * m_high:.1f}) / "
+              f"{100 * model_lost:.1f} % | "
               f"{100 * reached.mean():.1f} % ({100 * low:.1f}–{100 * high:.1f}) / "
               f"{100 * lost:.1f} / {100 * timed_out:.1f} %, {median:.0f} |")
 
