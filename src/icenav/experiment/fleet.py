@@ -276,7 +276,7 @@ def fleet_text(results: dict) -> str:
     fleet = results["fleet"]
     lines = [f"A fleet of {fleet['vehicles']} vehicles released together "
              f"({fleet['releases']} releases simulated, spread {fleet['release_spread_m']:g} m):",
-             "  zone forecasts (one vehicle, exact on the planning model) / flown: " + ", ".join(
+             "  zone forecasts (one vehicle, the MDP's exact chain) / flown: " + ", ".join(
                  f"{name} {100 * z['forecast']['reached']:.1f} % / "
                  f"{100 * z['flown_reached_fraction']:.1f} %"
                  for name, z in results["zones"].items())]

@@ -4,8 +4,8 @@ floats, from the solved policy's exact outcome probabilities, confirmed by Monte
 Every lattice state over open water (a column of the planning model that is wet and not under
 the ice, inside the sea margin: where a ship can put a float in, at any depth the lattice holds
 above the vehicle's depth rating) is a candidate release point. Its probability of reaching an
-end region within the experiment's horizon under the MDP policy is exact on the planning model
-(``planning.reach``); the candidates are ranked by it (ties: the shorter mean arrival). The
+end region within the experiment's horizon under the MDP policy is exact for the MDP's lattice
+chain (``planning.reach``); the candidates are ranked by it (ties: the shorter mean arrival). The
 best depth of each of the ``CONFIRMED`` best columns and the mission's own start (given, or
 automatic) are then flown by ``experiment.rollouts`` vehicles each in the truth under the MDP
 policy, released at the same random times, and the one that delivers the most vehicles (ties:
@@ -202,7 +202,7 @@ def release_text(results: dict) -> str:
     release time, as lines of text."""
     points = results["points"]
     lines = [f"{results['candidates']['count']} candidate release states over open water; "
-             f"the best {len(points) - 1} of the exact forecast (planning model) and the "
+             f"the best {len(points) - 1} of the exact forecast (the MDP's chain) and the "
              f"mission's start, each flown by {points[0]['monte_carlo']['n']} MDP vehicles in "
              "the truth:"]
     for point in points:
