@@ -39,18 +39,18 @@ from pathlib import Path
 
 import numpy as np
 
-from icenav._version import __version__
 from icenav.atomic import write_text
 from icenav.experiment.protocol import (
     fly_policies,
     model_start,
     plan_stages,
     policy_forecast,
+    sources_record,
     with_forecast_start,
 )
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.geometry import Geometry
-from icenav.outputs import data_record, output_folder, outputs_in_progress
+from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning import Lattice
 from icenav.report.figures import write_fleet_figure
 from icenav.report.table import jsonable, wilson_interval
@@ -233,10 +233,7 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
                           for z, name in enumerate(names)},
             }
         results = jsonable({
-            "icenav_version": __version__,
-            "run_id": outputs.run_id,
-            "data": data_record(resolved.cavity),
-            **({} if resolved.in_sample else {"planning_data": data_record(resolved.model)}),
+            **sources_record(resolved, outputs.run_id),
             "start": {"local_m": list(resolved.start), "how": resolved.start_text},
             "fleet": fleet.model_dump(),
             "horizon_days": experiment.horizon_days,

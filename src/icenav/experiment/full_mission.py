@@ -28,13 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-from icenav._version import __version__
 from icenav.atomic import write_text
 from icenav.errors import MissionError
-from icenav.experiment.protocol import fly_policies, plan_stages, with_forecast_start
+from icenav.experiment.protocol import (
+    fly_policies,
+    plan_stages,
+    sources_record,
+    with_forecast_start,
+)
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.regions import build_region, open_water
-from icenav.outputs import data_record, output_folder, outputs_in_progress
+from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning import Lattice
 from icenav.report.figures import write_leg_trajectories
 from icenav.report.table import POLICY_LABELS, jsonable, wilson_interval
@@ -156,10 +160,7 @@ def fly_full_mission(resolved: ResolvedMission, out_dir: str | Path, *,
                                          if rows.size else None)},
             }
         results = jsonable({
-            "icenav_version": __version__,
-            "run_id": outputs.run_id,
-            "data": data_record(resolved.cavity),
-            **({} if resolved.in_sample else {"planning_data": data_record(resolved.model)}),
+            **sources_record(resolved, outputs.run_id),
             "start": {"local_m": list(resolved.start), "how": resolved.start_text},
             "end_regions": [r.describe() for r in resolved.regions],
             "recovery": egress_mission.regions[0].describe(),

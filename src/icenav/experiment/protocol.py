@@ -100,6 +100,15 @@ class ExperimentResult:
     out_dir: Path
 
 
+def sources_record(resolved: ResolvedMission, run_id: str) -> dict:
+    """The head of the JSON record of a command that plans and flies (``release``, ``fleet``,
+    ``full-mission``): the icenav version, the run's id, the truth's data record and, when the
+    plan is made on another flow, the planning model's."""
+    return {"icenav_version": __version__, "run_id": run_id,
+            "data": data_record(resolved.cavity),
+            **({} if resolved.in_sample else {"planning_data": data_record(resolved.model)})}
+
+
 def model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
     """The release point in the planning model's local metres."""
     x, y, z = resolved.start

@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from icenav._version import __version__
 from icenav.atomic import write_text
 from icenav.errors import MissionError
 from icenav.experiment.protocol import (
@@ -39,12 +38,18 @@ from icenav.experiment.protocol import (
     model_start,
     plan_stages,
     policy_forecast,
+    sources_record,
     with_forecast_start,
 )
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.regions import start_problem
-from icenav.outputs import data_record, output_folder, outputs_in_progress
-from icenav.planning.reach import ReachForecast, rank_candidates, release_candidates
+from icenav.outputs import output_folder, outputs_in_progress
+from icenav.planning.reach import (
+    ReachForecast,
+    forecast_reach,
+    rank_candidates,
+    release_candidates,
+)
 from icenav.report.figures import write_release_figures
 from icenav.report.table import jsonable, summarise, wilson_interval
 from icenav.simulation.outcomes import Outcome
@@ -130,11 +135,12 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
                 f"{m.planner.sea_margin_km:g}); widen the margin or refine the lattice"])
         resolved = with_forecast_start(resolved, stages)
         start_state = int(store.nearest_state(*model_start(resolved))[0][0])
-        _, outcomes = policy_forecast(resolved, stages)
+        mdp, outcomes = policy_forecast(resolved, stages)
         ranked = rank_candidates(outcomes, candidates)
         _, first = np.unique(store.lattice.state_column[ranked], return_index=True)
         shortlist = ranked[np.sort(first)[:CONFIRMED]]  # the best depth of the best columns
-        _, tracked = policy_forecast(resolved, stages, tracked_states=[*shortlist, start_state])
+        tracked = forecast_reach(mdp, store.action, outcomes.decisions,
+                                 tracked_states=[*shortlist, start_state])
         experiment = m.experiment.model_copy(update={"policies": ("mdp",)})
         timings: dict[str, float] = {}
         positions = np.column_stack(store.lattice.state_positions())
@@ -169,10 +175,7 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
         best_xy = (model_start(resolved)[:2] if best["label"] == "start"
                    else tuple(positions[best["state"], :2]))
         results = jsonable({
-            "icenav_version": __version__,
-            "run_id": outputs.run_id,
-            "data": data_record(resolved.cavity),
-            **({} if resolved.in_sample else {"planning_data": data_record(model)}),
+            **sources_record(resolved, outputs.run_id),
             "policy_store": {"path": stages.report["path"], "array_hash": store.array_hash},
             "candidates": {"count": int(candidates.size),
                            "meaning": "lattice states over open water (wet, not under the "
