@@ -141,8 +141,8 @@ def test_report_redraws_from_the_folder_with_and_without_its_data(finished, work
     for name in ("value_map.png", "policy_map.png", "trajectories.png", "table.txt"):
         assert_complete(folder / name)
     assert (folder / "table.txt").read_text() == (finished / "table.txt").read_text()
-    # the MDP's exact forecast, recorded by the run, stays under the re-drawn table
-    forecast = "Planning model's exact forecast for MDP"
+    # the MDP's forecast, recorded by the run, stays under the re-drawn table
+    forecast = "Planning model's forecast for MDP from the state nearest the start"
     assert forecast in result.stdout and forecast in (folder / "table.txt").read_text()
     data = workspace / "tiny.nc"
     moved = data.rename(workspace / "elsewhere.nc")

@@ -259,6 +259,12 @@ class ExperimentConfig(_Strict):
             policy's regret against it, for the rows flown in the truth (on the built-in
             scenario it adds about half again to a run's time).
         oracle_stride_z_m: vertical stride of the oracle's lattice, m (None: the planner's).
+        forecast_refinement: the MDP policy's forecast without Monte Carlo
+            (``planning.reach``, in ``run``'s outlook, ``release`` and ``fleet``) keeps the
+            vehicle's position on a lattice this many times finer horizontally than the
+            policy's; its error shrinks and its time and memory grow with the square (1: the
+            policy's own lattice, seconds; 3: within the Monte Carlo intervals of the flow
+            model on the built-in scenario, tens of seconds).
 
     Whether the record loops is the data source's (``DataConfig.cyclic``), not the experiment's.
     """
@@ -276,6 +282,7 @@ class ExperimentConfig(_Strict):
     compare_in_sample: bool = False
     oracle: bool = False
     oracle_stride_z_m: float | None = Field(None, gt=0, examples=[10.0])
+    forecast_refinement: int = Field(2, ge=1, le=8)
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:
@@ -750,8 +757,9 @@ class StartConfig(_Strict):
             Not set: automatic (``automatic``).
         automatic: how the automatic start is chosen: "inflow", on the ice-front face with
             the strongest time-mean inflow; "forecast", the lattice state over open water
-            from which the solved MDP policy's exact probability of arrival within the
-            horizon is highest (``icenav release`` ranks them all and flies the best).
+            from which the solved MDP policy's forecast probability of arrival within the
+            horizon (``planning.reach``) is highest (``icenav release`` ranks them all and
+            flies the best).
     """
 
     position: tuple[float, float, float] | None = Field(

@@ -1,5 +1,5 @@
 """Release planning (``icenav release``): the candidates over open water, their ranking by the
-exact forecast, the flights that confirm it, the outcomes by release time, and the mission
+forecast, the flights that confirm it, the outcomes by release time, and the mission
 problems it reports."""
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ from icenav.config import Mission
 from icenav.experiment.release import CONFIRMED, RELEASE_TIME_BINS
 from icenav.mission import resolve
 from icenav.mission.resolve import FORECAST_START
-from icenav.planning import GuidanceMDP, plan
+from icenav.planning import plan
 from icenav.planning.reach import (
     ReachForecast,
+    flow_model_operator,
     forecast_reach,
     rank_candidates,
     release_candidates,
@@ -58,7 +59,7 @@ def test_candidates_rank_by_reach_then_by_mean_arrival():
         reach=reach, lost=1 - reach[:, 0], mean_arrival_decisions=np.array(
             [3.0, 7.0, 5.0, np.nan, np.nan]), tracked_states=np.array([], dtype=np.int64),
         arrival_cdf=np.zeros((11, 0)), decisions=10, decision_period_s=3600.0,
-        region_names=("gz",))
+        region_names=("gz",), method="by hand")
     assert rank_candidates(forecast, np.arange(5)).tolist() == [2, 1, 4, 0, 3]
     assert rank_candidates(forecast, np.array([0, 3, 4])).tolist() == [4, 0, 3]
 
@@ -69,14 +70,17 @@ def test_release_ranks_every_candidate_and_confirms_the_best_by_flights(released
     for name in ("release.csv", "release.json", "release_map.png", "release_times.png"):
         assert (out / name).stat().st_size > 0
     assert json.loads((out / "release.json").read_text()) == result.results
-    # the CSV is the exact forecast of every candidate, best first
+    # the CSV is the forecast of every candidate, best first
     resolved = resolve(mission)
-    planned = plan(resolved.cavity, resolved.lattice, mission.planner, mission.vehicle,
-                   progress=False)
-    mdp = GuidanceMDP.build(planned.store.lattice, resolved.cavity.geometry,
-                            planned.flow_statistics, mission.planner, mission.vehicle)
-    forecast = forecast_reach(mdp, planned.store.action,
-                              decision_count(mission.experiment, mission.planner))
+    planner = mission.planner
+    planned = plan(resolved.cavity, resolved.lattice, planner, mission.vehicle, progress=False)
+    forecast = forecast_reach(flow_model_operator(
+        planned.store, planned.flow_statistics.as_planned(planned.store.lattice, planner),
+        resolved.cavity.geometry, resolved.regions,
+        decision_period_s=planner.decision_period_s,
+        sea_margin_m=planner.sea_margin_km * 1000.0,
+        refinement=mission.experiment.forecast_refinement),
+        decision_count(mission.experiment, planner))
     with open(out / "release.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     candidates = release_candidates(planned.store.lattice, resolved.cavity.geometry)

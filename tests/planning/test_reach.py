@@ -1,5 +1,7 @@
-"""Exact outcome probabilities of a solved policy (``planning.reach``): a hand-solvable chain, the
-dense model's chain, and a Monte Carlo of the planning model's chain on the built-in scenario."""
+"""Outcome probabilities of a solved policy without Monte Carlo (``planning.reach``): a
+hand-solvable corridor for the MDP's chain and the flow-model operator, the dense model's chain,
+a Monte Carlo of the MDP's chain, and the flow model flown in continuous space on the built-in
+scenario."""
 
 from __future__ import annotations
 
@@ -12,8 +14,16 @@ from support import channel_cavity, dense_model, random_problem
 from icenav.config import Mission, PlannerConfig, VehicleConfig
 from icenav.mission import resolve
 from icenav.ocean.regions import Region
-from icenav.planning import FlowStatistics, GuidanceMDP, Lattice, plan
-from icenav.planning.reach import forecast_reach
+from icenav.planning import FlowStatistics, GuidanceMDP, Lattice, PolicyStore, plan
+from icenav.planning.reach import LOST as FLOW_LOST
+from icenav.planning.reach import (
+    UNDER_WAY,
+    ForecastOperator,
+    flow_model_operator,
+    fly_flow_model,
+    forecast_reach,
+)
+from icenav.simulation import decision_count
 
 FORWARD, STAY, LOST = 0.5, 0.3, 0.2
 
@@ -37,7 +47,20 @@ def corridor():
         state_z=z, sample_fraction=1.0, sample_weight=np.array([FORWARD, STAY, LOST]))
     mdp = GuidanceMDP.build(lattice, cavity.geometry, statistics, planner, vehicle)
     strides_to_go = np.rint((9500.0 - x) / 1000.0).astype(int)
-    return mdp, lattice.state_level, strides_to_go
+    store = PolicyStore(lattice=lattice, value=np.zeros(n),
+                        q=np.where(mdp.feasible, 0.0, -np.inf), action=lattice.state_level,
+                        failure_penalty=mdp.failure_penalty, discount=mdp.discount,
+                        parameters={}, solver={}, residuals=np.zeros(0))
+
+    def operator(refinement: int | None) -> ForecastOperator:
+        """The MDP's chain (None) or the flow-model operator at ``refinement``."""
+        if refinement is None:
+            return ForecastOperator.of_chain(mdp, lattice.state_level)
+        return flow_model_operator(store, statistics, cavity.geometry, [end],
+                                   decision_period_s=planner.decision_period_s,
+                                   sea_margin_m=None, refinement=refinement)
+
+    return operator, strides_to_go
 
 
 def hand_reach(m: int, horizon: int) -> float:
@@ -51,11 +74,14 @@ def hand_lost(m: int, horizon: int) -> float:
                for k in range(1, horizon + 1) for j in range(min(m, k)))
 
 
-def test_a_hand_solvable_chain_has_the_hand_computed_probabilities(corridor):
-    mdp, stay_level, to_go = corridor
+@pytest.mark.parametrize("refinement", [None, 1, 2])
+def test_a_hand_solvable_chain_has_the_hand_computed_probabilities(corridor, refinement):
+    """The MDP's chain and the flow-model operator (every step lands on a node of its
+    lattice, so neither interpolates) both give the hand-computed probabilities."""
+    operator, to_go = corridor
     horizon = 12
     x_tracked = int(np.flatnonzero(to_go == 4)[0])
-    forecast = forecast_reach(mdp, stay_level, horizon, tracked_states=[x_tracked])
+    forecast = forecast_reach(operator(refinement), horizon, tracked_states=[x_tracked])
     for m in range(1, 10):
         states = to_go == m
         assert states.any()
@@ -75,7 +101,7 @@ def test_a_hand_solvable_chain_has_the_hand_computed_probabilities(corridor):
     assert outlook["median_arrival_h"] == pytest.approx(median_h, rel=1e-12)
     assert outlook["reached_by_region"] == {"east_end": pytest.approx(hand_reach(4, horizon))}
     # without a limit the chain reaches the region with probability (q / (q + r))^m
-    long = forecast_reach(mdp, stay_level, 2000)
+    long = forecast_reach(operator(refinement), 2000)
     np.testing.assert_allclose(long.reach[to_go == 3, 0], (FORWARD / (FORWARD + LOST)) ** 3,
                                atol=1e-12)
 
@@ -97,16 +123,16 @@ def test_the_chain_is_the_dense_models_under_the_policy():
     for _ in range(horizon):
         reach, lost = P[action, s, n + 1] + P[action, s, :n] @ reach, \
             P[action, s, n] + P[action, s, :n] @ lost
-    forecast = forecast_reach(problem.mdp, action, horizon)
+    forecast = forecast_reach(ForecastOperator.of_chain(problem.mdp, action), horizon)
     np.testing.assert_allclose(forecast.reach[:, 0], reach, atol=1e-12)
     np.testing.assert_allclose(forecast.lost, lost, atol=1e-12)
     with pytest.raises(ValueError, match="infeasible action: level"):
         bad = action.copy()
         row = int(np.flatnonzero((~feasible).any(axis=1))[0])
         bad[row] = int(np.flatnonzero(~feasible[row])[0])
-        forecast_reach(problem.mdp, bad, horizon)
+        ForecastOperator.of_chain(problem.mdp, bad)
     with pytest.raises(ValueError, match="decisions must be a positive"):
-        forecast_reach(problem.mdp, action, 0)
+        forecast_reach(ForecastOperator.of_chain(problem.mdp, action), 0)
 
 
 def sample_chain(chain, starts: np.ndarray, horizon: int, rng: np.random.Generator
@@ -150,7 +176,7 @@ def test_exact_reach_matches_a_monte_carlo_of_the_planning_model_on_the_built_in
                             planned.flow_statistics, mission.planner, mission.vehicle)
     horizon = int(np.ceil(mission.experiment.horizon_days * 86400.0
                           / mission.planner.decision_period_s))
-    forecast = forecast_reach(mdp, planned.store.action, horizon)
+    forecast = forecast_reach(ForecastOperator.of_chain(mdp, planned.store.action), horizon)
     chain = mdp.policy_chain(planned.store.action)
     rng = np.random.default_rng(5)
     uncertain = np.flatnonzero((forecast.reach_any > 0.15) & (forecast.reach_any < 0.85)
@@ -165,3 +191,47 @@ def test_exact_reach_matches_a_monte_carlo_of_the_planning_model_on_the_built_in
                                 (np.mean(outcome == -2), forecast.timed_out[s])):
             sigma = np.sqrt(max(exact * (1 - exact), 1e-4) / n)
             assert abs(estimate - exact) < 3.3 * sigma, (s, estimate, exact)
+
+
+def test_the_flow_model_forecast_matches_the_flow_model_flown_in_continuous_space():
+    """The built-in scenario's solved MDP at forecast refinement 3, at the start's state and
+    five uncertain states drawn at random: 800 vehicles flown in the flow model in continuous
+    space (each decision its own flow sample, outcomes at the landing point) reach, are lost
+    and time out within the 99.9 % interval of the forecast at five of the six (along walls the
+    forecast converges more slowly: the README's table), where the MDP's own chain misses it
+    at two or more; the forecast's largest error is a third of the chain's."""
+    mission = Mission()
+    resolved = resolve(mission)
+    planner = mission.planner
+    planned = plan(resolved.cavity, resolved.lattice, planner, mission.vehicle, progress=False)
+    store, geometry = planned.store, resolved.cavity.geometry
+    statistics = planned.flow_statistics.as_planned(store.lattice, planner)
+    where = {"decision_period_s": planner.decision_period_s,
+             "sea_margin_m": planner.sea_margin_km * 1000.0}
+    horizon = decision_count(mission.experiment, planner)
+    forecast = forecast_reach(flow_model_operator(store, statistics, geometry, resolved.regions,
+                                                  refinement=3, **where), horizon)
+    chain = forecast_reach(ForecastOperator.of_chain(
+        GuidanceMDP.build(store.lattice, geometry, planned.flow_statistics, planner,
+                          mission.vehicle), store.action), horizon)
+    rng = np.random.default_rng(5)
+    uncertain = np.flatnonzero((forecast.reach_any > 0.15) & (forecast.reach_any < 0.85))
+    starts = [int(store.nearest_state(*resolved.start)[0][0]),
+              *rng.choice(uncertain, 5, replace=False)]
+    positions = np.column_stack(store.lattice.state_positions())
+    n = 800
+    agreement = {"forecast": [], "chain": []}  # per state: (within the interval, worst error)
+    for s in starts:
+        outcome = fly_flow_model(store, statistics, geometry, resolved.regions, positions[s], n,
+                                 horizon, rng=rng, **where)
+        estimates = np.array([np.mean(outcome >= 0), np.mean(outcome == FLOW_LOST),
+                              np.mean(outcome == UNDER_WAY)])
+        for name, model in (("forecast", forecast), ("chain", chain)):
+            exact = np.array([model.reach_any[s], model.lost[s], model.timed_out[s]])
+            sigma = np.sqrt(np.maximum(exact * (1 - exact), 1e-4) / n)
+            error = np.abs(estimates - exact)
+            agreement[name].append((bool(np.all(error < 3.3 * sigma)), float(error.max())))
+    within = {name: sum(inside for inside, _ in rows) for name, rows in agreement.items()}
+    worst = {name: max(e for _, e in rows) for name, rows in agreement.items()}
+    assert within["forecast"] >= 5 and within["chain"] <= 4, agreement
+    assert worst["forecast"] < worst["chain"] / 3, agreement

@@ -1,9 +1,9 @@
 """A fleet over several landing zones (``icenav fleet``): how to split N vehicles released
-together over the mission's end regions, from each zone's exact forecast, and what the fleet
+together over the mission's end regions, from each zone's forecast, and what the fleet
 then reaches in the truth.
 
 Each end region is a zone with a policy of its own: the MDP solved with that zone as its only
-end region (the other zones are open water to it), through the stage cache. Its exact forecast
+end region (the other zones are open water to it), through the stage cache. Its forecast
 from the start (``planning.reach``) is p_z, the probability that one vehicle flying it
 arrives within the horizon. With n_z vehicles on zone z and outcomes independent, the expected
 number of distinct zones reached is Σ_z 1 − (1 − p_z)^{n_z}; ``assign_fleet`` maximises it by
@@ -196,7 +196,7 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
             single = _zone_mission(resolved, zone)
             stages = plan_stages(single, out, progress, None, outputs.run_id)
             state = int(stages.store.nearest_state(*model_start(single))[0][0])
-            _, outcomes = policy_forecast(single, stages, tracked_states=[state])
+            outcomes = policy_forecast(single, stages, tracked_states=[state])
             forecasts.append(outcomes.at(state))
             log.info("fleet: zone %s, forecast %.1f %% from the start; flying %d x %d "
                      "vehicles", name, 100 * forecasts[-1]["reached"], n_fleets, n_vehicles)
@@ -273,7 +273,9 @@ def fleet_text(results: dict) -> str:
     fleet = results["fleet"]
     lines = [f"A fleet of {fleet['vehicles']} vehicles released together "
              f"({fleet['releases']} releases simulated, spread {fleet['release_spread_m']:g} m):",
-             "  zone forecasts (one vehicle, the MDP's exact chain) / flown: " + ", ".join(
+             "  zone forecasts (one vehicle; "
+             f"{next(iter(results['zones'].values()))['forecast']['method']}) / flown: "
+             + ", ".join(
                  f"{name} {100 * z['forecast']['reached']:.1f} % / "
                  f"{100 * z['flown_reached_fraction']:.1f} %"
                  for name, z in results["zones"].items())]

@@ -60,6 +60,7 @@ from icenav.outputs import (
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
 from icenav.planning.reach import (
     ReachForecast,
+    flow_model_operator,
     forecast_reach,
     rank_candidates,
     release_candidates,
@@ -117,14 +118,19 @@ def model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
 
 
 def policy_forecast(resolved: ResolvedMission, stages: PlanningStages,
-                    tracked_states=()) -> tuple[GuidanceMDP, ReachForecast]:
-    """The planning model's MDP (rebuilt from the flow statistics) and the solved policy's
-    exact outcome probabilities within the experiment's horizon (``planning.reach``)."""
+                    tracked_states=()) -> ReachForecast:
+    """The solved policy's outcome probabilities within the experiment's horizon in the
+    planning model's flow (``planning.reach.flow_model_operator`` at
+    ``experiment.forecast_refinement``), from every state of its lattice."""
     m = resolved.mission
-    mdp = GuidanceMDP.build(stages.store.lattice, resolved.model.geometry,
-                            stages.flow_statistics, m.planner, m.vehicle)
-    return mdp, forecast_reach(mdp, stages.store.action, decision_count(m.experiment, m.planner),
-                               tracked_states=tracked_states)
+    operator = flow_model_operator(
+        stages.store, stages.flow_statistics.as_planned(stages.store.lattice, m.planner),
+        resolved.model.geometry, resolved.model_regions,
+        decision_period_s=m.planner.decision_period_s,
+        sea_margin_m=m.planner.sea_margin_km * 1000.0,
+        refinement=m.experiment.forecast_refinement)
+    return forecast_reach(operator, decision_count(m.experiment, m.planner),
+                          tracked_states=tracked_states)
 
 
 def with_forecast_start(resolved: ResolvedMission, stages: PlanningStages) -> ResolvedMission:
@@ -134,7 +140,7 @@ def with_forecast_start(resolved: ResolvedMission, stages: PlanningStages) -> Re
     if resolved.start is not None:
         return resolved
     store, model, cavity = stages.store, resolved.model, resolved.cavity
-    _, outcomes = policy_forecast(resolved, stages)
+    outcomes = policy_forecast(resolved, stages)
     ranked = rank_candidates(outcomes, release_candidates(store.lattice, model.geometry))
     x, y, z = (a[ranked] for a in store.lattice.state_positions())
     tx, ty = model.grid.local_to(cavity.grid, x, y)
@@ -153,27 +159,29 @@ def with_forecast_start(resolved: ResolvedMission, stages: PlanningStages) -> Re
 
 
 def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
-    """What the planning model expects from the lattice state nearest the start, on the MDP
-    rebuilt from the flow statistics: whether an end region is reachable at all
-    (``GuidanceMDP.reaches_end``), V* there, and the solved policy's exact probabilities of
-    reaching, being lost and timing out within the experiment's horizon, with its arrival
-    times (``planning.reach``: the ``mdp`` policy's forecast, before any vehicle flies)."""
+    """What the planning model expects from the lattice state nearest the start: whether an
+    end region is reachable at all (``GuidanceMDP.reaches_end``, on the MDP rebuilt from the
+    flow statistics), V* there, and the ``mdp`` policy's forecast (``policy_forecast``: its
+    probabilities of reaching, being lost and timing out within the experiment's horizon, with
+    its arrival times, before any vehicle flies)."""
     store: PolicyStore = stages.store
+    m = resolved.mission
     state, distance = store.nearest_state(*model_start(resolved))
     start = int(state[0])
-    mdp, outcomes = policy_forecast(resolved, stages, tracked_states=[start])
+    mdp = GuidanceMDP.build(store.lattice, resolved.model.geometry, stages.flow_statistics,
+                            m.planner, m.vehicle)
     return {"start_state": start, "nearest_state_distance_m": float(distance[0]),
             "v_star_at_start": float(store.value[start]),
             "reaches_end_region": mdp.reaches_end(start),
-            "mdp_forecast": outcomes.at(start)}
+            "mdp_forecast": policy_forecast(resolved, stages, tracked_states=[start]).at(start)}
 
 
 def forecast_text(outlook: dict) -> str:
     """The ``mdp`` policy's forecast (``start_outlook``) as a line under the results table."""
     forecast = outlook["mdp_forecast"]
     median = forecast.get("median_arrival_h")
-    return (f"Planning model's exact forecast for MDP (its chain on the lattice, from the state "
-            f"nearest the start): reached {100 * forecast['reached']:.1f} %, lost "
+    return (f"Planning model's forecast for MDP from the state nearest the start "
+            f"({forecast['method']}): reached {100 * forecast['reached']:.1f} %, lost "
             f"{100 * forecast['lost']:.1f} %, timed out {100 * forecast['timed_out']:.1f} %"
             + ("" if median is None else f", median arrival {median:.0f} h") + ".")
 

@@ -1,17 +1,18 @@
 """Release planning (``icenav release``): where along the ice front a ship should release the
-floats, from the solved policy's exact outcome probabilities, confirmed by Monte Carlo.
+floats, from the solved policy's forecast outcome probabilities, confirmed by Monte Carlo.
 
 Every lattice state over open water (a column of the planning model that is wet and not under
 the ice, inside the sea margin: where a ship can put a float in, at any depth the lattice holds
 above the vehicle's depth rating) is a candidate release point. Its probability of reaching an
-end region within the experiment's horizon under the MDP policy is exact for the MDP's lattice
-chain (``planning.reach``); the candidates are ranked by it (ties: the shorter mean arrival). The
+end region within the experiment's horizon under the MDP policy is forecast for the planning
+model's flow (``planning.reach``, at ``experiment.forecast_refinement``); the candidates are
+ranked by it (ties: the shorter mean arrival). The
 best depth of each of the ``CONFIRMED`` best columns and the mission's own start (given, or
 automatic) are then flown by ``experiment.rollouts`` vehicles each in the truth under the MDP
 policy, released at the same random times, and the one that delivers the most vehicles (ties:
 the shorter median arrival) is recommended: the simulator confirms the forecast or overrules
-it, for the chain ignores the flow's correlation in time, spreads each step over its lattice
-cell and knows only the planning model, and can be off by tens of percentage points. The
+it, for the forecast ignores the flow's correlation in time and knows only the planning model,
+and can be off by tens of percentage points. The
 recommendation's outcomes by release time say when to release.
 
 Outputs: ``release.csv`` (every candidate, best first), ``release.json`` (the recommendation,
@@ -46,7 +47,6 @@ from icenav.ocean.regions import start_problem
 from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning.reach import (
     ReachForecast,
-    forecast_reach,
     rank_candidates,
     release_candidates,
 )
@@ -135,12 +135,10 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
                 f"{m.planner.sea_margin_km:g}); widen the margin or refine the lattice"])
         resolved = with_forecast_start(resolved, stages)
         start_state = int(store.nearest_state(*model_start(resolved))[0][0])
-        mdp, outcomes = policy_forecast(resolved, stages)
+        outcomes = policy_forecast(resolved, stages, tracked_states=[*candidates, start_state])
         ranked = rank_candidates(outcomes, candidates)
         _, first = np.unique(store.lattice.state_column[ranked], return_index=True)
         shortlist = ranked[np.sort(first)[:CONFIRMED]]  # the best depth of the best columns
-        tracked = forecast_reach(mdp, store.action, outcomes.decisions,
-                                 tracked_states=[*shortlist, start_state])
         experiment = m.experiment.model_copy(update={"policies": ("mdp",)})
         timings: dict[str, float] = {}
         positions = np.column_stack(store.lattice.state_positions())
@@ -167,7 +165,7 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
             flights[label] = rollouts["mdp"]
             points.append({"label": label, "state": int(state), "how": how,
                            "native": [*map(float, grid.to_native(tx, ty)), z],
-                           "local_m": [tx, ty, z], "forecast": tracked.at(int(state)),
+                           "local_m": [tx, ty, z], "forecast": outcomes.at(int(state)),
                            "monte_carlo": summarise(rollouts["mdp"])})
         best = max(points, key=lambda p: (p["monte_carlo"]["reached_fraction"], -(
             np.inf if p["monte_carlo"]["median_time_h"] is None
@@ -205,9 +203,9 @@ def release_text(results: dict) -> str:
     release time, as lines of text."""
     points = results["points"]
     lines = [f"{results['candidates']['count']} candidate release states over open water; "
-             f"the best {len(points) - 1} of the exact forecast (the MDP's chain) and the "
-             f"mission's start, each flown by {points[0]['monte_carlo']['n']} MDP vehicles in "
-             "the truth:"]
+             f"the best {len(points) - 1} of the forecast ({points[0]['forecast']['method']}) "
+             f"and the mission's start, each flown by {points[0]['monte_carlo']['n']} MDP "
+             "vehicles in the truth:"]
     for point in points:
         mc, forecast = point["monte_carlo"], point["forecast"]
         low, high = mc["reached_ci95"]

@@ -178,7 +178,7 @@ def _region_problems(mission: Mission, cavity: Cavity, label: str = ""
 
 
 #: How the start is chosen with ``start.automatic = "forecast"`` (after planning).
-FORECAST_START = ("automatic start at the best exact forecast of the MDP policy among the "
+FORECAST_START = ("automatic start at the best forecast of the MDP policy among the "
                   "lattice states over open water")
 
 

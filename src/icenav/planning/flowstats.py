@@ -228,6 +228,12 @@ class FlowStatistics:
             state_z=self.state_z, sample_fraction=self.sample_fraction,
             input_hash=self.input_hash, sample_weight=self.sample_weight)
 
+    def as_planned(self, lattice: Lattice, planner) -> FlowStatistics:
+        """The samples the MDP plans with (a ``PlannerConfig``'s): pooled over
+        ``planner.pool_radius_strides``, then spread by ``planner.flow_spread_factor``."""
+        return self.pooled(lattice, planner.pool_radius_strides).spread(
+            planner.flow_spread_factor)
+
     @classmethod
     def combine(cls, parts: list[tuple[FlowStatistics, float]]) -> FlowStatistics:
         """Pool the samples of several records (ensemble members, years, windows) taken at the

@@ -383,11 +383,21 @@ class Lattice:
             ValueError: a non-positive stride, no state at all, or an end region that holds no
                 lattice node (it is finer than the stride or lies outside navigable water).
         """
+        x, y, z = lattice_axes(geometry, stride_xy_m, stride_z_m, depth_rating_m)
+        return cls.on_axes(geometry, regions, x, y, z, stride_z_m, depth_rating_m,
+                           sea_margin_m=sea_margin_m)
+
+    @classmethod
+    def on_axes(cls, geometry: Geometry, regions: Sequence[Region], x: np.ndarray,
+                y: np.ndarray, z: np.ndarray, stride_z_m: float, depth_rating_m: float,
+                sea_margin_m: float | None = None) -> Lattice:
+        """The lattice of nodes (x, y, z) (uniform axes, local m; z decreasing) over
+        ``geometry``, its nodes classified as ``build`` does (which lays the axes)."""
         regions = list(regions)
         for r in regions:
             if not isinstance(r, Region):
                 raise TypeError(f"end regions must be icenav.ocean.regions.Region, got {type(r)}")
-        x, y, z = lattice_axes(geometry, stride_xy_m, stride_z_m, depth_rating_m)
+        stride_xy_m = float(x[1] - x[0])
         zz, yy, xx = np.meshgrid(z, y, x, indexing="ij")
         usable = geometry.navigable(xx, yy, zz) & (zz >= -depth_rating_m)
         if sea_margin_m is not None:

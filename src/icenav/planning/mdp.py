@@ -568,11 +568,10 @@ class GuidanceMDP:
     @classmethod
     def build(cls, lattice: Lattice, geometry: Geometry, statistics: FlowStatistics,
               planner: PlannerConfig, vehicle: VehicleConfig) -> GuidanceMDP:
-        """Action sets, rewards and the horizontal kernel from the flow samples (pooled over
-        ``planner.pool_radius_strides``, ``FlowStatistics.pooled``, then spread by
-        ``planner.flow_spread_factor``, ``FlowStatistics.spread``)."""
-        statistics = statistics.pooled(lattice, planner.pool_radius_strides).spread(
-            planner.flow_spread_factor)
+        """Action sets, rewards and the horizontal kernel from the flow samples as planned
+        (``FlowStatistics.as_planned``: pooled over ``planner.pool_radius_strides``, then
+        spread by ``planner.flow_spread_factor``)."""
+        statistics = statistics.as_planned(lattice, planner)
         delta = planner.decision_period_s
         feasible = action_sets(lattice, delta, vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s)
         levels = np.arange(lattice.n_levels)

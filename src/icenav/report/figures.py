@@ -504,9 +504,9 @@ def figure_release_map(lattice, reach_any: np.ndarray, candidates: np.ndarray, *
                        start_xy: tuple[float, float] | None = None,
                        panel_width_in: float = 6.0) -> Figure:
     """The release-probability map: for every lattice column, the highest probability over
-    its levels that the MDP policy reaches an end region within the horizon (exact, planning
-    model), with the candidate release columns (over open water) outlined, the recommended
-    release point and the mission's start.
+    its levels that the MDP policy reaches an end region within the horizon (the planning
+    model's forecast, ``planning.reach``), with the candidate release columns (over open
+    water) outlined, the recommended release point and the mission's start.
 
     Args:
         lattice: the planning lattice (``icenav.planning.Lattice``), local m.
@@ -539,7 +539,7 @@ def figure_release_map(lattice, reach_any: np.ndarray, candidates: np.ndarray, *
     if cavity is not None:
         handles += _cavity_legend_handles(_geometry(cavity), regions)
     ax.legend(handles=handles, loc="best", fontsize="small", framealpha=0.8)
-    ax.set_title("Release map: exact reach probability of the MDP policy")
+    ax.set_title("Release map: forecast reach probability of the MDP policy")
     return fig
 
 
