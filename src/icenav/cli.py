@@ -146,7 +146,7 @@ def cmd_release(args: argparse.Namespace) -> int:
     result = app.release(_mission(args), args.out, progress=not args.quiet, source=_source(args))
     print(result.text)
     print(f"\nOutputs written to {args.out} (release.csv, release.json, release_map.png, "
-          "release_times.png)")
+          "release_times.png, release_sweep.csv, release_sweep.png)")
     return EXIT_OK
 
 

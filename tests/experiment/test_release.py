@@ -9,11 +9,12 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import spearmanr
 from support import TINY_DOCUMENT, assert_user_error, icenav, write_tiny_mission
 
 from icenav.app import release, run
 from icenav.config import Mission
-from icenav.experiment.release import CONFIRMED, RELEASE_TIME_BINS
+from icenav.experiment.release import CONFIRMED, RELEASE_TIME_BINS, SWEEP_VEHICLES
 from icenav.mission import resolve
 from icenav.mission.resolve import FORECAST_START
 from icenav.planning import plan
@@ -67,7 +68,8 @@ def test_candidates_rank_by_reach_then_by_mean_arrival():
 def test_release_ranks_every_candidate_and_confirms_the_best_by_flights(released, tmp_path):
     mission, result = released
     out = result.out_dir
-    for name in ("release.csv", "release.json", "release_map.png", "release_times.png"):
+    for name in ("release.csv", "release.json", "release_map.png", "release_times.png",
+                 "release_sweep.csv", "release_sweep.png"):
         assert (out / name).stat().st_size > 0
     assert json.loads((out / "release.json").read_text()) == result.results
     # the CSV is the forecast of every candidate, best first
@@ -107,6 +109,47 @@ def test_release_ranks_every_candidate_and_confirms_the_best_by_flights(released
     # a rerun into the same folder gives the same plan
     again = release(mission, out, progress=False)
     assert again.results["points"] == points
+
+
+def test_the_sweep_flies_the_best_depth_of_every_candidate_column(released):
+    """Every candidate column appears once, at its depth of best forecast, with
+    ``SWEEP_VEHICLES`` flights shared out over the release-time bins; the CSV is the JSON, and
+    the rank correlation and the best column are those of the rows."""
+    mission, result = released
+    sweep = result.results["sweep"]
+    resolved = resolve(mission)
+    lattice = resolved.lattice
+    candidates = release_candidates(lattice, resolved.cavity.geometry)
+    rows = sweep["rows"]
+    assert sweep["vehicles_per_column"] == SWEEP_VEHICLES
+    assert sweep["columns"] == len(rows) == np.unique(lattice.state_column[candidates]).size
+    states = np.array([r["state"] for r in rows])
+    assert np.unique(lattice.state_column[states]).size == len(rows)
+    with open(result.out_dir / "release.csv", newline="") as f:
+        best_in_column: dict[tuple[str, str], float] = {}
+        for c in csv.DictReader(f):
+            key = (c["x"], c["y"])
+            best_in_column[key] = max(best_in_column.get(key, 0.0), float(c["reached"]))
+    by_state = {int(p["state"]): p for p in result.results["points"][:-1]}
+    for row in rows:
+        key = tuple(f"{v:.6g}" for v in row["native"][:2])
+        assert row["forecast_reached"] == pytest.approx(best_in_column[key], abs=1e-6)
+        flown = np.array([np.nan if v is None else v for v in row["flown_by_bin"]])
+        assert len(flown) == RELEASE_TIME_BINS and np.all((flown >= 0) | np.isnan(flown))
+        assert np.nanmin(flown) <= row["flown_reached"] <= np.nanmax(flown)
+        if row["state"] in by_state:  # a confirmed candidate: the same forecast
+            assert row["forecast_reached"] == pytest.approx(
+                by_state[row["state"]]["forecast"]["reached"])
+    forecasts = [r["forecast_reached"] for r in rows]
+    assert forecasts == sorted(forecasts, reverse=True)  # best column first
+    flown = np.array([r["flown_reached"] for r in rows])
+    assert sweep["best_flown"] == rows[int(np.argmax(flown))]
+    rho = sweep["spearman_forecast_flown"]
+    assert rho is None or rho == pytest.approx(spearmanr(forecasts, flown).statistic)
+    with open(result.out_dir / "release_sweep.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [float(t["flown_reached"]) for t in table] == pytest.approx(flown, abs=1e-4)
+    assert "Release sweep:" in result.text
 
 
 def test_no_open_water_is_a_mission_problem(tmp_path):

@@ -15,10 +15,17 @@ it, for the forecast ignores the flow's correlation in time and knows only the p
 and can be off by tens of percentage points. The
 recommendation's outcomes by release time say when to release.
 
+The release sweep answers where and when at once, for every candidate column: the best depth
+of each (by the forecast) is flown by ``SWEEP_VEHICLES`` MDP vehicles in the truth, every
+column with the same release times, and each column's reached fraction is reported overall and
+per release-time bin, with the rank correlation (Spearman) between the forecast and the flights
+over the columns, which says how far the forecast can be trusted to rank release points.
+
 Outputs: ``release.csv`` (every candidate, best first), ``release.json`` (the recommendation,
 the start, their forecasts and flights, the outcomes by release time, provenance),
 ``release_map.png`` (the forecast over the cavity, best depth of each column, the candidates,
-the recommendation and the start) and ``release_times.png``.
+the recommendation and the start), ``release_times.png``, ``release_sweep.csv`` and
+``release_sweep.png`` (every candidate column's forecast beside its flights by release time).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from icenav.atomic import write_text
 from icenav.errors import MissionError
@@ -42,6 +50,7 @@ from icenav.experiment.protocol import (
     sources_record,
     with_forecast_start,
 )
+from icenav.experiment.stages import PlanningStages
 from icenav.mission.resolve import ResolvedMission
 from icenav.ocean.regions import start_problem
 from icenav.outputs import output_folder, outputs_in_progress
@@ -52,7 +61,9 @@ from icenav.planning.reach import (
 )
 from icenav.report.figures import write_release_figures
 from icenav.report.table import jsonable, summarise, wilson_interval
+from icenav.simulation.montecarlo import release_times
 from icenav.simulation.outcomes import Outcome
+from icenav.streams import VehicleStreams
 
 log = logging.getLogger("icenav")
 
@@ -61,6 +72,13 @@ CONFIRMED = 3
 
 #: Release-time bins of the flights' outcomes over the release window.
 RELEASE_TIME_BINS = 5
+
+#: Vehicles flown from the best depth of every candidate column in the release sweep (the same
+#: release times for every column: about SWEEP_VEHICLES / RELEASE_TIME_BINS per bin).
+SWEEP_VEHICLES = 50
+
+SWEEP_COLUMNS = ("x", "y", "z_m", "forecast_reached", "flown_reached",
+                 *(f"flown_bin_{k + 1}" for k in range(RELEASE_TIME_BINS)))
 
 CSV_COLUMNS = ("rank", "x", "y", "z_m", "reached", "lost", "timed_out", "mean_arrival_h")
 
@@ -98,24 +116,79 @@ def _candidates_csv(resolved: ResolvedMission, forecast: ReachForecast,
     return buffer.getvalue()
 
 
-def _by_release_time(rollouts: dict, record_start_s: float) -> list[dict]:
-    """Each flight's reached fraction (with its Wilson 95 % interval) in ``RELEASE_TIME_BINS``
-    equal bins of release time (days since the record's first snapshot)."""
-    times = np.concatenate([r.start_time_s for r in rollouts.values()])
-    edges = np.linspace(times.min(), times.max(), RELEASE_TIME_BINS + 1)
+def _release_bins(times: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(n,) int64 bin of each release time (s) among the ``edges`` (s, increasing; the last
+    bin holds its upper edge)."""
+    return np.clip(np.searchsorted(edges, times, side="right") - 1, 0, edges.size - 2)
+
+
+def _by_release_time(rollouts: dict, edges: np.ndarray, record_start_s: float) -> list[dict]:
+    """Each flight's reached fraction (with its Wilson 95 % interval) in each bin of release
+    time between ``edges`` (s; reported in days since the record's first snapshot)."""
     rows = []
-    for k in range(RELEASE_TIME_BINS):
+    for k in range(edges.size - 1):
         row = {"from_day": (edges[k] - record_start_s) / 86400.0,
                "to_day": (edges[k + 1] - record_start_s) / 86400.0}
         for name, batch in rollouts.items():
-            t = batch.start_time_s
-            inside = (t >= edges[k]) & ((t < edges[k + 1]) if k + 1 < RELEASE_TIME_BINS
-                                        else (t <= edges[k + 1]))
+            inside = _release_bins(batch.start_time_s, edges) == k
             n, reached = int(inside.sum()), int(((batch.status == Outcome.REACHED) & inside).sum())
             row[name] = {"n": n, "reached_fraction": reached / n if n else None,
                          "reached_ci95": list(wilson_interval(reached, n)) if n else None}
         rows.append(row)
     return rows
+
+
+def _sweep(resolved: ResolvedMission, stages: PlanningStages, outcomes: ReachForecast,
+           ranked: np.ndarray, edges: np.ndarray, progress: bool, timings: dict) -> dict:
+    """The release sweep (module docstring): one row per candidate column that is a usable
+    start in the truth, columns in the order of their forecast."""
+    m, store, model, cavity = resolved.mission, stages.store, resolved.model, resolved.cavity
+    lattice = store.lattice
+    _, first = np.unique(lattice.state_column[ranked], return_index=True)
+    states = ranked[np.sort(first)]  # the best depth of every column, best column first
+    x, y, z = (a[states] for a in lattice.state_positions())
+    tx, ty = model.grid.local_to(cavity.grid, x, y)
+    usable = np.array([start_problem(cavity.geometry, resolved.regions, a, b, c) is None
+                       for a, b, c in zip(tx, ty, z, strict=True)], dtype=bool)
+    states, tx, ty, z = states[usable], tx[usable], ty[usable], z[usable]
+    times = release_times(cavity.flow, m.experiment,
+                          VehicleStreams.from_seed(m.experiment.seed, np.arange(SWEEP_VEHICLES)))
+    log.info("release sweep: %d columns x %d vehicles", states.size, SWEEP_VEHICLES)
+    experiment = m.experiment.model_copy(update={"policies": ("mdp",),
+                                                 "rollouts": states.size * SWEEP_VEHICLES})
+    rollouts, _ = fly_policies(resolved, store, stages.flow_statistics, cavity,
+                               list(resolved.regions),
+                               np.repeat(np.column_stack([tx, ty, z]), SWEEP_VEHICLES, axis=0),
+                               progress, None, timings, "sweep_", experiment,
+                               np.tile(times, states.size))
+    reached = (rollouts["mdp"].status == Outcome.REACHED).reshape(states.size, SWEEP_VEHICLES)
+    in_bin = _release_bins(times, edges)
+    forecast = outcomes.reach_any[states]
+    flown = reached.mean(axis=1)
+    xn, yn = cavity.grid.to_native(tx, ty)
+    rows = [{"native": [float(a), float(b), float(c)], "state": int(s),
+             "forecast_reached": float(f), "flown_reached": float(r),
+             "flown_by_bin": [float(reached[k, in_bin == b].mean()) if np.any(in_bin == b)
+                              else None for b in range(edges.size - 1)]}
+            for k, (a, b, c, s, f, r) in enumerate(zip(np.atleast_1d(xn), np.atleast_1d(yn), z,
+                                                       states, forecast, flown, strict=True))]
+    best = int(np.argmax(flown)) if states.size else None
+    return {"vehicles_per_column": SWEEP_VEHICLES, "columns": int(states.size),
+            "spearman_forecast_flown": (float(spearmanr(forecast, flown).statistic)
+                                        if states.size > 2 and np.ptp(forecast) > 0
+                                        and np.ptp(flown) > 0 else None),
+            "best_flown": None if best is None else rows[best], "rows": rows}
+
+
+def _sweep_csv(sweep: dict) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(SWEEP_COLUMNS)
+    for row in sweep["rows"]:
+        writer.writerow([*(f"{v:.6g}" for v in row["native"]),
+                         f"{row['forecast_reached']:.6f}", f"{row['flown_reached']:.4f}",
+                         *("" if v is None else f"{v:.4f}" for v in row["flown_by_bin"])])
+    return buffer.getvalue()
 
 
 def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
@@ -167,6 +240,9 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
                            "native": [*map(float, grid.to_native(tx, ty)), z],
                            "local_m": [tx, ty, z], "forecast": outcomes.at(int(state)),
                            "monte_carlo": summarise(rollouts["mdp"])})
+        times = np.concatenate([r.start_time_s for r in flights.values()])
+        edges = np.linspace(times.min(), times.max(), RELEASE_TIME_BINS + 1)
+        record_start = float(resolved.cavity.flow.times[0])
         best = max(points, key=lambda p: (p["monte_carlo"]["reached_fraction"], -(
             np.inf if p["monte_carlo"]["median_time_h"] is None
             else p["monte_carlo"]["median_time_h"])))
@@ -181,11 +257,13 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
             "horizon_decisions": outcomes.decisions,
             "recommended": best["label"],
             "points": points,
-            "by_release_time": _by_release_time(flights, float(resolved.cavity.flow.times[0])),
+            "by_release_time": _by_release_time(flights, edges, record_start),
+            "sweep": _sweep(resolved, stages, outcomes, ranked, edges, progress, timings),
             "timings_s": timings,
         })
         outputs.add(write_text(out / "release.csv", _candidates_csv(resolved, outcomes,
                                                                      ranked)))
+        outputs.add(write_text(out / "release_sweep.csv", _sweep_csv(results["sweep"])))
         outputs.add(*write_release_figures(
             out, store.lattice, outcomes.reach_any, candidates, model,
             regions=resolved.model_regions, recommended_xy=best_xy,
@@ -193,6 +271,7 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
             by_release_time=[{k: v for k, v in row.items()
                               if k in ("from_day", "to_day", best["label"], "start")}
                              for row in results["by_release_time"]],
+            sweep=results["sweep"], bin_days=(edges - record_start) / 86400.0,
             caption=f"Planned on {model.source}; flown in {resolved.cavity.source}").values())
         outputs.add(write_text(out / "release.json", json.dumps(results, indent=2) + "\n"))
     return ReleasePlan(results=results, text=release_text(results), out_dir=out)
@@ -223,4 +302,15 @@ def release_text(results: dict) -> str:
         + " / ".join("—" if row[k]["reached_fraction"] is None
                      else f"{100 * row[k]['reached_fraction']:.0f} %" for k in shown)
         for row in results["by_release_time"]))
+    sweep = results["sweep"]
+    if sweep["rows"]:
+        best = sweep["best_flown"]
+        rho = sweep["spearman_forecast_flown"]
+        lines.append(
+            f"Release sweep: {sweep['columns']} candidate columns x "
+            f"{sweep['vehicles_per_column']} vehicles; best flown: "
+            + ", ".join(f"{v:.6g}" for v in best["native"])
+            + f" ({100 * best['flown_reached']:.0f} % flown, forecast "
+            f"{100 * best['forecast_reached']:.1f} %); Spearman rank correlation of forecast "
+            "and flights over the columns: " + ("—" if rho is None else f"{rho:.2f}"))
     return "\n".join(lines)

@@ -569,15 +569,48 @@ def figure_release_times(by_release_time: Sequence[Mapping]) -> Figure:
     return fig
 
 
+def figure_release_sweep(sweep: Mapping, bin_days: np.ndarray) -> Figure:
+    """The release sweep (``icenav.experiment.release``): for every candidate column (rows,
+    ordered along y, then x, in the dataset's coordinates), its forecast beside the fraction of
+    its flights that reached an end region, overall and in each release-time bin
+    (``bin_days``: the bins' edges, days of the record)."""
+    rows = sorted(sweep["rows"], key=lambda r: (r["native"][1], r["native"][0]))
+    flown = np.array([[np.nan if v is None else v for v in r["flown_by_bin"]] for r in rows])
+    table = np.column_stack([[r["forecast_reached"] for r in rows],
+                             [r["flown_reached"] for r in rows], flown])
+    fig = Figure(figsize=(7.0, max(3.5, 0.05 * len(rows) + 1.5)), layout="constrained")
+    ax = fig.add_subplot()
+    image = ax.imshow(100 * table, aspect="auto", cmap="viridis", vmin=0, vmax=100,
+                      interpolation="nearest")
+    bins = [f"{a:.0f}–{b:.0f} d" for a, b in zip(bin_days[:-1], bin_days[1:], strict=True)]
+    ax.set_xticks(np.arange(table.shape[1]), ["forecast", "flown", *bins], rotation=45,
+                  ha="right")
+    ax.axvline(1.5, color="white", lw=2)
+    step = max(1, len(rows) // 12)
+    ax.set_yticks(np.arange(0, len(rows), step),
+                  [f"{r['native'][0]:.5g}, {r['native'][1]:.5g}, {r['native'][2]:.0f} m"
+                   for r in rows[::step]], fontsize="x-small")
+    ax.set_ylabel("candidate column: best depth (x, y, z)")
+    fig.colorbar(image, ax=ax, label="reached [%]")
+    n = sweep["vehicles_per_column"]
+    rho = sweep["spearman_forecast_flown"]
+    ax.set_title(f"Release sweep: {n} MDP vehicles per column, by release time"
+                 + ("" if rho is None else f" (Spearman ρ forecast/flown {rho:.2f})"),
+                 fontsize="medium")
+    return fig
+
+
 def write_release_figures(folder: str | Path, lattice, reach_any: np.ndarray,
                           candidates: np.ndarray, cavity=None, *,
                           regions: Sequence[Region] = (),
                           recommended_xy: tuple[float, float] | None = None,
                           start_xy: tuple[float, float] | None = None,
-                          by_release_time: Sequence[Mapping] = (), caption: str | None = None,
+                          by_release_time: Sequence[Mapping] = (), sweep: Mapping | None = None,
+                          bin_days: np.ndarray | None = None, caption: str | None = None,
                           dpi: int = 150) -> dict[str, Path]:
     """Write ``release_map.png`` (``figure_release_map``) and, with ``by_release_time``,
-    ``release_times.png`` into ``folder``, under ``caption``."""
+    ``release_times.png``, and with a ``sweep`` over some column, ``release_sweep.png``
+    (``figure_release_sweep``) into ``folder``, under ``caption``."""
     folder = Path(folder)
     paths = {"release_map": save_figure(_captioned(figure_release_map(
         lattice, reach_any, candidates, cavity=cavity, regions=regions,
@@ -587,6 +620,10 @@ def write_release_figures(folder: str | Path, lattice, reach_any: np.ndarray,
         paths["release_times"] = save_figure(_captioned(figure_release_times(by_release_time),
                                                         caption),
                                              folder / "release_times.png", dpi)
+    if sweep is not None and sweep["rows"]:
+        paths["release_sweep"] = save_figure(_captioned(figure_release_sweep(sweep, bin_days),
+                                                        caption),
+                                             folder / "release_sweep.png", dpi)
     return paths
 
 
