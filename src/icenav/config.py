@@ -259,6 +259,11 @@ class ExperimentConfig(_Strict):
             policy's regret against it, for the rows flown in the truth (on the built-in
             scenario it adds about half again to a run's time).
         oracle_stride_z_m: vertical stride of the oracle's lattice, m (None: the planner's).
+        release_policy: the policy that ``icenav release`` (its confirmation flights and
+            sweep) and ``icenav fleet`` fly in the truth: "mdp" (perfect position, the
+            default) or a policy with the mission's sensing ("qmdp", "qmdp_pf",
+            "lookahead_pf"), for a release point chosen for the vehicle as it will fly. The
+            forecast that ranks the points is the MDP policy's either way.
         forecast_refinement: the MDP policy's forecast without Monte Carlo
             (``planning.reach``, in ``run``'s outlook, ``release`` and ``fleet``) keeps the
             vehicle's position on a lattice this many times finer horizontally than the
@@ -283,6 +288,7 @@ class ExperimentConfig(_Strict):
     oracle: bool = False
     oracle_stride_z_m: float | None = Field(None, gt=0, examples=[10.0])
     forecast_refinement: int = Field(2, ge=1, le=8)
+    release_policy: Literal["mdp", "qmdp", "qmdp_pf", "lookahead_pf"] = "mdp"
 
     @model_validator(mode="after")
     def _unique_policies(self) -> ExperimentConfig:

@@ -92,8 +92,11 @@ def test_release_ranks_every_candidate_and_confirms_the_best_by_flights(released
     np.testing.assert_allclose(np.sort(reached), np.sort(forecast.reach_any[candidates]),
                                atol=1e-6)
     points = result.results["points"]
-    assert [p["label"] for p in points] == [f"candidate {k}" for k in
-                                            range(1, CONFIRMED + 1)] + ["start"]
+    labels = [p["label"] for p in points]
+    assert labels[:CONFIRMED] == [f"candidate {k}" for k in range(1, CONFIRMED + 1)]
+    assert labels[CONFIRMED:] in (["start"], ["sweep best", "start"])
+    # the sweep's best flown column is flown in full unless it is already
+    assert result.results["sweep"]["best_flown"]["state"] in {p["state"] for p in points}
     for p in points[:-1]:
         assert p["forecast"]["reached"] == pytest.approx(forecast.reach_any[p["state"]])
     assert reached[0] == pytest.approx(points[0]["forecast"]["reached"], abs=1e-6)
@@ -150,6 +153,21 @@ def test_the_sweep_flies_the_best_depth_of_every_candidate_column(released):
         table = list(csv.DictReader(f))
     assert [float(t["flown_reached"]) for t in table] == pytest.approx(flown, abs=1e-4)
     assert "Release sweep:" in result.text
+
+
+def test_release_flies_the_chosen_policy(tmp_path):
+    """With ``experiment.release_policy = "qmdp"`` every flight is QMDP's (with the mission's
+    sensing): the start's flight is the QMDP row of a run from the same start and seed."""
+    mission = tiny(rollouts=40, horizon_days=2.0, release_policy="qmdp")
+    result = release(mission, tmp_path / "release", progress=False)
+    assert result.results["flown_policy"] == "qmdp" == result.results["sweep"]["policy"]
+    assert "QMDP vehicles in the truth" in result.text
+    flown = run(tiny(rollouts=40, horizon_days=2.0, policies=["qmdp"]), tmp_path / "run",
+                progress=False).results["policies"]["qmdp"]
+    start = result.results["points"][-1]["monte_carlo"]
+    assert start["policy"] == "qmdp"
+    assert start["counts"] == flown["counts"] and start["reached_fraction"] == pytest.approx(
+        flown["reached_fraction"])
 
 
 def test_no_open_water_is_a_mission_problem(tmp_path):

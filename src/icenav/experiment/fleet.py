@@ -15,7 +15,8 @@ the flights themselves (below).
 The flights test that model: ``fleet.releases`` fleets, each of ``fleet.vehicles`` vehicles
 released at one random time (as ``experiment`` draws them) about the start, each vehicle at
 its own position (``fleet.release_spread_m``), are flown in the truth under every zone's
-policy; an assignment sends the first n_z vehicles of each fleet to zone z, so all assignments
+policy (``experiment.release_policy``: the MDP, or a belief policy with the mission's
+sensing); an assignment sends the first n_z vehicles of each fleet to zone z, so all assignments
 are judged on the same flights. Vehicles released together ride the same currents, so their
 outcomes are far from independent: the simulated number of zones can fall well short of the
 expected one, and that gap is the price of releasing the fleet at one place and time. The
@@ -53,7 +54,7 @@ from icenav.ocean.geometry import Geometry
 from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning import Lattice
 from icenav.report.figures import write_fleet_figure
-from icenav.report.table import jsonable, wilson_interval
+from icenav.report.table import POLICY_LABELS, jsonable, wilson_interval
 from icenav.simulation.montecarlo import release_times
 from icenav.simulation.outcomes import Outcome
 from icenav.streams import VehicleStreams
@@ -189,7 +190,8 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
         times = np.repeat(release_times(
             resolved.cavity.flow, experiment,
             VehicleStreams.from_seed(experiment.seed, np.arange(n_fleets))), n_vehicles)
-        flight = experiment.model_copy(update={"policies": ("mdp",),
+        policy = experiment.release_policy
+        flight = experiment.model_copy(update={"policies": (policy,),
                                                "rollouts": n_fleets * n_vehicles})
         forecasts, reached, timings, stores = [], [], {}, {}
         for zone, name in enumerate(names):
@@ -203,7 +205,7 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
             rollouts, _ = fly_policies(single, stages.store, stages.flow_statistics,
                                        resolved.cavity, [resolved.regions[zone]], starts,
                                        progress, None, timings, f"{name}_", flight, times)
-            reached.append((rollouts["mdp"].status == Outcome.REACHED).reshape(
+            reached.append((rollouts[policy].status == Outcome.REACHED).reshape(
                 n_fleets, n_vehicles))
             stores[name] = stages.report["path"]
         p = np.array([f["reached"] for f in forecasts])
@@ -237,6 +239,7 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
             "start": {"local_m": list(resolved.start), "how": resolved.start_text},
             "fleet": fleet.model_dump(),
             "horizon_days": experiment.horizon_days,
+            "flown_policy": policy,
             "zones": {name: {"forecast": forecasts[z], "policy_store": stores[name],
                              "flown_reached_fraction": float(reached[z].mean())}
                       for z, name in enumerate(names)},
@@ -272,7 +275,8 @@ def fleet_text(results: dict) -> str:
     """The zones' forecasts and each assignment's expected and simulated zones, as text."""
     fleet = results["fleet"]
     lines = [f"A fleet of {fleet['vehicles']} vehicles released together "
-             f"({fleet['releases']} releases simulated, spread {fleet['release_spread_m']:g} m):",
+             f"({fleet['releases']} releases simulated, spread {fleet['release_spread_m']:g} m, "
+             f"flying {POLICY_LABELS[results['flown_policy']]}):",
              "  zone forecasts (one vehicle; "
              f"{next(iter(results['zones'].values()))['forecast']['method']}) / flown: "
              + ", ".join(

@@ -6,20 +6,22 @@ the ice, inside the sea margin: where a ship can put a float in, at any depth th
 above the vehicle's depth rating) is a candidate release point. Its probability of reaching an
 end region within the experiment's horizon under the MDP policy is forecast for the planning
 model's flow (``planning.reach``, at ``experiment.forecast_refinement``); the candidates are
-ranked by it (ties: the shorter mean arrival). The
-best depth of each of the ``CONFIRMED`` best columns and the mission's own start (given, or
-automatic) are then flown by ``experiment.rollouts`` vehicles each in the truth under the MDP
-policy, released at the same random times, and the one that delivers the most vehicles (ties:
-the shorter median arrival) is recommended: the simulator confirms the forecast or overrules
-it, for the forecast ignores the flow's correlation in time and knows only the planning model,
-and can be off by tens of percentage points. The
+ranked by it (ties: the shorter mean arrival). The best depth of each of the ``CONFIRMED``
+best columns, the release sweep's best flown column (below) when it is none of them, and the
+mission's own start (given, or automatic) are then flown by ``experiment.rollouts`` vehicles
+each in the truth under ``experiment.release_policy`` (the MDP by default; a belief policy
+flies with the mission's sensing), released at the same random times, and the one that
+delivers the most vehicles (ties: the shorter median arrival) is recommended: the simulator
+confirms the forecast or overrules it, for the forecast ignores the flow's correlation in time
+and knows only the planning model, and can be off by tens of percentage points. The
 recommendation's outcomes by release time say when to release.
 
 The release sweep answers where and when at once, for every candidate column: the best depth
-of each (by the forecast) is flown by ``SWEEP_VEHICLES`` MDP vehicles in the truth, every
-column with the same release times, and each column's reached fraction is reported overall and
-per release-time bin, with the rank correlation (Spearman) between the forecast and the flights
-over the columns, which says how far the forecast can be trusted to rank release points.
+of each (by the forecast) is flown by ``SWEEP_VEHICLES`` vehicles of that policy in the truth,
+every column with the same release times, and each column's reached fraction is reported
+overall and per release-time bin, with the rank correlation (Spearman) between the forecast
+and the flights over the columns, which says how far the forecast can be trusted to rank
+release points.
 
 Outputs: ``release.csv`` (every candidate, best first), ``release.json`` (the recommendation,
 the start, their forecasts and flights, the outcomes by release time, provenance),
@@ -60,7 +62,7 @@ from icenav.planning.reach import (
     release_candidates,
 )
 from icenav.report.figures import write_release_figures
-from icenav.report.table import jsonable, summarise, wilson_interval
+from icenav.report.table import POLICY_LABELS, jsonable, summarise, wilson_interval
 from icenav.simulation.montecarlo import release_times
 from icenav.simulation.outcomes import Outcome
 from icenav.streams import VehicleStreams
@@ -154,14 +156,15 @@ def _sweep(resolved: ResolvedMission, stages: PlanningStages, outcomes: ReachFor
     times = release_times(cavity.flow, m.experiment,
                           VehicleStreams.from_seed(m.experiment.seed, np.arange(SWEEP_VEHICLES)))
     log.info("release sweep: %d columns x %d vehicles", states.size, SWEEP_VEHICLES)
-    experiment = m.experiment.model_copy(update={"policies": ("mdp",),
+    policy = m.experiment.release_policy
+    experiment = m.experiment.model_copy(update={"policies": (policy,),
                                                  "rollouts": states.size * SWEEP_VEHICLES})
     rollouts, _ = fly_policies(resolved, store, stages.flow_statistics, cavity,
                                list(resolved.regions),
                                np.repeat(np.column_stack([tx, ty, z]), SWEEP_VEHICLES, axis=0),
                                progress, None, timings, "sweep_", experiment,
                                np.tile(times, states.size))
-    reached = (rollouts["mdp"].status == Outcome.REACHED).reshape(states.size, SWEEP_VEHICLES)
+    reached = (rollouts[policy].status == Outcome.REACHED).reshape(states.size, SWEEP_VEHICLES)
     in_bin = _release_bins(times, edges)
     forecast = outcomes.reach_any[states]
     flown = reached.mean(axis=1)
@@ -173,7 +176,7 @@ def _sweep(resolved: ResolvedMission, stages: PlanningStages, outcomes: ReachFor
             for k, (a, b, c, s, f, r) in enumerate(zip(np.atleast_1d(xn), np.atleast_1d(yn), z,
                                                        states, forecast, flown, strict=True))]
     best = int(np.argmax(flown)) if states.size else None
-    return {"vehicles_per_column": SWEEP_VEHICLES, "columns": int(states.size),
+    return {"policy": policy, "vehicles_per_column": SWEEP_VEHICLES, "columns": int(states.size),
             "spearman_forecast_flown": (float(spearmanr(forecast, flown).statistic)
                                         if states.size > 2 and np.ptp(forecast) > 0
                                         and np.ptp(flown) > 0 else None),
@@ -212,37 +215,48 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
         ranked = rank_candidates(outcomes, candidates)
         _, first = np.unique(store.lattice.state_column[ranked], return_index=True)
         shortlist = ranked[np.sort(first)[:CONFIRMED]]  # the best depth of the best columns
-        experiment = m.experiment.model_copy(update={"policies": ("mdp",)})
+        policy = m.experiment.release_policy
+        experiment = m.experiment.model_copy(update={"policies": (policy,)})
         timings: dict[str, float] = {}
         positions = np.column_stack(store.lattice.state_positions())
         grid = resolved.cavity.grid
         points, flights = [], {}
-        for rank, state in enumerate([*shortlist, start_state], start=1):
-            x, y, z = (float(v) for v in positions[state])
-            if rank > shortlist.size:
-                label, (tx, ty, z) = "start", resolved.start
-                how = resolved.start_text
-            else:
-                label, how = f"candidate {rank}", f"rank {rank} of the forecast"
-                tx, ty = (float(v) for v in model.grid.local_to(grid, x, y))
-                problem = start_problem(resolved.cavity.geometry, resolved.regions, tx, ty, z)
-                if problem is not None:
-                    log.warning("release candidate %d (x = %.6g, y = %.6g m on the planning "
-                                "model, z = %g m) is not flown: in the truth %s it is %s",
-                                rank, x, y, z, resolved.cavity.source, problem)
-                    continue
-            log.info("release planning: the MDP flown from %s", label)
+
+        def fly(label: str, state: int, how: str, where: tuple[float, float, float]) -> dict:
+            log.info("release planning: %s flown from %s", POLICY_LABELS[policy], label)
+            tx, ty, z = where
             rollouts, _ = fly_policies(resolved, store, stages.flow_statistics, resolved.cavity,
-                                       list(resolved.regions), (tx, ty, z), progress, None,
+                                       list(resolved.regions), where, progress, None,
                                        timings, f"{label.replace(' ', '_')}_", experiment)
-            flights[label] = rollouts["mdp"]
-            points.append({"label": label, "state": int(state), "how": how,
-                           "native": [*map(float, grid.to_native(tx, ty)), z],
-                           "local_m": [tx, ty, z], "forecast": outcomes.at(int(state)),
-                           "monte_carlo": summarise(rollouts["mdp"])})
+            flights[label] = rollouts[policy]
+            return {"label": label, "state": int(state), "how": how,
+                    "native": [*map(float, grid.to_native(tx, ty)), z],
+                    "local_m": [tx, ty, z], "forecast": outcomes.at(int(state)),
+                    "monte_carlo": summarise(rollouts[policy])}
+
+        for rank, state in enumerate(shortlist, start=1):
+            x, y, z = (float(v) for v in positions[state])
+            tx, ty = (float(v) for v in model.grid.local_to(grid, x, y))
+            problem = start_problem(resolved.cavity.geometry, resolved.regions, tx, ty, z)
+            if problem is not None:
+                log.warning("release candidate %d (x = %.6g, y = %.6g m on the planning "
+                            "model, z = %g m) is not flown: in the truth %s it is %s",
+                            rank, x, y, z, resolved.cavity.source, problem)
+                continue
+            points.append(fly(f"candidate {rank}", state, f"rank {rank} of the forecast",
+                              (tx, ty, z)))
+        start = fly("start", start_state, resolved.start_text, resolved.start)
         times = np.concatenate([r.start_time_s for r in flights.values()])
         edges = np.linspace(times.min(), times.max(), RELEASE_TIME_BINS + 1)
         record_start = float(resolved.cavity.flow.times[0])
+        sweep = _sweep(resolved, stages, outcomes, ranked, edges, progress, timings)
+        swept = sweep["best_flown"]
+        if swept is not None and swept["state"] not in {p["state"] for p in (*points, start)}:
+            x, y, z = (float(v) for v in positions[swept["state"]])
+            tx, ty = (float(v) for v in model.grid.local_to(grid, x, y))
+            points.append(fly("sweep best", swept["state"], "the sweep's best flown column",
+                              (tx, ty, z)))
+        points.append(start)
         best = max(points, key=lambda p: (p["monte_carlo"]["reached_fraction"], -(
             np.inf if p["monte_carlo"]["median_time_h"] is None
             else p["monte_carlo"]["median_time_h"])))
@@ -255,10 +269,11 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
                            "meaning": "lattice states over open water (wet, not under the "
                                       "ice), every level above the depth rating"},
             "horizon_decisions": outcomes.decisions,
+            "flown_policy": policy,
             "recommended": best["label"],
             "points": points,
             "by_release_time": _by_release_time(flights, edges, record_start),
-            "sweep": _sweep(resolved, stages, outcomes, ranked, edges, progress, timings),
+            "sweep": sweep,
             "timings_s": timings,
         })
         outputs.add(write_text(out / "release.csv", _candidates_csv(resolved, outcomes,
@@ -271,7 +286,7 @@ def plan_release(resolved: ResolvedMission, out_dir: str | Path, *,
             by_release_time=[{k: v for k, v in row.items()
                               if k in ("from_day", "to_day", best["label"], "start")}
                              for row in results["by_release_time"]],
-            sweep=results["sweep"], bin_days=(edges - record_start) / 86400.0,
+            sweep=results["sweep"], bin_days=(edges - record_start) / 86400.0, policy=policy,
             caption=f"Planned on {model.source}; flown in {resolved.cavity.source}").values())
         outputs.add(write_text(out / "release.json", json.dumps(results, indent=2) + "\n"))
     return ReleasePlan(results=results, text=release_text(results), out_dir=out)
@@ -281,10 +296,13 @@ def release_text(results: dict) -> str:
     """The flown candidates and the mission's start, the recommendation, and the outcomes by
     release time, as lines of text."""
     points = results["points"]
+    labels = [p["label"] for p in points]
+    n_candidates = sum(label.startswith("candidate") for label in labels)
     lines = [f"{results['candidates']['count']} candidate release states over open water; "
-             f"the best {len(points) - 1} of the forecast ({points[0]['forecast']['method']}) "
-             f"and the mission's start, each flown by {points[0]['monte_carlo']['n']} MDP "
-             "vehicles in the truth:"]
+             f"the best {n_candidates} of the forecast ({points[0]['forecast']['method']}), "
+             + ("the sweep's best flown column, " if "sweep best" in labels else "")
+             + f"and the mission's start, each flown by {points[0]['monte_carlo']['n']} "
+             f"{POLICY_LABELS[results['flown_policy']]} vehicles in the truth:"]
     for point in points:
         mc, forecast = point["monte_carlo"], point["forecast"]
         low, high = mc["reached_ci95"]

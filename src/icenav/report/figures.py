@@ -543,9 +543,10 @@ def figure_release_map(lattice, reach_any: np.ndarray, candidates: np.ndarray, *
     return fig
 
 
-def figure_release_times(by_release_time: Sequence[Mapping]) -> Figure:
-    """Reached fraction (Wilson 95 % intervals) of each flight by release time (days of the
-    record): ``by_release_time`` rows as ``icenav.experiment.release`` writes them."""
+def figure_release_times(by_release_time: Sequence[Mapping], policy: str = "mdp") -> Figure:
+    """Reached fraction (Wilson 95 % intervals) of each flight of ``policy`` by release time
+    (days of the record): ``by_release_time`` rows as ``icenav.experiment.release`` writes
+    them."""
     fig = Figure(figsize=(6.4, 3.6), layout="constrained")
     ax = fig.add_subplot()
     names = [k for k in by_release_time[0] if k not in ("from_day", "to_day")]
@@ -565,7 +566,7 @@ def figure_release_times(by_release_time: Sequence[Mapping]) -> Figure:
     ax.set_ylim(0, 102)
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
-    ax.set_title("MDP flown in the truth, by release time")
+    ax.set_title(f"{_label(policy)} flown in the truth, by release time")
     return fig
 
 
@@ -594,7 +595,8 @@ def figure_release_sweep(sweep: Mapping, bin_days: np.ndarray) -> Figure:
     fig.colorbar(image, ax=ax, label="reached [%]")
     n = sweep["vehicles_per_column"]
     rho = sweep["spearman_forecast_flown"]
-    ax.set_title(f"Release sweep: {n} MDP vehicles per column, by release time"
+    ax.set_title(f"Release sweep: {n} vehicles per column ({_label(sweep['policy'])}), "
+                 "by release time"
                  + ("" if rho is None else f" (Spearman ρ forecast/flown {rho:.2f})"),
                  fontsize="medium")
     return fig
@@ -606,20 +608,19 @@ def write_release_figures(folder: str | Path, lattice, reach_any: np.ndarray,
                           recommended_xy: tuple[float, float] | None = None,
                           start_xy: tuple[float, float] | None = None,
                           by_release_time: Sequence[Mapping] = (), sweep: Mapping | None = None,
-                          bin_days: np.ndarray | None = None, caption: str | None = None,
-                          dpi: int = 150) -> dict[str, Path]:
+                          bin_days: np.ndarray | None = None, policy: str = "mdp",
+                          caption: str | None = None, dpi: int = 150) -> dict[str, Path]:
     """Write ``release_map.png`` (``figure_release_map``) and, with ``by_release_time``,
     ``release_times.png``, and with a ``sweep`` over some column, ``release_sweep.png``
-    (``figure_release_sweep``) into ``folder``, under ``caption``."""
+    (``figure_release_sweep``) into ``folder``, under ``caption``; ``policy``: the flights'."""
     folder = Path(folder)
     paths = {"release_map": save_figure(_captioned(figure_release_map(
         lattice, reach_any, candidates, cavity=cavity, regions=regions,
         recommended_xy=recommended_xy, start_xy=start_xy), caption),
         folder / "release_map.png", dpi)}
     if by_release_time:
-        paths["release_times"] = save_figure(_captioned(figure_release_times(by_release_time),
-                                                        caption),
-                                             folder / "release_times.png", dpi)
+        paths["release_times"] = save_figure(_captioned(figure_release_times(
+            by_release_time, policy), caption), folder / "release_times.png", dpi)
     if sweep is not None and sweep["rows"]:
         paths["release_sweep"] = save_figure(_captioned(figure_release_sweep(sweep, bin_days),
                                                         caption),
