@@ -38,9 +38,10 @@ already); otherwise only the snapshots a query needs are loaded, validated and k
 of snapshot slots bounded by ``cache_bytes``, evicting first the snapshots just behind those
 needed (time moves forward: they are needed again last; ``_eviction_order``). Each loaded
 snapshot is checked: NaN or Inf in a wet cell raises :class:`CavityDataError`. The compiled
-kernel (numba, parallel over ranges of points) computes in float64. ``point_velocity`` is the
-flow at one point for any compiled kernel (the simulator's step included), on a ``FlowView``
-of the resident snapshots (``FlowField.view``). The per-point helpers are inlined into one call
+kernel (numba, parallel over ranges of points) computes in float64. ``point_velocity_at`` is
+the flow at one point for any compiled kernel (the simulator's step included), on a
+``FlowView`` of the resident snapshots (``FlowField.view``) at a time bracketed once by
+``view_time``. The per-point helpers are inlined into one call
 site of each range loop; the binary search (``ocean.cells.search_right``) is called, not
 inlined: inlining it at its seven sites doubled the compile time and ran no faster.
 """
@@ -107,7 +108,7 @@ class FlowCacheInfo(NamedTuple):
 
 # ----------------------------------------------------------------------------- compiled kernel
 class FlowView(NamedTuple):
-    """What a compiled kernel needs to evaluate the flow (``point_velocity``): the snapshot
+    """What a compiled kernel needs to evaluate the flow (``point_velocity_at``): the snapshot
     times (s), the cyclic period (s) and flag, each snapshot's slot in the blocks (−1: not
     resident), the U, V, W blocks (slots, nz, ny, nx), the open faces, the face and centre
     positions (local m) and the depths (−z, m) of centres and faces."""
@@ -147,35 +148,42 @@ def _bracket(nodes, q):
 
 @njit(cache=True, inline="always")
 def _free_slip_column(values, open_, sa, sb, ft, k0, k1, fz, j, i):
-    """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip."""
+    """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip.
+
+    Branch-free: every value is loaded and a closed level's replaced by 0 (a select, so NaN
+    or junk in closed cells never enters), and the weights select the open level alone
+    where only one is open."""
     open0 = open_[k0, j, i]
     open1 = open_[k1, j, i]
-    if open0 and open1:
-        va = (1.0 - fz) * values[sa, k0, j, i] + fz * values[sa, k1, j, i]
-        vb = (1.0 - fz) * values[sb, k0, j, i] + fz * values[sb, k1, j, i]
-    elif open0:
-        va = 1.0 * values[sa, k0, j, i]
-        vb = 1.0 * values[sb, k0, j, i]
-    elif open1:
-        va = 1.0 * values[sa, k1, j, i]
-        vb = 1.0 * values[sb, k1, j, i]
-    else:
-        return 0.0
-    return (1.0 - ft) * va + ft * vb
+    a0 = values[sa, k0, j, i]
+    a1 = values[sa, k1, j, i]
+    b0 = values[sb, k0, j, i]
+    b1 = values[sb, k1, j, i]
+    a0 = a0 if open0 else 0.0
+    b0 = b0 if open0 else 0.0
+    a1 = a1 if open1 else 0.0
+    b1 = b1 if open1 else 0.0
+    w0 = (1.0 - fz) if open1 else 1.0
+    w1 = fz if open0 else 1.0
+    return (1.0 - ft) * (w0 * a0 + w1 * a1) + ft * (w0 * b0 + w1 * b1)
 
 
 @njit(cache=True, inline="always")
 def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
-    """W of column (j, i) between faces k0, k1 (k = nz is the sea bed), time-interpolated."""
-    va = 0.0
-    vb = 0.0
-    if k0 < nz and open_[k0, j, i]:
-        va += (1.0 - fz) * values[sa, k0, j, i]
-        vb += (1.0 - fz) * values[sb, k0, j, i]
-    if k1 < nz and open_[k1, j, i]:
-        va += fz * values[sa, k1, j, i]
-        vb += fz * values[sb, k1, j, i]
-    return (1.0 - ft) * va + ft * vb
+    """W of column (j, i) between faces k0, k1 (k = nz is the sea bed, closed),
+    time-interpolated; branch-free like ``_free_slip_column``."""
+    k1c = min(k1, nz - 1)
+    open0 = open_[k0, j, i]
+    open1 = (k1 < nz) & open_[k1c, j, i]
+    a0 = values[sa, k0, j, i]
+    a1 = values[sa, k1c, j, i]
+    b0 = values[sb, k0, j, i]
+    b1 = values[sb, k1c, j, i]
+    a0 = a0 if open0 else 0.0
+    b0 = b0 if open0 else 0.0
+    a1 = a1 if open1 else 0.0
+    b1 = b1 if open1 else 0.0
+    return (1.0 - ft) * ((1.0 - fz) * a0 + fz * a1) + ft * ((1.0 - fz) * b0 + fz * b1)
 
 
 @njit(cache=True, inline="always")
@@ -233,7 +241,12 @@ def time_bracket(times, period, cyclic, t):
     nt = times.shape[0]
     if nt == 1:
         return 0, 0, 0.0
-    tau = times[0] + (t - times[0]) % period if cyclic else t
+    tau = t
+    if cyclic:
+        offset = t - times[0]
+        if not 0.0 <= offset < period:  # the float modulo only where it changes the offset
+            offset = offset % period
+        tau = times[0] + offset
     i0 = min(max(search_right(times, tau) - 1, 0), nt - 1)
     after = i0 + 1
     t_next = times[after] if after < nt else times[0] + period
@@ -260,12 +273,21 @@ def _time_brackets_of(times, period, cyclic, t):
 
 
 @njit(cache=True, inline="always")
-def point_velocity(view, x, y, z, t):
-    """(u, v, w) physical m/s at one point (local m) and time (s) of a ``FlowView``."""
+def view_time(view, t):
+    """(slot a, slot b, weight of b) of a ``FlowView`` at time ``t`` (s), for
+    ``point_velocity_at``: one bracket serves every point at that time."""
     i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t)
-    return _point_velocity(x, y, z, view.slot_map[i0], view.slot_map[i1], ft, view.u_block,
-                           view.v_block, view.w_block, view.open_u, view.open_v, view.open_w,
-                           view.x_u, view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f)
+    return view.slot_map[i0], view.slot_map[i1], ft
+
+
+@njit(cache=True, inline="always")
+def point_velocity_at(view, x, y, z, when):
+    """(u, v, w) physical m/s at one point (local m) of a ``FlowView`` at a time bracketed by
+    ``view_time``."""
+    sa, sb, ft = when
+    return _point_velocity(x, y, z, sa, sb, ft, view.u_block, view.v_block, view.w_block,
+                           view.open_u, view.open_v, view.open_w, view.x_u, view.x_c,
+                           view.y_c, view.y_v, view.depth_c, view.depth_f)
 
 
 @njit(cache=True, error_model="numpy")

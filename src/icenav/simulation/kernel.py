@@ -6,7 +6,8 @@ Per vehicle and internal step of length h (s), with the effective target min(tar
 
 1. the state (x, y, z, ascent; local m, m) advances by one step of the integrator through
    (dx/dt, dy/dt, dz/dt, d ascent/dt) = (u·mx, v·my, w + c, max(c, 0)) — the flow
-   interpolated on its C-grid at the stage's position and time (``ocean.flow.point_velocity``),
+   interpolated on its C-grid at the stage's position and time (``ocean.flow.point_velocity_at``;
+   the two middle stages share their time's bracket),
    the grid's metric factors (``ocean.grid.point_metric``) and the buoyancy-driven speed c of the
    depth-keeping law (``simulation.vehicle.buoyancy_speed``):
 
@@ -31,7 +32,7 @@ import numpy as np
 from numba import njit, prange
 
 from icenav.config import VehicleConfig
-from icenav.ocean.flow import point_velocity
+from icenav.ocean.flow import point_velocity_at, view_time
 from icenav.ocean.geometry import point_bounds
 from icenav.ocean.grid import point_metric
 from icenav.simulation.integrate import INTEGRATORS
@@ -67,9 +68,10 @@ class StepRecords(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def _rates(flow, metric, goal, tau, descent, ascent_rate, t, x, y, z):
-    """(dx/dt, dy/dt, dz/dt, d ascent/dt) of one vehicle, local m/s."""
-    u, v, w = point_velocity(flow, x, y, z, t)
+def _rates(flow, metric, goal, tau, descent, ascent_rate, when, x, y, z):
+    """(dx/dt, dy/dt, dz/dt, d ascent/dt) of one vehicle, local m/s, at the time ``when``
+    (``ocean.flow.view_time``)."""
+    u, v, w = point_velocity_at(flow, x, y, z, when)
     mx, my = point_metric(metric, x, y)
     c = buoyancy_speed(z, w, goal, tau, descent, ascent_rate)
     return u * mx, v * my, w + c, max(c, 0.0)
@@ -93,19 +95,22 @@ def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed
                 goal = min(goal, top)
             # the stages in one loop, so the rates are compiled once (compile time)
             a1 = b1 = c1 = d1 = a2 = b2 = c2 = d2 = a3 = b3 = c3 = d3 = 0.0
-            qt, qx, qy, qz = t, px, py, pz
+            when = view_time(flow, t)
+            qx, qy, qz = px, py, pz
             for stage in range(4 if rk4 else 1):
-                a, b, c, d = _rates(flow, metric, goal, tau, descent, ascent_rate, qt, qx, qy,
+                a, b, c, d = _rates(flow, metric, goal, tau, descent, ascent_rate, when, qx, qy,
                                     qz)
                 if stage == 0:
                     a1, b1, c1, d1 = a, b, c, d
-                    qt, qx, qy, qz = t + half, px + half * a, py + half * b, pz + half * c
+                    when = view_time(flow, t + half)
+                    qx, qy, qz = px + half * a, py + half * b, pz + half * c
                 elif stage == 1:
                     a2, b2, c2, d2 = a, b, c, d
                     qx, qy, qz = px + half * a, py + half * b, pz + half * c
                 elif stage == 2:
                     a3, b3, c3, d3 = a, b, c, d
-                    qt, qx, qy, qz = t + dt, px + dt * a, py + dt * b, pz + dt * c
+                    when = view_time(flow, t + dt)
+                    qx, qy, qz = px + dt * a, py + dt * b, pz + dt * c
                 else:
                     px = px + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a)
                     py = py + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b)
