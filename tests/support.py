@@ -542,6 +542,44 @@ def dense_model(problem: Problem):
     return P, R, feasible
 
 
+def depth_law_progress(distance_m: float, rate_m_s: float, time_constant_s: float,
+                       period_s: float, steps: int = 200_000) -> float:
+    """Mean fraction of the way to a target ``distance_m`` away covered over ``period_s``, by
+    integrating the depth law dz/dt = clip((target − z)/τ, ±rate) (no current) with the
+    midpoint rule on ``steps`` steps."""
+    h = period_s / steps
+    remaining, covered = distance_m, 0.0
+    for _ in range(steps):
+        half = remaining - 0.5 * h * min(remaining / time_constant_s, rate_m_s)
+        step = h * min(half / time_constant_s, rate_m_s)
+        covered += h * (distance_m - (remaining - 0.5 * step))
+        remaining -= step
+    return covered / (period_s * distance_m)
+
+
+def dwell_reference(problem: Problem, P: np.ndarray, R: np.ndarray, phi_by_offset: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(P, R) of the dwell transition from the paper's dense model: for action a at s, the
+    rows of s weigh 1 − φ and those of the state t of s's column at level a (staying there)
+    weigh φ, where t exists; φ by level offset a − level (index n_levels − 1 + offset)."""
+    lat, gamma = problem.lattice, problem.planner.discount
+    n, n_levels = lat.n_states, lat.n_levels
+    index = lat.column_states()
+    P_mix, R_mix = P.copy(), R.copy()
+    for s in range(n):
+        for a in range(n_levels):
+            t = index[lat.state_column[s], a]
+            phi = phi_by_offset[n_levels - 1 + a - lat.state_level[s]]
+            if t < 0 or phi == 0.0:
+                continue
+            lump_s = (R[s, a] - step_reward(problem, s, a)) / gamma
+            lump_t = (R[t, a] - step_reward(problem, t, a)) / gamma
+            P_mix[a, s] = (1 - phi) * P[a, s] + phi * P[a, t]
+            R_mix[s, a] = step_reward(problem, s, a) + gamma * ((1 - phi) * lump_s
+                                                                + phi * lump_t)
+    return P_mix, R_mix
+
+
 def with_snapshot_cache(cavity: Cavity, snapshots: int) -> Cavity:
     """The same record read as one larger than memory: dask-backed, one snapshot a chunk,
     behind a cache of ``snapshots`` snapshots."""

@@ -172,10 +172,12 @@ def reference_reachable(mdp: GuidanceMDP) -> np.ndarray:
     return reachable[:n]
 
 
+@pytest.mark.parametrize("transition", ["paper", "dwell"])
 @pytest.mark.parametrize("u_east", [0.0, 0.05, -0.05])
-def test_reachability_search_matches_an_independent_graph_search(u_east):
+def test_reachability_search_matches_an_independent_graph_search(u_east, transition):
     cavity = two_basins(u_east)
-    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=50.0, decision_period_s=6 * 3600.0)
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=50.0, decision_period_s=6 * 3600.0,
+                            transition=transition)
     vehicle = VehicleConfig()
     regions = [Region("east", 100.0, box=(9000.0, 11000.0, 0.0, 12000.0))]
     lattice = Lattice.build(cavity.geometry, regions, planner.stride_xy_m, planner.stride_z_m,

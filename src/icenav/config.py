@@ -116,6 +116,14 @@ class PlannerConfig(_Strict):
         risk_weight: with risk_level below 1, the weight λ of CVaR_α against the mean,
             ρ = (1 − λ)·mean + λ·CVaR_α: 1 the CVaR alone; smaller values temper the nested
             measure's pessimism, which compounds over the many steps of a long mission.
+        transition: the MDP's horizontal displacement over a decision period. "paper": the
+            flow at the state's own depth for the whole period (the paper's Euler step).
+            "dwell": split between the flow at the state's depth and the flow at the target
+            depth (the same column's state there) by the time the vehicle's depth law
+            (``vehicle.depth_time_constant_s`` and its rates) takes to get there: a vehicle
+            that reaches its target depth in 20 minutes of a 4-hour period drifts ~92 % of the
+            period with the target depth's currents (``planning.mdp.dwell_fractions``). Needs
+            risk_level = 1.
     """
 
     decision_period_s: float = Field(4 * 3600.0, gt=0)
@@ -136,6 +144,14 @@ class PlannerConfig(_Strict):
     flow_spread_factor: float = Field(1.0, ge=0, le=10)
     risk_level: float = Field(1.0, gt=0, le=1)
     risk_weight: float = Field(1.0, ge=0, le=1)
+    transition: Literal["paper", "dwell"] = "paper"
+
+    @model_validator(mode="after")
+    def _dwell_is_risk_neutral(self) -> PlannerConfig:
+        if self.transition == "dwell" and self.risk_level < 1.0:
+            raise ValueError(f"planner.transition = 'dwell' needs planner.risk_level = 1 (the "
+                             f"expectation), got risk_level = {self.risk_level:g}")
+        return self
 
 
 class AcousticConfig(_Strict):

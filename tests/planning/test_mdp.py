@@ -9,6 +9,8 @@ import pytest
 from support import (
     Problem,
     dense_model,
+    depth_law_progress,
+    dwell_reference,
     failure_worth,
     random_problem,
     sample_outcomes,
@@ -24,7 +26,7 @@ from icenav.ocean.grid import CGrid
 from icenav.ocean.regions import Region
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
-from icenav.planning.mdp import GuidanceMDP, action_sets, energy_costs
+from icenav.planning.mdp import GuidanceMDP, action_sets, dwell_fractions, energy_costs
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +102,84 @@ def test_structured_backup_equals_dense_backup(problem, reference):
     q_ref = R_ref + problem.planner.discount * np.einsum("asj,j->sa", P_ref, terminal_zero)
     assert np.allclose(q[feasible], q_ref[feasible], atol=1e-10)
     assert np.all(np.isneginf(q[~feasible]))
+
+
+# ----------------------------------------------------------------------------- dwell transition
+@pytest.fixture(scope="module")
+def dwell_problem() -> Problem:
+    return random_problem(3, transition="dwell")
+
+
+@pytest.fixture(scope="module")
+def dwell_model(dwell_problem):
+    """(P, R, feasible, φ by offset) of the dwell transition built from the loop reference,
+    with φ from a numerical integration of the depth law."""
+    P, R, feasible = dense_model(dwell_problem)
+    lat, vehicle = dwell_problem.lattice, dwell_problem.vehicle
+    offsets = np.arange(-(lat.n_levels - 1), lat.n_levels)
+    phi = np.array([0.0 if d == 0 else depth_law_progress(
+        abs(d) * lat.stride_z_m, vehicle.ascent_rate_m_s if d < 0 else vehicle.descent_rate_m_s,
+        vehicle.depth_time_constant_s, dwell_problem.planner.decision_period_s, steps=20_000)
+        for d in offsets])
+    return (*dwell_reference(dwell_problem, P, R, phi), feasible, phi)
+
+
+def test_dwell_fractions_follow_the_depth_law(dwell_problem, dwell_model):
+    """φ against the depth law integrated numerically, for every level offset of the random
+    problem (rate-limited and exponential phases both), and for the built-in defaults: a
+    vehicle one 25 m level from its target covers 11/12 of the way on average in 4 hours
+    (τ = 20 minutes: 1 − τ/δ), one 500 m away 81.6 %."""
+    *_, phi = dwell_model
+    computed = dwell_fractions(dwell_problem.lattice, dwell_problem.planner, dwell_problem.vehicle)
+    assert computed.shape == phi.shape and computed[phi.size // 2] == 0.0
+    np.testing.assert_allclose(computed, phi, atol=1e-6)
+    assert 0.0 < computed.min(where=computed > 0, initial=1.0) and computed.max() < 1.0
+    vehicle = VehicleConfig()
+    for distance, expected in ((25.0, 1 - 1200 / 14400), (500.0, None)):
+        numeric = depth_law_progress(distance, 0.1, 1200.0, 14400.0, steps=20_000)
+        lattice = type("L", (), {"n_levels": 2, "stride_z_m": distance})()
+        value = dwell_fractions(lattice, PlannerConfig(transition="dwell"), vehicle)[2]
+        assert value == pytest.approx(numeric, abs=1e-6)
+        if expected is not None:
+            assert value == pytest.approx(expected, abs=1e-6)
+    assert dwell_fractions(dwell_problem.lattice, PlannerConfig(), vehicle).size == 0
+
+
+def test_dwell_backup_and_export_equal_the_dense_mixture(dwell_problem, dwell_model):
+    P, R, feasible, _ = dwell_model
+    mdp = dwell_problem.mdp
+    rng = np.random.default_rng(1)
+    value = rng.normal(0.0, 10.0, dwell_problem.lattice.n_states)
+    q = mdp.q_values(value)
+    q_ref = R + dwell_problem.planner.discount * np.einsum(
+        "asj,j->sa", P, np.concatenate([value, [0.0, 0.0]]))
+    assert np.allclose(q[feasible], q_ref[feasible], atol=1e-10)
+    matrices, rewards = mdp.action_matrices()
+    n = dwell_problem.lattice.n_states
+    for a, m in enumerate(matrices):
+        rows = feasible[:, a]
+        assert np.allclose(m.toarray()[:n][rows], P[a][rows], atol=1e-12)
+        assert np.allclose(rewards[:n, a][rows], R[rows, a], atol=1e-12)
+    # the mixture moves the values: the paper's model differs at some feasible pair
+    paper = random_problem(3).mdp.q_values(value)
+    assert np.abs(paper[feasible] - q[feasible]).max() > 1e-3
+
+
+def test_dwell_policy_system_equals_the_dense_mixture(dwell_problem, dwell_model):
+    P, R, feasible, _ = dwell_model
+    mdp, lat = dwell_problem.mdp, dwell_problem.lattice
+    rng = np.random.default_rng(2)
+    action = np.array([rng.choice(np.flatnonzero(row)) for row in feasible])
+    transitions, lump = mdp.policy_system(action)
+    s = np.arange(lat.n_states)
+    assert np.allclose(transitions.toarray(), P[action, s, :lat.n_states], atol=1e-12)
+    expected_lump = (R[s, action] - mdp.policy_rewards(action)) / dwell_problem.planner.discount
+    assert np.allclose(lump, expected_lump, atol=1e-12)
+
+
+def test_dwell_needs_the_expectation():
+    with pytest.raises(ValueError, match="transition = 'dwell' needs planner.risk_level = 1"):
+        PlannerConfig(transition="dwell", risk_level=0.5)
 
 
 def lower_tail_mean(values: list[float], alpha: float) -> float:

@@ -15,6 +15,7 @@ from icenav.config import Mission, PlannerConfig, VehicleConfig
 from icenav.mission import resolve
 from icenav.ocean.regions import Region
 from icenav.planning import FlowStatistics, GuidanceMDP, Lattice, PolicyStore, plan
+from icenav.planning.mdp import dwell_fractions
 from icenav.planning.reach import LOST as FLOW_LOST
 from icenav.planning.reach import (
     UNDER_WAY,
@@ -104,6 +105,58 @@ def test_a_hand_solvable_chain_has_the_hand_computed_probabilities(corridor, ref
     long = forecast_reach(operator(refinement), 2000)
     np.testing.assert_allclose(long.reach[to_go == 3, 0], (FORWARD / (FORWARD + LOST)) ** 3,
                                atol=1e-12)
+
+
+def test_the_dwell_transition_has_the_hand_computed_probabilities():
+    """A channel whose top level moves one stride east per period and whose other levels are
+    still, every state commanded to the top: with the dwell transition a vehicle ℓ levels down
+    drifts with the top's flow with probability φ_ℓ (``dwell_fractions``), so from m strides
+    away it arrives within m decisions with probability φ_ℓ and within m + 1 surely (the
+    paper's transition: never within m). The MDP's chain, the operator at r = 1 and 2, and the
+    flow model flown in continuous space agree."""
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, decision_period_s=4000.0,
+                            transition="dwell")
+    vehicle = VehicleConfig()
+    cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
+    end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
+    lattice = Lattice.for_planner(cavity.geometry, [end], planner, vehicle)
+    x, y, z = lattice.state_positions()
+    n = lattice.n_states
+    speed = planner.stride_xy_m / planner.decision_period_s
+    top = lattice.state_level == 0
+    statistics = FlowStatistics(
+        u=np.where(top, speed, 0.0)[:, None], v=np.zeros((n, 1)), snapshot_index=np.arange(1),
+        snapshot_time=np.zeros(1), state_x=x, state_y=y, state_z=z, sample_fraction=1.0)
+    mdp = GuidanceMDP.build(lattice, cavity.geometry, statistics, planner, vehicle)
+    action = np.zeros(n, dtype=np.int64)
+    store = PolicyStore(lattice=lattice, value=np.zeros(n), q=np.where(mdp.feasible, 0.0, -np.inf),
+                        action=action, failure_penalty=mdp.failure_penalty,
+                        discount=mdp.discount, parameters={}, solver={}, residuals=np.zeros(0))
+    phi = dwell_fractions(lattice, planner, vehicle)[lattice.n_levels - 1 - lattice.state_level]
+    to_go = np.rint((9500.0 - x) / 1000.0).astype(int)
+    inside = (to_go >= 2) & (to_go <= 7) & (x > 1000.0)  # clear of the slow west half cell
+    where = {"decision_period_s": planner.decision_period_s, "sea_margin_m": None}
+    operators = [ForecastOperator.of_chain(mdp, action),
+                 *[flow_model_operator(store, statistics, cavity.geometry, [end],
+                                       refinement=r, dwell=mdp.dwell, **where) for r in (1, 2)]]
+    for operator in operators:
+        for m in range(2, 8):
+            states = inside & (to_go == m)
+            assert states.any() and (states & ~top).any()
+            within_m = forecast_reach(operator, m).reach[states, 0]
+            np.testing.assert_allclose(within_m, np.where(top[states], 1.0, phi[states]),
+                                       atol=1e-12)
+            np.testing.assert_allclose(forecast_reach(operator, m + 1).reach[states, 0], 1.0,
+                                       atol=1e-12)
+    assert 0.5 < phi[~top].min() and phi[~top].max() < 1.0
+    paper = flow_model_operator(store, statistics, cavity.geometry, [end], refinement=1, **where)
+    states = inside & (to_go == 4) & ~top
+    assert np.all(forecast_reach(paper, 4).reach[states, 0] == 0.0)
+    deep = int(np.flatnonzero(states & (lattice.state_level == lattice.state_level.max()))[0])
+    outcome = fly_flow_model(store, statistics, cavity.geometry, [end],
+                             tuple(np.array(lattice.state_positions())[:, deep]), 4000, 4,
+                             rng=np.random.default_rng(0), dwell=mdp.dwell, **where)
+    assert np.mean(outcome == 0) == pytest.approx(phi[deep], abs=4 * np.sqrt(0.25 / 4000))
 
 
 def test_the_chain_is_the_dense_models_under_the_policy():

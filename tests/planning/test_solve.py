@@ -8,12 +8,12 @@ import numba
 import numpy as np
 import pytest
 from hiive.mdptoolbox.mdp import ValueIteration
-from support import channel_cavity, dense_model, random_problem
+from support import channel_cavity, dense_model, dwell_reference, random_problem
 
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.regions import Region
 from icenav.planning.lattice import Lattice
-from icenav.planning.mdp import evaluate_policy
+from icenav.planning.mdp import dwell_fractions, evaluate_policy
 from icenav.planning.solve import METHODS, plan, solve
 
 TIGHT = 1e-11
@@ -75,6 +75,25 @@ def test_returned_policy_value_solves_the_dense_linear_system(problems, referenc
         assert np.max(np.abs(q.max(axis=1) - sol.value)) < 1e-6
         assert np.allclose(sol.q[feasible], q[feasible], atol=1e-6)
         assert np.all(np.isneginf(sol.q[~feasible]))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_dwell_transition_solves_its_dense_mixture(method):
+    """Every method on the dwell transition's model (``planning.mdp.dwell_fractions``) reaches
+    the fixed point of the dense mixture's Bellman operator, and its policy's value solves the
+    mixture's linear system."""
+    problem = random_problem(12, transition="dwell")
+    P, R, feasible = dense_model(problem)
+    phi = dwell_fractions(problem.lattice, problem.planner, problem.vehicle)
+    P, R = dwell_reference(problem, P, R, phi)
+    sol = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000, method=method)
+    n = problem.lattice.n_states
+    s = np.arange(n)
+    gamma = problem.planner.discount
+    v_pi = np.linalg.solve(np.eye(n) - gamma * P[sol.action, s, :n], R[s, sol.action])
+    assert np.max(np.abs(sol.value - v_pi)) < 1e-6
+    q = np.where(feasible, R + gamma * np.einsum("asj,j->sa", P[:, :, :n], sol.value), -np.inf)
+    assert np.max(np.abs(q.max(axis=1) - sol.value)) < 1e-6
 
 
 def test_value_iteration_agrees_with_mdptoolbox_hiive(problems, references):

@@ -58,6 +58,7 @@ from icenav.outputs import (
     write_provenance,
 )
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
+from icenav.planning.mdp import dwell_fractions
 from icenav.planning.reach import (
     ReachForecast,
     flow_model_operator,
@@ -128,7 +129,8 @@ def policy_forecast(resolved: ResolvedMission, stages: PlanningStages,
         resolved.model.geometry, resolved.model_regions,
         decision_period_s=m.planner.decision_period_s,
         sea_margin_m=m.planner.sea_margin_km * 1000.0,
-        refinement=m.experiment.forecast_refinement)
+        refinement=m.experiment.forecast_refinement,
+        dwell=dwell_fractions(stages.store.lattice, m.planner, m.vehicle))
     return forecast_reach(operator, decision_count(m.experiment, m.planner),
                           tracked_states=tracked_states)
 

@@ -30,12 +30,14 @@ from icenav.planning.solve import EVALUATION_SWEEPS
 
 #: Bytes per lattice box node (kind, region, value, policy), per state and flow sample (two
 #: float32 velocities and four CSR neighbours of int64 index and float64 weight; with a risk
-#: level below 1 also a kernel row of its own: state, band, pointer and mass), per state and
-#: lattice level (a float64 Q value of each target depth), and per vehicle and decision (time,
-#: x, y, z, target of the tracks, their working copies).
+#: level below 1 also a kernel row of its own: state, band, pointer and mass; with the dwell
+#: transition the policy system's room for the dwell target's entries, four of int32 index and
+#: float64 weight), per state and lattice level (a float64 Q value of each target depth), and
+#: per vehicle and decision (time, x, y, z, target of the tracks, their working copies).
 BOX_NODE_BYTES = 32
 SAMPLE_BYTES = 8 + 4 * 16
 SAMPLE_ROW_BYTES = 5 * 8
+SAMPLE_DWELL_BYTES = 4 * 12
 LEVEL_BYTES = 8
 VEHICLE_DECISION_BYTES = 10 * 8
 #: Resident memory every run holds (the interpreter, icenav's libraries and compiled code, the
@@ -196,7 +198,8 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
     box_nodes, states, levels = _nodes(mission, model, planner.stride_xy_m)
     snapshots = int(sample_indices(model.flow.times.size, planner.sample_fraction).size)
     samples = snapshots * (2 * planner.pool_radius_strides + 1) ** 2
-    sample_bytes = SAMPLE_BYTES + (SAMPLE_ROW_BYTES if planner.risk_level < 1 else 0)
+    sample_bytes = (SAMPLE_BYTES + (SAMPLE_ROW_BYTES if planner.risk_level < 1 else 0)
+                    + (SAMPLE_DWELL_BYTES if planner.transition == "dwell" else 0))
     decisions = experiment.horizon_days * 86400.0 / planner.decision_period_s if flown else 0.0
     memory = {"lattice": box_nodes * BOX_NODE_BYTES,
               "planning": states * (samples * sample_bytes + levels * LEVEL_BYTES)}

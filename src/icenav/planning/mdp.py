@@ -34,6 +34,21 @@ terminal values filled in, so W = 0 at failure nodes) and Σλ = 1:
 
 then infeasible actions are masked (−inf). The compiled backups below evaluate this directly.
 
+Dwell transition (``PlannerConfig.transition = "dwell"``; the paper's is the default): a
+vehicle commanded to another level gets there long before the period ends (with δ = 4 h and
+τ = 20 min it covers 11/12 of a 25 m move on average), so most of its drift is at the target
+depth, not the start's. Its displacement is δ · ((1 − φ) · u(z) + φ · u(z_a)), φ the mean
+fraction of the way covered (``dwell_fractions``), and the transition mixes the two depths'
+samples with those weights: with probability φ the sample is one of the state t = (x, y, z_a)
+of the same column, whose rows with a in their band give (K @ W)[row, a] at t. With
+hold(t) that term for t at its own level (``hold_values``),
+
+    Q(s, a) = r(s, a) + γ · (penalty + (1 − φ) · acc_s(a) + φ · hold(t)),
+
+acc_s(a) the paper's sum above; actions into an end node of the column keep the paper's
+transition. The policy's linear system (``policy_rows``) merges t's rows, weighted φ, with
+s's own, weighted 1 − φ.
+
 Risk-averse backup (``PlannerConfig.risk_level`` α < 1): every flow sample k of s has a kernel
 row of its own, with mass p_k (its weight), and the expectation above becomes the lower-tail
 CVaR of the next-step offset value,
@@ -49,7 +64,7 @@ exact, linear policy iteration applies unchanged; α = 1 is the expectation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import NamedTuple
 
@@ -74,6 +89,35 @@ def energy_costs(planner: PlannerConfig, vehicle: VehicleConfig) -> tuple[float,
     hotel = vehicle.hotel_power_w * planner.decision_period_s / 1000.0 * weight
     ascent = vehicle.ascent_energy_j_per_m / 1000.0 * weight
     return hotel, ascent
+
+
+def dwell_fractions(lattice: Lattice, planner: PlannerConfig, vehicle: VehicleConfig
+                    ) -> np.ndarray:
+    """φ of the dwell transition by level offset: entry L − 1 + d (L levels) is for a target d
+    levels below the state's (d < 0: above); empty for the paper's transition.
+
+    Without a vertical current the depth law (``simulation.vehicle.buoyancy_speed``) closes
+    the remaining distance e at rate r (the ascent or descent rate) while e > τ·r, then
+    exponentially with time constant τ. Taking the current to vary linearly with depth
+    between the two levels, the displacement over the period δ is
+    δ · ((1 − φ) · u(z) + φ · u(z_a)), with φ = 1 − ∫_0^δ e(t) dt / (|z_a − z| · δ) the mean
+    fraction of the way covered. The transition mixes the two depths' flow samples with these
+    weights (``_mix_dwell``), so its mean displacement is that one. φ = 0 for d = 0."""
+    n_levels = lattice.n_levels
+    if planner.transition == "paper":
+        return np.empty(0)
+    delta, tau = planner.decision_period_s, vehicle.depth_time_constant_s
+    offset = np.arange(-(n_levels - 1), n_levels)
+    distance = np.abs(offset) * lattice.stride_z_m
+    rate = np.where(offset < 0, vehicle.ascent_rate_m_s, vehicle.descent_rate_m_s)
+    linear_time = np.minimum(np.maximum(distance - tau * rate, 0.0) / rate, delta)
+    linear = distance * linear_time - 0.5 * rate * linear_time**2
+    tail = np.minimum(distance, tau * rate) * tau * (
+        1.0 - np.exp(-(delta - linear_time) / tau))
+    tail = np.where(linear_time < delta, tail, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        phi = 1.0 - (linear + tail) / (distance * delta)
+    return np.where(distance > 0, phi, 0.0)
 
 
 def failure_value(planner: PlannerConfig, vehicle: VehicleConfig) -> float:
@@ -273,16 +317,63 @@ def _scratch(max_rows, n_levels, alpha):
 
 
 @njit(cache=True, inline="always")
+def _hold_range(lo, hi, state_rows, row_lo, row_hi, indptr, indices, data, w_field,
+                state_level, hold):
+    """hold[t] = Σ over rows of t whose band holds its own level of (K @ W)[row, level(t)]:
+    the next-step W of staying at t's level with t's flow samples, for t in lo..hi−1."""
+    for t in range(lo, hi):
+        level = state_level[t]
+        total = 0.0
+        for r in range(state_rows[t], state_rows[t + 1]):
+            if row_lo[r] <= level <= row_hi[r]:
+                for e in range(indptr[r], indptr[r + 1]):
+                    total += data[e] * w_field[indices[e], level]
+        hold[t] = total
+
+
+@njit(cache=True, inline="always")
+def _mix_dwell(s, acc, lo_a, hi_a, state_level, state_column, column_states, dwell, hold):
+    """The dwell transition (``dwell_fractions``): acc[a] for a in lo_a..hi_a becomes
+    (1 − φ)·acc[a] + φ·hold[t], t the state of s's column at level a (φ the fraction of the
+    period spent drifting at the target depth); actions to end nodes keep the paper's."""
+    level = state_level[s]
+    column = state_column[s]
+    shift = dwell.size // 2 - level
+    for a in range(lo_a, hi_a + 1):
+        phi = dwell[a + shift]
+        if phi > 0.0:
+            t = column_states[column, a]
+            if t >= 0:
+                acc[a] += phi * (hold[t] - acc[a])
+
+
+@njit(cache=True, inline="always")
 def _q_value(a, level, acc, gamma, penalty, hotel, ascent_cost, stride_z):
     rise = (level - a) * stride_z
     return -hotel - ascent_cost * max(rise, 0.0) + gamma * (penalty + acc[a])
 
 
 @njit(parallel=True, cache=True)
+def hold_values(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+                state_column, column_states, dwell, w_field, state_level):
+    """``_hold_range`` of every state (parallel), for the dwell transition; empty when the
+    model has none (``dwell`` empty)."""
+    n = state_level.size if dwell.size else 0
+    hold = np.empty(n)
+    n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
+    for c in prange(n_chunks):
+        _hold_range(c * BACKUP_CHUNK, min(n, (c + 1) * BACKUP_CHUNK), state_rows, row_lo,
+                    row_hi, indptr, indices, data, w_field, state_level, hold)
+    return hold
+
+
+@njit(parallel=True, cache=True)
 def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
-                  w_field, act_lo, act_hi, feasible, state_level, gamma, penalty, hotel,
-                  ascent_cost, stride_z, alpha, risk_weight, value_out, action_out):
-    """One Bellman backup of every state from the offset field W (parallel over states)."""
+                  state_column, column_states, dwell, w_field, act_lo, act_hi, feasible,
+                  state_level, hold, gamma, penalty, hotel, ascent_cost, stride_z, alpha,
+                  risk_weight, value_out, action_out):
+    """One Bellman backup of every state from the offset field W (parallel over states);
+    ``hold``: ``hold_values`` of the same W."""
     n = act_lo.size
     n_levels = w_field.shape[1]
     n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
@@ -294,6 +385,9 @@ def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, m
             _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
                            w_field, lo_a, hi_a, alpha, risk_weight, acc, sample_values,
                            tail_values, tail_masses)
+            if dwell.size:
+                _mix_dwell(s, acc, lo_a, hi_a, state_level, state_column, column_states,
+                           dwell, hold)
             best = -np.inf
             best_a = -1
             for a in range(lo_a, hi_a + 1):
@@ -309,22 +403,30 @@ def backup_jacobi(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, m
 
 @njit(cache=True)
 def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
-                       w_field, act_lo, act_hi, feasible, state_column, state_level, gamma,
-                       penalty, hotel, ascent_cost, stride_z, alpha, risk_weight, value):
+                       state_column, column_states, dwell, w_field, act_lo, act_hi, feasible,
+                       state_level, gamma, penalty, hotel, ascent_cost, stride_z, alpha,
+                       risk_weight, value):
     """One in-place Gauss–Seidel Bellman sweep over the states in order; returns ‖ΔV‖∞.
 
     ``value`` and the state entries of ``w_field`` are updated as each state is backed up, so
-    later states of the sweep see the new values.
+    later states of the sweep see the new values (the dwell transition's hold values are
+    those of the sweep's start).
     """
     n_levels = w_field.shape[1]
     acc = np.empty(n_levels)
     sample_values, tail_values, tail_masses = _scratch(max_rows, n_levels, alpha)
+    hold = np.empty(act_lo.size if dwell.size else 0)
+    _hold_range(0, hold.size, state_rows, row_lo, row_hi, indptr, indices, data, w_field,
+                state_level, hold)
     residual = 0.0
     for s in range(act_lo.size):
         lo_a, hi_a = act_lo[s], act_hi[s]
         _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass, w_field,
                        lo_a, hi_a, alpha, risk_weight, acc, sample_values, tail_values,
                        tail_masses)
+        if dwell.size:
+            _mix_dwell(s, acc, lo_a, hi_a, state_level, state_column, column_states, dwell,
+                       hold)
         best = -np.inf
         for a in range(lo_a, hi_a + 1):
             if feasible[s, a]:
@@ -340,11 +442,11 @@ def sweep_gauss_seidel(state_rows, row_lo, row_hi, indptr, indices, data, row_ma
 
 @njit(cache=True)
 def sweep_policy_risk(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
-                      w_field, action, state_column, state_level, gamma, penalty, hotel,
-                      ascent_cost, stride_z, alpha, risk_weight, value):
+                      state_column, column_states, dwell, w_field, action, state_level, gamma,
+                      penalty, hotel, ascent_cost, stride_z, alpha, risk_weight, value):
     """One in-place Gauss–Seidel sweep of V ← r_π + γ·(penalty + ρ[W]) for the fixed policy
     ``action`` under the risk-averse backup (α < 1, ``_accumulate_risk``; the expectation's
-    linear system is swept by ``evaluate_policy``); returns ‖ΔV‖∞."""
+    linear system is swept by ``evaluate_policy``; no dwell transition); returns ‖ΔV‖∞."""
     residual = 0.0
     n_levels = w_field.shape[1]
     acc = np.empty(n_levels)
@@ -361,40 +463,70 @@ def sweep_policy_risk(state_rows, row_lo, row_hi, indptr, indices, data, row_mas
     return residual
 
 
+@njit(cache=True, inline="always")
+def _dwell_target(s, a, state_level, state_column, column_states, dwell):
+    """(t, φ) of the dwell transition for action a at state s (``_mix_dwell``); (−1, 0) where
+    it keeps the paper's."""
+    if dwell.size:
+        phi = dwell[a + dwell.size // 2 - state_level[s]]
+        if phi > 0.0:
+            t = column_states[state_column[s], a]
+            if t >= 0:
+                return t, phi
+    return -1, 0.0
+
+
 @njit(parallel=True, cache=True)
 def policy_rows(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
-                level_w, level_state, action, target, weight):
+                state_column, column_states, dwell, level_w, level_state, state_level, action,
+                target, weight):
     """The linear system of the fixed policy ``action`` in state space, from the model arrays
     of the backups (``GuidanceMDP.backup_arguments``; the row masses unused), written into
-    ``target`` (int32) and ``weight`` (float64), each as long as the kernel's non-zeros: for
-    each state s, ``target[begin[s]:end[s]]`` and ``weight[begin[s]:end[s]]`` are the entries
-    (target state, weight) of its kernel rows whose band holds a = action[s] at nodes that are
-    states (``level_state``: (levels, columns) state index, −1 at terminals), merged per target
-    in column order (the kernel's rows hold sorted columns: a k-way merge of the state's rows),
-    and ``offset[s]`` is Σ weight · W of its entries at terminal nodes (``level_w``: the offset
-    field W, (levels, columns)). Returns (begin, end, offset); with w = V − penalty at the
-    states, (K @ W)[rows of s holding a, a] = offset[s] + Σ weight · w[target]."""
+    ``target`` (int32) and ``weight`` (float64), or into new ones where they are too short for
+    the policy's entries before merging: for each state s, ``target[begin[s]:end[s]]`` and
+    ``weight[begin[s]:end[s]]`` are the entries (target state, weight) of its kernel rows whose
+    band holds a = action[s] at nodes that are states (``level_state``: (levels, columns)
+    state index, −1 at terminals), merged per target in column order (the kernel's rows hold
+    sorted columns: a k-way merge of the state's rows), and ``offset[s]`` is Σ weight · W of
+    its entries at terminal nodes (``level_w``: the offset field W, (levels, columns)). With
+    the dwell transition the rows of the dwell target t (``_dwell_target``) whose band holds a
+    join in, weighted φ, and s's own rows 1 − φ. Returns (begin, end, offset, target,
+    weight); with w = V − penalty at the states, the backup's next-step term is offset[s] +
+    Σ weight · w[target]."""
     n = action.size
     begin = np.zeros(n + 1, dtype=np.int64)  # room for the entries before merging
     for s in prange(n):
         a = action[s]
-        for r in range(state_rows[s], state_rows[s + 1]):
-            if row_lo[r] <= a <= row_hi[r]:
-                begin[s + 1] += indptr[r + 1] - indptr[r]
+        t, _ = _dwell_target(s, a, state_level, state_column, column_states, dwell)
+        for part in range(2 if t >= 0 else 1):
+            owner = np.int64(s) if part == 0 else t
+            for r in range(state_rows[owner], state_rows[owner + 1]):
+                if row_lo[r] <= a <= row_hi[r]:
+                    begin[s + 1] += indptr[r + 1] - indptr[r]
     begin = np.cumsum(begin)
+    if begin[n] > target.size:  # many states of a column may take the same dwell target
+        target = np.empty(begin[n], dtype=np.int32)
+        weight = np.empty(begin[n])
     end = np.empty(n, dtype=np.int64)
     offset = np.zeros(n)
     n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
     for chunk in prange(n_chunks):
-        head = np.empty(max(max_rows, 1), dtype=np.int64)  # next entry of each row
-        stop = np.empty(max(max_rows, 1), dtype=np.int64)
+        room = max(2 * max_rows, 1)
+        head = np.empty(room, dtype=np.int64)  # next entry of each row
+        stop = np.empty(room, dtype=np.int64)
+        scale = np.empty(room)
         for s in range(chunk * BACKUP_CHUNK, min(n, (chunk + 1) * BACKUP_CHUNK)):
             a = action[s]
+            t, phi = _dwell_target(s, a, state_level, state_column, column_states, dwell)
             n_rows = 0
-            for r in range(state_rows[s], state_rows[s + 1]):
-                if row_lo[r] <= a <= row_hi[r]:
-                    head[n_rows], stop[n_rows] = indptr[r], indptr[r + 1]
-                    n_rows += 1
+            for part in range(2 if t >= 0 else 1):
+                owner = np.int64(s) if part == 0 else t
+                share = 1.0 - phi if part == 0 else phi
+                for r in range(state_rows[owner], state_rows[owner + 1]):
+                    if row_lo[r] <= a <= row_hi[r]:
+                        head[n_rows], stop[n_rows] = indptr[r], indptr[r + 1]
+                        scale[n_rows] = share
+                        n_rows += 1
             k = begin[s]
             terminal = 0.0
             while True:  # the entry of least column among the rows' heads
@@ -407,18 +539,19 @@ def policy_rows(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max
                     break
                 e = head[best]
                 head[best] += 1
+                mass = data[e] * scale[best]
                 j = level_state[a, column]
                 if j < 0:
-                    terminal += data[e] * level_w[a, column]
+                    terminal += mass * level_w[a, column]
                 elif k > begin[s] and target[k - 1] == j:
-                    weight[k - 1] += data[e]
+                    weight[k - 1] += mass
                 else:
                     target[k] = j
-                    weight[k] = data[e]
+                    weight[k] = mass
                     k += 1
             end[s] = k
             offset[s] = terminal
-    return begin[:n], end, offset
+    return begin[:n], end, offset, target, weight
 
 
 #: Extrapolation by ``evaluate_policy`` needs the last two sweeps' change ratios r to agree
@@ -478,10 +611,11 @@ def evaluate_policy(begin, end, target, weight, offset, base, gamma, w, blocks, 
 
 
 @njit(parallel=True, cache=True)
-def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows, w_field,
-            act_lo, act_hi, feasible, state_level, gamma, penalty, hotel, ascent_cost,
-            stride_z, alpha, risk_weight, q_out):
-    """Q(s, a) for every state and level from the offset field W; −inf where infeasible."""
+def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_rows,
+            state_column, column_states, dwell, w_field, act_lo, act_hi, feasible, state_level,
+            hold, gamma, penalty, hotel, ascent_cost, stride_z, alpha, risk_weight, q_out):
+    """Q(s, a) for every state and level from the offset field W (``hold``: its
+    ``hold_values``); −inf where infeasible."""
     n = act_lo.size
     n_levels = w_field.shape[1]
     n_chunks = (n + BACKUP_CHUNK - 1) // BACKUP_CHUNK
@@ -493,6 +627,9 @@ def q_table(state_rows, row_lo, row_hi, indptr, indices, data, row_mass, max_row
             _backup_values(s, state_rows, row_lo, row_hi, indptr, indices, data, row_mass,
                            w_field, lo_a, hi_a, alpha, risk_weight, acc, sample_values,
                            tail_values, tail_masses)
+            if dwell.size:
+                _mix_dwell(s, acc, lo_a, hi_a, state_level, state_column, column_states,
+                           dwell, hold)
             for a in range(n_levels):
                 q_out[s, a] = -np.inf
             for a in range(lo_a, hi_a + 1):
@@ -544,6 +681,8 @@ class GuidanceMDP:
         risk_level: α of the backup: 1 the expectation over the flow samples (the paper's);
             below 1 the CVaR_α of the next-step value (each sample then has a row of its own).
         risk_weight: λ, the weight of CVaR_α against the mean in the risk-averse backup.
+        dwell: the dwell transition's φ by level offset (``dwell_fractions``); empty for the
+            paper's transition.
     """
 
     lattice: Lattice
@@ -563,6 +702,7 @@ class GuidanceMDP:
     n_samples: int
     risk_level: float = 1.0
     risk_weight: float = 1.0
+    dwell: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -588,7 +728,8 @@ class GuidanceMDP:
                    failure_penalty=failure_value(planner, vehicle), hotel_cost=hotel,
                    ascent_cost_per_m=ascent, decision_period_s=delta,
                    n_samples=statistics.n_samples, risk_level=risk_level,
-                   risk_weight=float(planner.risk_weight))
+                   risk_weight=float(planner.risk_weight),
+                   dwell=dwell_fractions(lattice, planner, vehicle))
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -615,6 +756,7 @@ class GuidanceMDP:
             "samples_per_state": self.n_samples,
             "risk_level": self.risk_level,
             "risk_weight": self.risk_weight,
+            "transition": "dwell" if self.dwell.size else "paper",
             "kernel_bytes": int(self.kernel.data.nbytes + self.kernel.indices.nbytes
                                 + self.kernel.indptr.nbytes),
             "hotel_cost_per_step": self.hotel_cost,
@@ -648,14 +790,15 @@ class GuidanceMDP:
     def offset_field(self, value: np.ndarray) -> np.ndarray:
         """W = Vext − penalty, (n_columns, n_levels) C-contiguous, for state values ``value``."""
         lat = self.lattice
-        field = lat.terminal_values(self.failure_penalty) - self.failure_penalty
-        field[lat.state_column, lat.state_level] = np.asarray(value) - self.failure_penalty
-        return np.ascontiguousarray(field)
+        offsets = lat.terminal_values(self.failure_penalty) - self.failure_penalty
+        offsets[lat.state_column, lat.state_level] = np.asarray(value) - self.failure_penalty
+        return np.ascontiguousarray(offsets)
 
     def backup_arguments(self) -> tuple:
         """The model arrays the compiled backups take, in order (up to the value field): the
-        row pointers and bands, the CSR kernel, each row's probability mass and the most rows
-        of a state (made once per model)."""
+        row pointers and bands, the CSR kernel, each row's probability mass, the most rows
+        of a state, and the dwell transition's state columns, (columns, levels) state index
+        and φ by level offset (made once per model)."""
         return self._backup_arrays
 
     @cached_property
@@ -663,8 +806,16 @@ class GuidanceMDP:
         k = self.kernel
         row_mass = np.asarray(k.sum(axis=1), dtype=np.float64).ravel()
         max_rows = int(np.max(np.diff(self.state_rows), initial=0))
+        lat = self.lattice
         return (self.state_rows, self.row_lo, self.row_hi, k.indptr.astype(np.int64),
-                k.indices.astype(np.int64), k.data, row_mass, max_rows)
+                k.indices.astype(np.int64), k.data, row_mass, max_rows,
+                lat.state_column.astype(np.int64),
+                np.ascontiguousarray(lat.column_states(), dtype=np.int64),
+                np.ascontiguousarray(self.dwell, dtype=np.float64))
+
+    def hold_values(self, w_field: np.ndarray) -> np.ndarray:
+        """The dwell transition's hold values of the offset field W (``hold_values``)."""
+        return hold_values(*self.backup_arguments(), w_field, self.lattice.state_level)
 
     @cached_property
     def _terminal_offsets_by_level(self) -> np.ndarray:
@@ -676,17 +827,18 @@ class GuidanceMDP:
                        terminal: np.ndarray | None = None) -> tuple:
         """The linear system of the policy ``action`` in state space (``policy_rows``):
         (begin, end, target, weight, offset). ``entries``: the (target int32, weight float64)
-        buffers to write into, each ``kernel.nnz`` long (new ones when None). ``terminal``:
-        the (n_levels, n_columns) field that ``offset`` sums over the entries at terminal nodes
-        (default: W = Vext − penalty, the terminal values less the failure penalty)."""
+        buffers to write into when they are long enough (new ones otherwise, and when None:
+        ``kernel.nnz`` long for the paper's transition). ``terminal``: the (n_levels,
+        n_columns) field that ``offset`` sums over the entries at terminal nodes (default:
+        W = Vext − penalty, the terminal values less the failure penalty)."""
         if entries is None:
             entries = (np.empty(self.kernel.nnz, dtype=np.int32), np.empty(self.kernel.nnz))
-        field = self._terminal_offsets_by_level if terminal is None else terminal
-        begin, end, offset = policy_rows(*self.backup_arguments(),
-                                         np.ascontiguousarray(field, dtype=np.float64),
-                                         self.lattice.level_states(),
-                                         np.asarray(action, dtype=np.int64), *entries)
-        return begin, end, *entries, offset
+        values = self._terminal_offsets_by_level if terminal is None else terminal
+        begin, end, offset, target, weight = policy_rows(
+            *self.backup_arguments(), np.ascontiguousarray(values, dtype=np.float64),
+            self.lattice.level_states(), self.lattice.state_level,
+            np.asarray(action, dtype=np.int64), *entries)
+        return begin, end, target, weight, offset
 
     def scalar_arguments(self) -> tuple:
         return (float(self.discount), float(self.failure_penalty), float(self.hotel_cost),
@@ -696,8 +848,9 @@ class GuidanceMDP:
     def q_values(self, value: np.ndarray) -> np.ndarray:
         """Q(s, a) (n_states, n_levels) for state values ``value``; −inf where infeasible."""
         q = np.empty((self.n_states, self.n_levels))
-        q_table(*self.backup_arguments(), self.offset_field(value), self.action_lo,
-                self.action_hi, self.feasible, self.lattice.state_level,
+        w_field = self.offset_field(value)
+        q_table(*self.backup_arguments(), w_field, self.action_lo, self.action_hi,
+                self.feasible, self.lattice.state_level, self.hold_values(w_field),
                 *self.scalar_arguments(), q)
         return q
 
@@ -760,30 +913,18 @@ class GuidanceMDP:
 
         A breadth-first search forward over the MDP's graph: from a state, every feasible action
         a whose band holds the level of a flow sample leads to the lattice node (column, a) of each
-        vertex that sample weighs (``kernel``); end nodes stop the search, failure
-        nodes are dead ends. Each state is expanded once.
+        vertex that sample weighs (``kernel``); with the dwell transition, an action a also
+        leads where the samples of the column's state at level a lead at that level. End nodes
+        stop the search, failure nodes are dead ends. Each state is expanded once.
         """
         lat = self.lattice
         kinds = lat.column_kinds()
         index = lat.column_states()
-        kernel = self.kernel
         seen = np.zeros(lat.n_states, dtype=bool)
         seen[state] = True
         frontier = np.array([state], dtype=np.int64)
         while frontier.size:
-            first, last = self.state_rows[frontier], self.state_rows[frontier + 1]
-            counts = last - first
-            rows = np.repeat(first - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-            block = kernel[rows].tocoo()
-            entry_rows = rows[block.row[block.data > 0]]
-            columns = block.col[block.data > 0].astype(np.int64)
-            lo, hi = self.row_lo[entry_rows], self.row_hi[entry_rows]
-            widths = np.maximum(hi - lo + 1, 0)
-            entry = np.repeat(np.arange(entry_rows.size), widths)
-            level = lo[entry] + np.arange(widths.sum()) - np.repeat(np.cumsum(widths) - widths,
-                                                                     widths)
-            ok = self.feasible[self.row_state[entry_rows][entry], level]
-            node_column, node_level = columns[entry][ok], level[ok]
+            node_column, node_level = self._successor_nodes(frontier, index)
             if np.any(kinds[node_column, node_level] == NodeKind.END):
                 return True
             targets = index[node_column, node_level]
@@ -791,6 +932,45 @@ class GuidanceMDP:
             frontier = targets[~seen[targets]]
             seen[frontier] = True
         return False
+
+    def _successor_nodes(self, frontier: np.ndarray, index: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """(column, level) of the nodes some feasible action of the ``frontier`` states reaches
+        with positive probability (``reaches_end``); ``index``: ``Lattice.column_states``."""
+        lat = self.lattice
+
+        def rows_of(states: np.ndarray) -> np.ndarray:
+            first, last = self.state_rows[states], self.state_rows[states + 1]
+            counts = last - first
+            return np.repeat(first - np.cumsum(counts) + counts, counts) + np.arange(
+                counts.sum())
+
+        rows = rows_of(frontier)
+        block = self.kernel[rows].tocoo()
+        entry_rows = rows[block.row[block.data > 0]]
+        columns = block.col[block.data > 0].astype(np.int64)
+        lo, hi = self.row_lo[entry_rows], self.row_hi[entry_rows]
+        widths = np.maximum(hi - lo + 1, 0)
+        entry = np.repeat(np.arange(entry_rows.size), widths)
+        level = lo[entry] + np.arange(widths.sum()) - np.repeat(np.cumsum(widths) - widths,
+                                                                 widths)
+        ok = self.feasible[self.row_state[entry_rows][entry], level]
+        node_column, node_level = columns[entry][ok], level[ok]
+        if not self.dwell.size:
+            return node_column, node_level
+        # the dwell targets: the frontier columns' states at the levels their actions reach
+        column_of = index[lat.state_column[frontier]]  # (frontier, levels)
+        offsets = np.arange(self.n_levels)[None, :] - lat.state_level[frontier][:, None]
+        mixes = (self.feasible[frontier] & (column_of >= 0)
+                 & (self.dwell[offsets + self.n_levels - 1] > 0))
+        targets = np.unique(column_of[mixes])
+        rows = rows_of(targets)
+        block = self.kernel[rows].tocoo()
+        entry_rows = rows[block.row[block.data > 0]]
+        own = lat.state_level[self.row_state[entry_rows]]
+        holds = (self.row_lo[entry_rows] <= own) & (own <= self.row_hi[entry_rows])
+        return (np.concatenate([node_column, block.col[block.data > 0][holds]]),
+                np.concatenate([node_level, own[holds]]))
 
     def action_matrices(self) -> tuple[list[sp.csr_matrix], np.ndarray]:
         """The model as per-action matrices, in the form of mdptoolbox (``hiive.mdptoolbox``).
@@ -804,6 +984,9 @@ class GuidanceMDP:
         n, n_levels = self.n_states, self.n_levels
         fail, end = n, n + 1
         state, lo, hi, column, weight = self._entries()
+        entry_start = np.searchsorted(state, np.arange(n + 1))
+        lat = self.lattice
+        column_states = lat.column_states()
         rewards = self.rewards()
         worst_step = self.hotel_cost + self.ascent_cost_per_m * self.lattice.stride_z_m * n_levels
         span = abs(self.failure_penalty) + np.abs(self.lattice.region_rewards).sum()
@@ -812,8 +995,22 @@ class GuidanceMDP:
         for a in range(n_levels):
             ok = self.feasible[:, a]
             keep = (lo <= a) & (a <= hi) & ok[state]
-            target, kind, terminal = self._targets(column[keep], np.full(int(keep.sum()), a))
-            s, w = state[keep], weight[keep]
+            s, w, c = state[keep], weight[keep], column[keep]
+            if self.dwell.size:  # own entries × (1 − φ), the dwell target's × φ (``_mix_dwell``)
+                phi = self.dwell[a - lat.state_level + n_levels - 1]
+                mixed = column_states[lat.state_column, a]
+                phi = np.where(ok & (mixed >= 0), phi, 0.0)
+                w = w * (1.0 - phi[s])
+                owners = np.flatnonzero(phi > 0)
+                counts = entry_start[mixed[owners] + 1] - entry_start[mixed[owners]]
+                picked = np.repeat(entry_start[mixed[owners]] - np.cumsum(counts) + counts,
+                                   counts) + np.arange(counts.sum())
+                by = np.repeat(owners, counts)
+                band = (lo[picked] <= a) & (a <= hi[picked])
+                s = np.concatenate([s, by[band]])
+                w = np.concatenate([w, weight[picked][band] * phi[by[band]]])
+                c = np.concatenate([c, column[picked][band]])
+            target, kind, terminal = self._targets(c, np.full(c.size, a))
             to_state = target >= 0
             is_end = kind == NodeKind.END
             state_mass = np.bincount(s[to_state], weights=w[to_state], minlength=n)

@@ -5,7 +5,9 @@ decision period the vehicle takes the action a*(s) of its nearest lattice state 
 that state's flow samples, drawn independently from one decision to the next with the samples'
 weights, moves by (u·δ, v·δ) and ends the period at the target level. It is lost where it lands
 outside the lattice's box, outside navigable water or over the open sea, and arrives where it
-lands in an end region (the first that holds it); otherwise it goes on.
+lands in an end region (the first that holds it); otherwise it goes on. With the dwell
+transition (``planning.mdp``) the sample is, with probability φ, one of the state of the same
+column at the target level (``dwell_sources``).
 
 Fixing the policy makes one decision period a linear operator on outcome probabilities
 (``ForecastOperator``): with A_k(s) the probabilities of reaching each end region within k
@@ -206,10 +208,11 @@ def _catmull_rom(t, w):
 
 
 @njit(cache=True)
-def _landing_rows(x, y, outcome, level, sample_weight, state_index, node_region, x0, y0, stride,
-                  n_regions, scratch, touched_mark):
-    """The operator's rows for a block of states (landing points state-major, one weight in
-    ``sample_weight`` per sample): per state, lost and arrived mass by outcome and, for the
+def _landing_rows(x, y, outcome, level, point_weight, n_samples, state_index, node_region, x0,
+                  y0, stride, n_regions, scratch, touched_mark):
+    """The operator's rows for a block of states (``n_samples`` landing points per state,
+    state-major, each with its probability in ``point_weight``): per state, lost and arrived
+    mass by outcome and, for the
     points that go on, the interpolation weights of the forecast-lattice nodes at the state's
     target level ``level`` (module docstring: Catmull–Rom over the 4 × 4 nodes around the
     point where all are states or end nodes, else bilinear over its cell's vertices that are,
@@ -217,7 +220,6 @@ def _landing_rows(x, y, outcome, level, sample_weight, state_index, node_region,
     ``touched_mark`` (one entry per state, zero and False, left so); an end node's (its region
     in ``node_region``) to the arrivals, as A_k is 1 there. Returns (indptr, columns, weights,
     arrival, lost, orphans): orphans are the points whose cell has no such vertex."""
-    n_samples = sample_weight.size
     n_block = x.size // n_samples
     ny, nx = state_index.shape[1], state_index.shape[2]
     indptr = np.zeros(n_block + 1, dtype=np.int64)
@@ -239,10 +241,10 @@ def _landing_rows(x, y, outcome, level, sample_weight, state_index, node_region,
         for k in range(n_samples):
             p = b * n_samples + k
             if outcome[p] == LOST:
-                lost[b] += sample_weight[k]
+                lost[b] += point_weight[p]
                 continue
             if outcome[p] >= 0:
-                arrival[b, outcome[p]] += sample_weight[k]
+                arrival[b, outcome[p]] += point_weight[p]
                 continue
             px = (x[p] - x0) / stride
             py = (y[p] - y0) / stride
@@ -287,13 +289,13 @@ def _landing_rows(x, y, outcome, level, sample_weight, state_index, node_region,
             for m in range(n_stencil):
                 s = stencil[m]
                 if s < 0:
-                    arrival[b, -1 - s] += sample_weight[k] * stencil_weight[m]
+                    arrival[b, -1 - s] += point_weight[p] * stencil_weight[m]
                     continue
                 if not touched_mark[s]:
                     touched_mark[s] = True
                     touched[n_touched] = s
                     n_touched += 1
-                scratch[s] += sample_weight[k] * stencil_weight[m]
+                scratch[s] += point_weight[p] * stencil_weight[m]
         for m in range(n_touched):
             s = touched[m]
             columns[count] = s
@@ -323,9 +325,24 @@ def forecast_lattice(lattice: Lattice, geometry: Geometry, regions: Sequence[Reg
                            sea_margin_m=sea_margin_m)
 
 
+def dwell_sources(lattice: Lattice, dwell: np.ndarray, state: np.ndarray, action: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(t, φ) of the dwell transition (``planning.mdp.dwell_fractions``: φ by level offset,
+    empty for the paper's transition) for policy states ``state`` taking levels ``action``:
+    the state of the same column at the target level, whose flow samples the period's drift
+    takes with probability φ (−1 and 0 where the paper's transition holds)."""
+    if not np.size(dwell):
+        return np.full(state.shape, -1, dtype=np.int64), np.zeros(state.shape)
+    phi = np.asarray(dwell)[action - lattice.state_level[state] + lattice.n_levels - 1]
+    target = lattice.column_states()[lattice.state_column[state], action]
+    phi = np.where(target >= 0, phi, 0.0)
+    return np.where(phi > 0, target, -1), phi
+
+
 def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry: Geometry,
                         regions: Sequence[Region], *, decision_period_s: float,
-                        sea_margin_m: float | None, refinement: int) -> ForecastOperator:
+                        sea_margin_m: float | None, refinement: int,
+                        dwell: np.ndarray | None = None) -> ForecastOperator:
     """The policy of ``store`` flown in the planning model (module docstring), backward on the
     forecast lattice ``refinement`` times finer than the policy's.
 
@@ -337,6 +354,10 @@ def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry
         decision_period_s: δ, s.
         sea_margin_m: the planner's sea margin (``Geometry.sea``), m; None: no open sea.
         refinement: forecast-lattice nodes per policy-lattice stride (1: the policy's lattice).
+        dwell: the dwell transition's φ by level offset (``planning.mdp.dwell_fractions``);
+            None or empty: the paper's transition. With it each state's landing points are
+            its policy state's samples, weighing 1 − φ, and those of the dwell target
+            (``dwell_sources``), weighing φ.
     """
     if isinstance(refinement, bool) or not isinstance(refinement, (int, np.integer)) \
             or refinement < 1:
@@ -353,7 +374,9 @@ def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry
     x, y, z = fine.state_positions()
     nearest = store.nearest_state(x, y, z)[0]
     level = store.action[nearest]
-    n, n_samples, n_regions = fine.n_states, statistics.n_samples, len(regions)
+    n, n_regions = fine.n_states, len(regions)
+    mixed = dwell is not None and np.size(dwell) > 0
+    n_samples = statistics.n_samples * (2 if mixed else 1)  # landing points per state
     u = statistics.u.astype(np.float64) * decision_period_s
     v = statistics.v.astype(np.float64) * decision_period_s
     scratch, touched_mark = np.zeros(n), np.zeros(n, dtype=np.bool_)
@@ -362,20 +385,27 @@ def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry
     for first in range(0, n, block):
         rows = slice(first, min(n, first + block))
         source = nearest[rows]
-        xs = (x[rows, None] + u[source]).ravel()
-        ys = (y[rows, None] + v[source]).ravel()
+        du, dv = u[source], v[source]
+        weight = np.broadcast_to(statistics.sample_weight, du.shape)
+        if mixed:
+            target, phi = dwell_sources(lattice, dwell, source, level[rows])
+            at = np.where(target >= 0, target, source)
+            du, dv = np.hstack([du, u[at]]), np.hstack([dv, v[at]])
+            weight = np.hstack([weight * (1.0 - phi[:, None]), weight * phi[:, None]])
+        xs = (x[rows, None] + du).ravel()
+        ys = (y[rows, None] + dv).ravel()
         zs = np.repeat(lattice.z[level[rows]], n_samples)
+        point_weight = np.ascontiguousarray(weight, dtype=np.float64).ravel()
         outcome = step_outcomes(geometry, regions, sea, lattice, xs, ys, zs)
         indptr, columns, weights, arrived, gone, orphans = _landing_rows(
-            xs, ys, outcome, level[rows], statistics.sample_weight, fine.state_index,
+            xs, ys, outcome, level[rows], point_weight, n_samples, fine.state_index,
             fine.region, float(fine.x[0]), float(fine.y[0]), fine.stride_xy, n_regions, scratch,
             touched_mark)
         pieces.append(sp.csr_matrix((weights, columns, indptr), shape=(indptr.size - 1, n)))
         arrival.append(arrived)
         lost.append(gone)
         orphan_rows.append(first + orphans // n_samples)
-        orphan_points.append((xs[orphans], ys[orphans], zs[orphans],
-                              statistics.sample_weight[orphans % n_samples]))
+        orphan_points.append((xs[orphans], ys[orphans], zs[orphans], point_weight[orphans]))
     interpolation = sp.vstack(pieces, format="csr")
     rows = np.concatenate(orphan_rows)
     if rows.size:
@@ -458,11 +488,12 @@ def forecast_reach(operator: ForecastOperator, decisions: int,
 def fly_flow_model(store: PolicyStore, statistics: FlowStatistics, geometry: Geometry,
                    regions: Sequence[Region], start_xyz: tuple[float, float, float], n: int,
                    decisions: int, *, decision_period_s: float, sea_margin_m: float | None,
-                   rng: np.random.Generator) -> np.ndarray:
+                   rng: np.random.Generator, dwell: np.ndarray | None = None) -> np.ndarray:
     """The Monte Carlo of the planning model (module docstring) in continuous space: ``n``
     vehicles from ``start_xyz`` (local m) for ``decisions`` decision periods, each drawing its
-    own flow sample every period. Returns (n,) int64 outcomes: the end region's index,
-    ``LOST``, or ``UNDER_WAY`` (timed out)."""
+    own flow sample every period (with the dwell transition, ``dwell`` as in
+    ``flow_model_operator``: from the dwell target's samples with probability φ). Returns
+    (n,) int64 outcomes: the end region's index, ``LOST``, or ``UNDER_WAY`` (timed out)."""
     statistics.check_matches(store.lattice)
     levels = store.lattice.z
     sea = open_sea(geometry, sea_margin_m)
@@ -473,10 +504,15 @@ def fly_flow_model(store: PolicyStore, statistics: FlowStatistics, geometry: Geo
         if alive.size == 0:
             break
         state = store.nearest_state(x[alive], y[alive], z[alive])[0]
+        action = store.action[state]
         sample = rng.choice(statistics.n_samples, size=alive.size, p=statistics.sample_weight)
-        x[alive] += statistics.u[state, sample] * decision_period_s
-        y[alive] += statistics.v[state, sample] * decision_period_s
-        z[alive] = levels[store.action[state]]
+        drift = state
+        if dwell is not None and np.size(dwell):
+            target, phi = dwell_sources(store.lattice, dwell, state, action)
+            drift = np.where(rng.random(alive.size) < phi, target, state)
+        x[alive] += statistics.u[drift, sample] * decision_period_s
+        y[alive] += statistics.v[drift, sample] * decision_period_s
+        z[alive] = levels[action]
         outcome[alive] = step_outcomes(geometry, regions, sea, store.lattice, x[alive],
                                        y[alive], z[alive])
     return outcome

@@ -190,11 +190,11 @@ def solve(mdp: GuidanceMDP, *, tolerance: float, max_iterations: int,
     for _ in range(max_iterations):
         if method == "gauss-seidel":
             residual = sweep_gauss_seidel(*arrays, w_field, mdp.action_lo, mdp.action_hi,
-                                          mdp.feasible, lat.state_column, lat.state_level,
-                                          *scalars, value)
+                                          mdp.feasible, lat.state_level, *scalars, value)
         else:
             backup_jacobi(*arrays, w_field, mdp.action_lo, mdp.action_hi, mdp.feasible,
-                          lat.state_level, *scalars, new_value, action)
+                          lat.state_level, mdp.hold_values(w_field), *scalars, new_value,
+                          action)
             residual = float(np.max(np.abs(new_value - value))) if value.size else 0.0
             value, new_value = new_value, value
             w_field[lat.state_column, lat.state_level] = value - mdp.failure_penalty
@@ -232,7 +232,7 @@ class _PolicyEvaluation:
         mdp, lat = self.mdp, self.mdp.lattice
         if mdp.risk_level < 1.0:
             for sweep in range(EVALUATION_SWEEPS):
-                change = sweep_policy_risk(*self.arrays, self.w_field, action, lat.state_column,
+                change = sweep_policy_risk(*self.arrays, self.w_field, action,
                                            lat.state_level, *self.scalars, value)
                 if change < stop_change:
                     return sweep + 1
