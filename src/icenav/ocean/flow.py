@@ -148,30 +148,28 @@ def _bracket(nodes, q):
 
 @njit(cache=True, inline="always")
 def _free_slip_column(values, open_, sa, sb, ft, k0, k1, fz, j, i):
-    """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip.
-
-    Branch-free: every value is loaded and a closed level's replaced by 0 (a select, so NaN
-    or junk in closed cells never enters), and the weights select the open level alone
-    where only one is open."""
+    """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip."""
     open0 = open_[k0, j, i]
     open1 = open_[k1, j, i]
-    a0 = values[sa, k0, j, i]
-    a1 = values[sa, k1, j, i]
-    b0 = values[sb, k0, j, i]
-    b1 = values[sb, k1, j, i]
-    a0 = a0 if open0 else 0.0
-    b0 = b0 if open0 else 0.0
-    a1 = a1 if open1 else 0.0
-    b1 = b1 if open1 else 0.0
-    w0 = (1.0 - fz) if open1 else 1.0
-    w1 = fz if open0 else 1.0
-    return (1.0 - ft) * (w0 * a0 + w1 * a1) + ft * (w0 * b0 + w1 * b1)
+    if open0 and open1:
+        va = (1.0 - fz) * values[sa, k0, j, i] + fz * values[sa, k1, j, i]
+        vb = (1.0 - fz) * values[sb, k0, j, i] + fz * values[sb, k1, j, i]
+    elif open0:
+        va = 1.0 * values[sa, k0, j, i]
+        vb = 1.0 * values[sb, k0, j, i]
+    elif open1:
+        va = 1.0 * values[sa, k1, j, i]
+        vb = 1.0 * values[sb, k1, j, i]
+    else:
+        return 0.0
+    return (1.0 - ft) * va + ft * vb
 
 
 @njit(cache=True, inline="always")
 def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
     """W of column (j, i) between faces k0, k1 (k = nz is the sea bed, closed),
-    time-interpolated; branch-free like ``_free_slip_column``."""
+    time-interpolated. Branch-free: both faces' values are loaded and a closed face's replaced
+    by 0 (a select, so NaN or junk in closed cells never enters)."""
     k1c = min(k1, nz - 1)
     open0 = open_[k0, j, i]
     open1 = (k1 < nz) & open_[k1c, j, i]
