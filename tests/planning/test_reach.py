@@ -22,6 +22,7 @@ from icenav.planning.reach import (
     ForecastOperator,
     flow_model_operator,
     fly_flow_model,
+    forecast_from,
     forecast_reach,
 )
 from icenav.simulation import decision_count
@@ -159,6 +160,27 @@ def test_the_dwell_transition_has_the_hand_computed_probabilities():
     assert np.mean(outcome == 0) == pytest.approx(phi[deep], abs=4 * np.sqrt(0.25 / 4000))
 
 
+@pytest.mark.parametrize("refinement", [None, 1, 2])
+def test_forward_from_one_state_equals_the_backward_forecast(corridor, refinement):
+    """``forecast_from`` (one state's mass carried forward) gives the backward forecast's
+    record at the hand-solved corridor, arrival times included."""
+    operator, to_go = corridor
+    op = operator(refinement)
+    horizon = 12
+    for m in (1, 4, 9):
+        state = int(np.flatnonzero(to_go == m)[0])
+        backward = forecast_reach(op, horizon, tracked_states=[state]).at(state)
+        forward = forecast_from(op, state, horizon)
+        record = forward.at(0)
+        for key in ("reached", "lost", "timed_out", "mean_arrival_h", "median_arrival_h"):
+            assert record[key] == pytest.approx(backward[key], abs=1e-12)
+        assert record["method"] == backward["method"]
+        np.testing.assert_allclose(forward.arrival_cdf[:, 0], forecast_reach(
+            op, horizon, tracked_states=[state]).arrival_cdf[:, 0], atol=1e-12)
+    with pytest.raises(ValueError, match="decisions must be a positive number"):
+        forecast_from(op, 0, 0)
+
+
 def test_the_chain_is_the_dense_models_under_the_policy():
     problem = random_problem(21)
     P, _, feasible = dense_model(problem)
@@ -262,8 +284,9 @@ def test_the_flow_model_forecast_matches_the_flow_model_flown_in_continuous_spac
     where = {"decision_period_s": planner.decision_period_s,
              "sea_margin_m": planner.sea_margin_km * 1000.0}
     horizon = decision_count(mission.experiment, planner)
-    forecast = forecast_reach(flow_model_operator(store, statistics, geometry, resolved.regions,
-                                                  refinement=3, **where), horizon)
+    operator = flow_model_operator(store, statistics, geometry, resolved.regions, refinement=3,
+                                   **where)
+    forecast = forecast_reach(operator, horizon)
     chain = forecast_reach(ForecastOperator.of_chain(
         GuidanceMDP.build(store.lattice, geometry, planned.flow_statistics, planner,
                           mission.vehicle), store.action), horizon)
@@ -271,6 +294,10 @@ def test_the_flow_model_forecast_matches_the_flow_model_flown_in_continuous_spac
     uncertain = np.flatnonzero((forecast.reach_any > 0.15) & (forecast.reach_any < 0.85))
     starts = [int(store.nearest_state(*resolved.start)[0][0]),
               *rng.choice(uncertain, 5, replace=False)]
+    # carried forward from the start it gives the same forecast, but for the clipping
+    forward = forecast_from(operator, starts[0], horizon).at(0)
+    assert abs(forward["reached"] - forecast.reach_any[starts[0]]) < 2e-3
+    assert abs(forward["lost"] - forecast.lost[starts[0]]) < 2e-3
     positions = np.column_stack(store.lattice.state_positions())
     n = 800
     agreement = {"forecast": [], "chain": []}  # per state: (within the interval, worst error)

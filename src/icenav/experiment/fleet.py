@@ -45,8 +45,8 @@ from icenav.experiment.protocol import (
     fly_policies,
     model_start,
     plan_stages,
-    policy_forecast,
     sources_record,
+    state_forecast,
     with_forecast_start,
 )
 from icenav.mission.resolve import ResolvedMission
@@ -198,8 +198,7 @@ def plan_fleet(resolved: ResolvedMission, out_dir: str | Path, *,
             single = _zone_mission(resolved, zone)
             stages = plan_stages(single, out, progress, None, outputs.run_id)
             state = int(stages.store.nearest_state(*model_start(single))[0][0])
-            outcomes = policy_forecast(single, stages, tracked_states=[state])
-            forecasts.append(outcomes.at(state))
+            forecasts.append(state_forecast(single, stages, state))
             log.info("fleet: zone %s, forecast %.1f %% from the start; flying %d x %d "
                      "vehicles", name, 100 * forecasts[-1]["reached"], n_fleets, n_vehicles)
             rollouts, _ = fly_policies(single, stages.store, stages.flow_statistics,

@@ -60,8 +60,10 @@ from icenav.outputs import (
 from icenav.planning import FlowStatistics, GuidanceMDP, PolicyStore
 from icenav.planning.mdp import dwell_fractions
 from icenav.planning.reach import (
+    ForecastOperator,
     ReachForecast,
     flow_model_operator,
+    forecast_from,
     forecast_reach,
     rank_candidates,
     release_candidates,
@@ -118,21 +120,35 @@ def model_start(resolved: ResolvedMission) -> tuple[float, float, float]:
     return float(mx), float(my), z
 
 
-def policy_forecast(resolved: ResolvedMission, stages: PlanningStages,
-                    tracked_states=()) -> ReachForecast:
-    """The solved policy's outcome probabilities within the experiment's horizon in the
-    planning model's flow (``planning.reach.flow_model_operator`` at
-    ``experiment.forecast_refinement``), from every state of its lattice."""
+def _policy_operator(resolved: ResolvedMission, stages: PlanningStages) -> ForecastOperator:
+    """The solved policy flown in the planning model's flow, backward
+    (``planning.reach.flow_model_operator`` at ``experiment.forecast_refinement``)."""
     m = resolved.mission
-    operator = flow_model_operator(
+    return flow_model_operator(
         stages.store, stages.flow_statistics.as_planned(stages.store.lattice, m.planner),
         resolved.model.geometry, resolved.model_regions,
         decision_period_s=m.planner.decision_period_s,
         sea_margin_m=m.planner.sea_margin_km * 1000.0,
         refinement=m.experiment.forecast_refinement,
         dwell=dwell_fractions(stages.store.lattice, m.planner, m.vehicle))
-    return forecast_reach(operator, decision_count(m.experiment, m.planner),
+
+
+def policy_forecast(resolved: ResolvedMission, stages: PlanningStages,
+                    tracked_states=()) -> ReachForecast:
+    """The solved policy's outcome probabilities within the experiment's horizon in the
+    planning model's flow (``_policy_operator``), from every state of its lattice."""
+    m = resolved.mission
+    return forecast_reach(_policy_operator(resolved, stages),
+                          decision_count(m.experiment, m.planner),
                           tracked_states=tracked_states)
+
+
+def state_forecast(resolved: ResolvedMission, stages: PlanningStages, state: int) -> dict:
+    """``policy_forecast``'s record of one policy-lattice ``state``, by carrying its
+    probability forward (``planning.reach.forecast_from``: only the states it reaches)."""
+    m = resolved.mission
+    return forecast_from(_policy_operator(resolved, stages), state,
+                         decision_count(m.experiment, m.planner)).at(0)
 
 
 def with_forecast_start(resolved: ResolvedMission, stages: PlanningStages) -> ResolvedMission:
@@ -163,7 +179,7 @@ def with_forecast_start(resolved: ResolvedMission, stages: PlanningStages) -> Re
 def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
     """What the planning model expects from the lattice state nearest the start: whether an
     end region is reachable at all (``GuidanceMDP.reaches_end``, on the MDP rebuilt from the
-    flow statistics), V* there, and the ``mdp`` policy's forecast (``policy_forecast``: its
+    flow statistics), V* there, and the ``mdp`` policy's forecast (``state_forecast``: its
     probabilities of reaching, being lost and timing out within the experiment's horizon, with
     its arrival times, before any vehicle flies)."""
     store: PolicyStore = stages.store
@@ -175,7 +191,7 @@ def start_outlook(resolved: ResolvedMission, stages: PlanningStages) -> dict:
     return {"start_state": start, "nearest_state_distance_m": float(distance[0]),
             "v_star_at_start": float(store.value[start]),
             "reaches_end_region": mdp.reaches_end(start),
-            "mdp_forecast": policy_forecast(resolved, stages, tracked_states=[start]).at(start)}
+            "mdp_forecast": state_forecast(resolved, stages, start)}
 
 
 def forecast_text(outlook: dict) -> str:

@@ -28,11 +28,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy import ndimage
 
 from icenav.errors import CavityDataError
-from icenav.ocean.cells import bilinear, locate_point
+from icenav.ocean.cells import bilinear, locate_point, search_right
 from icenav.ocean.grid import CGrid
 
 #: Thin: a wall column's water column is at most this fraction of the thickest ice-covered
@@ -69,16 +69,49 @@ def point_bounds(columns, x, y):
     return ok, bilinear(columns.ceiling, i, j, fx, fy), bilinear(columns.floor, i, j, fx, fy)
 
 
+#: Fewer points than this are bounded on one thread (waking threads costs more than it saves).
+PARALLEL_MIN_POINTS = 1 << 14
+#: Ranges the parallel bounds split the points into (a few per thread balances the load).
+KERNEL_CHUNKS = 64
+
+
+@njit(cache=True, inline="always")
+def _bounds_range(lo, hi, columns, x, y, ok, top, bottom):
+    for p in range(lo, hi):
+        ok[p], top[p], bottom[p] = point_bounds(columns, x[p], y[p])
+
+
 @njit(cache=True, error_model="numpy")
-def _bounds_of(columns, x, y):
+def _bounds_serial(columns, x, y):
     """``point_bounds`` of every point of flat ``x``, ``y``."""
     n = x.shape[0]
-    ok = np.empty(n, dtype=np.bool_)
-    top = np.empty(n)
-    bottom = np.empty(n)
-    for p in range(n):
-        ok[p], top[p], bottom[p] = point_bounds(columns, x[p], y[p])
+    ok, top, bottom = np.empty(n, dtype=np.bool_), np.empty(n), np.empty(n)
+    _bounds_range(0, n, columns, x, y, ok, top, bottom)
     return ok, top, bottom
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _bounds_parallel(columns, x, y):
+    """As ``_bounds_serial``, over ``KERNEL_CHUNKS`` ranges of points run in parallel."""
+    n = x.shape[0]
+    ok, top, bottom = np.empty(n, dtype=np.bool_), np.empty(n), np.empty(n)
+    size = (n + KERNEL_CHUNKS - 1) // KERNEL_CHUNKS
+    for chunk in prange(KERNEL_CHUNKS):
+        _bounds_range(chunk * size, min(n, (chunk + 1) * size), columns, x, y, ok, top, bottom)
+    return ok, top, bottom
+
+
+@njit(cache=True, error_model="numpy")
+def _columns_of(xg, yg, nx, ny, x, y):
+    """(j, i) of the column holding each point of flat ``x``, ``y``: the last west (south)
+    face at or before it, clipped to the grid (``np.searchsorted(side="right") − 1``)."""
+    n = x.shape[0]
+    j = np.empty(n, dtype=np.int64)
+    i = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        i[p] = min(max(search_right(xg, x[p]) - 1, 0), nx - 1)
+        j[p] = min(max(search_right(yg, y[p]) - 1, 0), ny - 1)
+    return j, i
 
 
 def grounding_line_columns(ice_wall: np.ndarray, draft: np.ndarray, thickness: np.ndarray,
@@ -197,8 +230,9 @@ class Geometry:
         (``point_bounds``)."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
                                    np.asarray(y, dtype=np.float64))
-        ok, top, bottom = _bounds_of(self.columns, np.ascontiguousarray(x).ravel(),
-                                     np.ascontiguousarray(y).ravel())
+        bounds = _bounds_parallel if x.size >= PARALLEL_MIN_POINTS else _bounds_serial
+        ok, top, bottom = bounds(self.columns, np.ascontiguousarray(x).ravel(),
+                                 np.ascontiguousarray(y).ravel())
         return ok.reshape(x.shape), top.reshape(x.shape), bottom.reshape(x.shape)
 
     def navigable(self, x, y, z) -> np.ndarray:
@@ -210,11 +244,11 @@ class Geometry:
     def column_of(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """(j, i) of the model column containing each point (clipped to the grid)."""
         g = self.grid
-        i = np.clip(np.searchsorted(g.xg, np.asarray(x, dtype=np.float64), side="right") - 1,
-                    0, g.xc.size - 1)
-        j = np.clip(np.searchsorted(g.yg, np.asarray(y, dtype=np.float64), side="right") - 1,
-                    0, g.yc.size - 1)
-        return j, i
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
+                                   np.asarray(y, dtype=np.float64))
+        j, i = _columns_of(g.xg, g.yg, g.xc.size, g.yc.size, np.ascontiguousarray(x).ravel(),
+                           np.ascontiguousarray(y).ravel())
+        return j.reshape(x.shape)[()], i.reshape(x.shape)[()]
 
     # ---------------------------------------------------------------- column masks
     def distance_to(self, mask: np.ndarray) -> np.ndarray:

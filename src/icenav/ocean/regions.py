@@ -53,10 +53,15 @@ class Region:
 
     def contains(self, geometry: Geometry, x, y, z) -> np.ndarray:
         """Whether points (x, y, z) are navigable and inside this region."""
+        return geometry.navigable(x, y, z) & self.holds(geometry, x, y, z)
+
+    def holds(self, geometry: Geometry, x, y, z) -> np.ndarray:
+        """Whether points (x, y, z) lie inside this region's extent, navigable or not (for
+        points already known to be navigable: ``contains`` without its navigability test)."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         z = np.asarray(z, dtype=np.float64)
-        inside = geometry.navigable(x, y, z) & (z >= self.zmin) & (z <= self.zmax)
+        inside = (z >= self.zmin) & (z <= self.zmax)
         if self.box is not None:
             xmin, xmax, ymin, ymax = self.box
             inside &= (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
