@@ -31,6 +31,7 @@ from icenav.planning.reach import (
     ForecastOperator,
     flow_model_operator,
     fly_flow_model,
+    forecast_from,
     forecast_reach,
 )
 from icenav.report.table import wilson_interval
@@ -77,6 +78,7 @@ def main() -> None:
                                                  mission.vehicle))
     print(f"{mdp.n_states} states, {decisions} decisions")
     print(f"MDP build (baseline)               {build:7.2f} s")
+    start = int(store.nearest_state(*resolved.start)[0][0])
     forecasts = {}
     for label, make in [("MDP's chain", lambda: ForecastOperator.of_chain(mdp, store.action)),
                         *[(f"flow model, r = {r}", lambda r=r: flow_model_operator(
@@ -84,12 +86,14 @@ def main() -> None:
                             **where)) for r in refinements]]:
         operator, made = timed(make)
         forecasts[label], run = timed(lambda op=operator: forecast_reach(op, decisions))
+        forward, ahead = timed(lambda op=operator: forecast_from(op, start, decisions))
         print(f"{label:<20} operator {made:6.2f} s ({made / build:5.2f}x), forecast {run:6.2f} s"
               f" ({run / build:5.2f}x), {operator.interpolation.shape[0]} states, "
-              f"{operator.interpolation.nnz} non-zeros")
+              f"{operator.interpolation.nnz} non-zeros; from the start alone, carried forward: "
+              f"{ahead:6.2f} s ({ahead / build:5.2f}x), reached {100 * forward.reach_any[0]:.2f} %"
+              f" (every state's: {100 * forecasts[label].reach_any[start]:.2f} %)")
 
     rng = np.random.default_rng(args.seed)
-    start = int(store.nearest_state(*resolved.start)[0][0])
     p = forecasts[f"flow model, r = {refinements[-1]}"].reach_any
     pool = np.flatnonzero((p > 0.15) & (p < 0.85))
     states = [start, *rng.choice(pool, min(args.starts, pool.size), replace=False)]

@@ -559,7 +559,9 @@ def forecast_from(operator: ForecastOperator, state: int, decisions: int) -> Rea
     the states the mass reaches (on the built-in scenario 6 % of the work of
     ``forecast_reach``, which finds every state's at once). The two are the same sums, but for
     ``forecast_reach``'s clipping of A_k to [0, 1] against the cubic weights' overshoot and
-    the mass below ``MASS_FLOOR`` dropped here."""
+    the mass below ``MASS_FLOOR`` dropped here: from the built-in start they give 98.73 and
+    98.72 % at the default refinement 2, 99.32 and 99.94 % at refinement 1, whose coarser
+    lattice overshoots more (``benchmarks/bench_forecast.py``)."""
     if isinstance(decisions, bool) or not isinstance(decisions, (int, np.integer)) \
             or decisions < 1:
         raise ValueError(f"decisions must be a positive number of decision periods, got "
