@@ -404,13 +404,14 @@ class _Flight:
 
     def classify(self, px, py, pz, ok):
         """(outcome, region index) of points whose column is navigable where ``ok``
-        (``Geometry.bounds_at``), their depth held within it there."""
+        (``Geometry.bounds_at``), their depth held within it there (so they are navigable:
+        the regions are tested by extent alone, ``Region.holds``)."""
         geometry = self.cavity.geometry
         outcome = np.zeros(px.size, dtype=np.int8)
         index = np.full(px.size, -1, dtype=np.int64)
         for r, region in enumerate(self.regions):
             hit = (outcome == Outcome.RUNNING) & ok
-            hit[hit] = region.contains(geometry, px[hit], py[hit], pz[hit])
+            hit[hit] = region.holds(geometry, px[hit], py[hit], pz[hit])
             outcome[hit] = Outcome.REACHED
             index[hit] = r
         free = outcome == Outcome.RUNNING
