@@ -77,6 +77,7 @@ KERNEL_CHUNKS = 64
 
 @njit(cache=True, inline="always")
 def _bounds_range(lo, hi, columns, x, y, ok, top, bottom):
+    """``point_bounds`` of points lo..hi−1 into ``ok``, ``top``, ``bottom``."""
     for p in range(lo, hi):
         ok[p], top[p], bottom[p] = point_bounds(columns, x[p], y[p])
 

@@ -227,11 +227,11 @@ def _landing_rows(x, y, outcome, level, point_weight, n_samples, state_index, no
                   y0, stride, n_regions, scratch, touched_mark):
     """The operator's rows for a block of states (``n_samples`` landing points per state,
     state-major, each with its probability in ``point_weight``): per state, lost and arrived
-    mass by outcome and, for the
-    points that go on, the interpolation weights of the forecast-lattice nodes at the state's
-    target level ``level`` (module docstring: Catmull–Rom over the 4 × 4 nodes around the
-    point where all are states or end nodes, else bilinear over its cell's vertices that are,
-    renormalised). A state's weight goes to the matrix, merged per state in ``scratch`` and
+    mass by outcome and, for the points that go on, the interpolation weights of the
+    forecast-lattice nodes at the state's target level ``level`` (module docstring:
+    Catmull–Rom over the 4 × 4 nodes around the point where all are states or end nodes, else
+    bilinear over its cell's vertices that are, renormalised). A state's weight goes to the
+    matrix, merged per state in ``scratch`` and
     ``touched_mark`` (one entry per state, zero and False, left so); an end node's (its region
     in ``node_region``) to the arrivals, as A_k is 1 there. Returns (indptr, columns, weights,
     arrival, lost, orphans): orphans are the points whose cell has no such vertex."""
