@@ -30,16 +30,25 @@ from icenav.simulation import decision_count
 FORWARD, STAY, LOST = 0.5, 0.3, 0.2
 
 
+def channel_setup(transition: str):
+    """(planner, vehicle, cavity, end region, lattice) of a uniform channel whose u·δ is one
+    1000 m stride (4000 s decisions), the end region 1000 m east of the last column of
+    states."""
+    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, decision_period_s=4000.0,
+                            transition=transition)
+    vehicle = VehicleConfig()
+    cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
+    end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
+    return planner, vehicle, cavity, end, Lattice.for_planner(cavity.geometry, [end], planner,
+                                                              vehicle)
+
+
 @pytest.fixture(scope="module")
 def corridor():
     """A channel whose every state moves one stride east with probability FORWARD, stays with
     STAY and is swept out of the domain with LOST (three flow samples of those weights); the
     end region begins 1000 m east of the last column of states."""
-    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, decision_period_s=4000.0)
-    vehicle = VehicleConfig()
-    cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
-    end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
-    lattice = Lattice.for_planner(cavity.geometry, [end], planner, vehicle)
+    planner, vehicle, cavity, end, lattice = channel_setup("paper")
     x, y, z = lattice.state_positions()
     n = lattice.n_states
     speed = planner.stride_xy_m / planner.decision_period_s  # 0.25 m/s: exact in float32
@@ -115,12 +124,7 @@ def test_the_dwell_transition_has_the_hand_computed_probabilities():
     away it arrives within m decisions with probability φ_ℓ and within m + 1 surely (the
     paper's transition: never within m). The MDP's chain, the operator at r = 1 and 2, and the
     flow model flown in continuous space agree."""
-    planner = PlannerConfig(stride_xy_m=1000.0, stride_z_m=25.0, decision_period_s=4000.0,
-                            transition="dwell")
-    vehicle = VehicleConfig()
-    cavity = channel_cavity(planner.stride_xy_m, planner.decision_period_s)
-    end = Region("east_end", 50.0, box=(9400.0, 1e9, -1e9, 1e9))
-    lattice = Lattice.for_planner(cavity.geometry, [end], planner, vehicle)
+    planner, vehicle, cavity, end, lattice = channel_setup("dwell")
     x, y, z = lattice.state_positions()
     n = lattice.n_states
     speed = planner.stride_xy_m / planner.decision_period_s
