@@ -120,6 +120,20 @@ def dwell_fractions(lattice: Lattice, planner: PlannerConfig, vehicle: VehicleCo
     return np.where(distance > 0, phi, 0.0)
 
 
+def dwell_targets(lattice: Lattice, dwell: np.ndarray, state: np.ndarray, action: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(t, φ) of the dwell transition (``dwell``: ``dwell_fractions``, empty for the paper's
+    transition) for states ``state`` taking levels ``action``: the state of the same column
+    at the target level, whose flow samples the period's drift takes with probability φ
+    (−1 and 0 where the paper's transition holds)."""
+    if not np.size(dwell):
+        return np.full(np.shape(state), -1, dtype=np.int64), np.zeros(np.shape(state))
+    phi = np.asarray(dwell)[action - lattice.state_level[state] + lattice.n_levels - 1]
+    target = lattice.column_states()[lattice.state_column[state], action]
+    phi = np.where(target >= 0, phi, 0.0)
+    return np.where(phi > 0, target, -1), phi
+
+
 def failure_value(planner: PlannerConfig, vehicle: VehicleConfig) -> float:
     """The lump reward of failure (reward units): ``planner.failure_penalty``, less the hotel
     cost of the rest of the horizon, e_h/(1 − γ), when ``planner.failure_pays_hotel``, so that
@@ -332,19 +346,28 @@ def _hold_range(lo, hi, state_rows, row_lo, row_hi, indptr, indices, data, w_fie
 
 
 @njit(cache=True, inline="always")
+def _dwell_target(s, a, state_level, state_column, column_states, dwell):
+    """(t, φ) of the dwell transition for action a at state s: the state of s's column at
+    level a and the weight of its samples; (−1, 0) where the paper's transition holds
+    (``dwell_targets`` for arrays)."""
+    if dwell.size:
+        phi = dwell[a + dwell.size // 2 - state_level[s]]
+        if phi > 0.0:
+            t = column_states[state_column[s], a]
+            if t >= 0:
+                return t, phi
+    return -1, 0.0
+
+
+@njit(cache=True, inline="always")
 def _mix_dwell(s, acc, lo_a, hi_a, state_level, state_column, column_states, dwell, hold):
     """The dwell transition (``dwell_fractions``): acc[a] for a in lo_a..hi_a becomes
     (1 − φ)·acc[a] + φ·hold[t], t the state of s's column at level a (φ the fraction of the
     period spent drifting at the target depth); actions to end nodes keep the paper's."""
-    level = state_level[s]
-    column = state_column[s]
-    shift = dwell.size // 2 - level
     for a in range(lo_a, hi_a + 1):
-        phi = dwell[a + shift]
-        if phi > 0.0:
-            t = column_states[column, a]
-            if t >= 0:
-                acc[a] += phi * (hold[t] - acc[a])
+        t, phi = _dwell_target(s, a, state_level, state_column, column_states, dwell)
+        if t >= 0:
+            acc[a] += phi * (hold[t] - acc[a])
 
 
 @njit(cache=True, inline="always")
@@ -461,19 +484,6 @@ def sweep_policy_risk(state_rows, row_lo, row_hi, indptr, indices, data, row_mas
         value[s] = v
         w_field[state_column[s], state_level[s]] = v - penalty
     return residual
-
-
-@njit(cache=True, inline="always")
-def _dwell_target(s, a, state_level, state_column, column_states, dwell):
-    """(t, φ) of the dwell transition for action a at state s (``_mix_dwell``); (−1, 0) where
-    it keeps the paper's."""
-    if dwell.size:
-        phi = dwell[a + dwell.size // 2 - state_level[s]]
-        if phi > 0.0:
-            t = column_states[state_column[s], a]
-            if t >= 0:
-                return t, phi
-    return -1, 0.0
 
 
 @njit(parallel=True, cache=True)
@@ -958,12 +968,10 @@ class GuidanceMDP:
         node_column, node_level = columns[entry][ok], level[ok]
         if not self.dwell.size:
             return node_column, node_level
-        # the dwell targets: the frontier columns' states at the levels their actions reach
-        column_of = index[lat.state_column[frontier]]  # (frontier, levels)
-        offsets = np.arange(self.n_levels)[None, :] - lat.state_level[frontier][:, None]
-        mixes = (self.feasible[frontier] & (column_of >= 0)
-                 & (self.dwell[offsets + self.n_levels - 1] > 0))
-        targets = np.unique(column_of[mixes])
+        # the dwell targets of the frontier's feasible actions
+        mixed, _ = dwell_targets(lat, self.dwell, frontier[:, None],
+                                 np.arange(self.n_levels)[None, :])
+        targets = np.unique(mixed[self.feasible[frontier] & (mixed >= 0)])
         rows = rows_of(targets)
         block = self.kernel[rows].tocoo()
         entry_rows = rows[block.row[block.data > 0]]
@@ -986,7 +994,6 @@ class GuidanceMDP:
         state, lo, hi, column, weight = self._entries()
         entry_start = np.searchsorted(state, np.arange(n + 1))
         lat = self.lattice
-        column_states = lat.column_states()
         rewards = self.rewards()
         worst_step = self.hotel_cost + self.ascent_cost_per_m * self.lattice.stride_z_m * n_levels
         span = abs(self.failure_penalty) + np.abs(self.lattice.region_rewards).sum()
@@ -997,9 +1004,8 @@ class GuidanceMDP:
             keep = (lo <= a) & (a <= hi) & ok[state]
             s, w, c = state[keep], weight[keep], column[keep]
             if self.dwell.size:  # own entries × (1 − φ), the dwell target's × φ (``_mix_dwell``)
-                phi = self.dwell[a - lat.state_level + n_levels - 1]
-                mixed = column_states[lat.state_column, a]
-                phi = np.where(ok & (mixed >= 0), phi, 0.0)
+                mixed, phi = dwell_targets(lat, self.dwell, np.arange(n), np.full(n, a))
+                phi = np.where(ok, phi, 0.0)
                 w = w * (1.0 - phi[s])
                 owners = np.flatnonzero(phi > 0)
                 counts = entry_start[mixed[owners] + 1] - entry_start[mixed[owners]]

@@ -7,7 +7,7 @@ weights, moves by (u·δ, v·δ) and ends the period at the target level. It is 
 outside the lattice's box, outside navigable water or over the open sea, and arrives where it
 lands in an end region (the first that holds it); otherwise it goes on. With the dwell
 transition (``planning.mdp``) the sample is, with probability φ, one of the state of the same
-column at the target level (``dwell_sources``).
+column at the target level (``planning.mdp.dwell_targets``).
 
 Fixing the policy makes one decision period a linear operator on outcome probabilities
 (``ForecastOperator``): with A_k(s) the probabilities of reaching each end region within k
@@ -59,7 +59,7 @@ from icenav.ocean.geometry import Geometry
 from icenav.ocean.regions import Region
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, StateLocator
-from icenav.planning.mdp import GuidanceMDP
+from icenav.planning.mdp import GuidanceMDP, dwell_targets
 from icenav.planning.store import PolicyStore
 
 #: Step outcome codes of ``step_outcomes`` (end regions are their index, 0 and up).
@@ -340,20 +340,6 @@ def forecast_lattice(lattice: Lattice, geometry: Geometry, regions: Sequence[Reg
                            sea_margin_m=sea_margin_m)
 
 
-def dwell_sources(lattice: Lattice, dwell: np.ndarray, state: np.ndarray, action: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(t, φ) of the dwell transition (``planning.mdp.dwell_fractions``: φ by level offset,
-    empty for the paper's transition) for policy states ``state`` taking levels ``action``:
-    the state of the same column at the target level, whose flow samples the period's drift
-    takes with probability φ (−1 and 0 where the paper's transition holds)."""
-    if not np.size(dwell):
-        return np.full(state.shape, -1, dtype=np.int64), np.zeros(state.shape)
-    phi = np.asarray(dwell)[action - lattice.state_level[state] + lattice.n_levels - 1]
-    target = lattice.column_states()[lattice.state_column[state], action]
-    phi = np.where(target >= 0, phi, 0.0)
-    return np.where(phi > 0, target, -1), phi
-
-
 def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry: Geometry,
                         regions: Sequence[Region], *, decision_period_s: float,
                         sea_margin_m: float | None, refinement: int,
@@ -372,7 +358,7 @@ def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry
         dwell: the dwell transition's φ by level offset (``planning.mdp.dwell_fractions``);
             None or empty: the paper's transition. With it each state's landing points are
             its policy state's samples, weighing 1 − φ, and those of the dwell target
-            (``dwell_sources``), weighing φ.
+            (``planning.mdp.dwell_targets``), weighing φ.
     """
     if isinstance(refinement, bool) or not isinstance(refinement, (int, np.integer)) \
             or refinement < 1:
@@ -403,7 +389,7 @@ def flow_model_operator(store: PolicyStore, statistics: FlowStatistics, geometry
         du, dv = u[source], v[source]
         weight = np.broadcast_to(statistics.sample_weight, du.shape)
         if mixed:
-            target, phi = dwell_sources(lattice, dwell, source, level[rows])
+            target, phi = dwell_targets(lattice, dwell, source, level[rows])
             at = np.where(target >= 0, target, source)
             du, dv = np.hstack([du, u[at]]), np.hstack([dv, v[at]])
             weight = np.hstack([weight * (1.0 - phi[:, None]), weight * phi[:, None]])
@@ -468,15 +454,20 @@ def _iterate(indptr, indices, data, step, decisions, tracked, n_regions):
     return current, arrived_sum, cdf
 
 
+def _check_decisions(decisions) -> None:
+    """A ValueError unless ``decisions`` is a whole number of decision periods, at least 1."""
+    if isinstance(decisions, bool) or not isinstance(decisions, (int, np.integer)) \
+            or decisions < 1:
+        raise ValueError(f"decisions must be a positive number of decision periods, got "
+                         f"{decisions!r}")
+
+
 def forecast_reach(operator: ForecastOperator, decisions: int,
                    tracked_states: Sequence[int] = ()) -> ReachForecast:
     """The outcome probabilities of ``operator``'s policy within ``decisions`` decision periods
     at every policy-lattice state (module docstring); the arrival-time distribution is kept for
     ``tracked_states`` (policy-lattice states)."""
-    if isinstance(decisions, bool) or not isinstance(decisions, (int, np.integer)) \
-            or decisions < 1:
-        raise ValueError(f"decisions must be a positive number of decision periods, got "
-                         f"{decisions!r}")
+    _check_decisions(decisions)
     where = operator.policy_state
     tracked = np.asarray(tracked_states, dtype=np.int64).reshape(-1)
     if tracked.size and (tracked.min() < 0 or tracked.max() >= where.size):
@@ -562,10 +553,7 @@ def forecast_from(operator: ForecastOperator, state: int, decisions: int) -> Rea
     the mass below ``MASS_FLOOR`` dropped here: from the built-in start they give 98.73 and
     98.72 % at the default refinement 2, 99.32 and 99.94 % at refinement 1, whose coarser
     lattice overshoots more (``benchmarks/bench_forecast.py``)."""
-    if isinstance(decisions, bool) or not isinstance(decisions, (int, np.integer)) \
-            or decisions < 1:
-        raise ValueError(f"decisions must be a positive number of decision periods, got "
-                         f"{decisions!r}")
+    _check_decisions(decisions)
     if not 0 <= state < operator.policy_state.size:
         raise ValueError(f"state must be a state index below {operator.policy_state.size}, "
                          f"got {state}")
@@ -602,7 +590,7 @@ def fly_flow_model(store: PolicyStore, statistics: FlowStatistics, geometry: Geo
         sample = rng.choice(statistics.n_samples, size=alive.size, p=statistics.sample_weight)
         drift = state
         if dwell is not None and np.size(dwell):
-            target, phi = dwell_sources(store.lattice, dwell, state, action)
+            target, phi = dwell_targets(store.lattice, dwell, state, action)
             drift = np.where(rng.random(alive.size) < phi, target, state)
         x[alive] += statistics.u[drift, sample] * decision_period_s
         y[alive] += statistics.v[drift, sample] * decision_period_s
