@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # Philox4x32 constants (Random123).
 _M0 = np.uint64(0xD2511F53)
@@ -57,13 +57,14 @@ def _unit_interval(a, b):
     return (float(bits) + 0.5) * _TWO_POW_M53
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _draw(ids, stream, step, count, k0, k1, normal):
-    """(n, count) uniforms in (0, 1) or standard normals (Box–Muller), two per Philox block."""
+    """(n, count) uniforms in (0, 1) or standard normals (Box–Muller), two per Philox block;
+    the vehicles in parallel (each number is a pure function of its counter)."""
     n = ids.shape[0]
     out = np.empty((n, count))
     n_blocks = (count + 1) // 2
-    for p in range(n):
+    for p in prange(n):
         c0 = ids[p] & _LOW32
         c1 = ids[p] >> _SHIFT32
         for block in range(n_blocks):

@@ -10,7 +10,7 @@ from scipy.interpolate import RegularGridInterpolator
 
 from icenav.errors import CavityDataError
 from icenav.ocean.analytic import make_dataset
-from icenav.ocean.flow import FlowField, FlowTimeError
+from icenav.ocean.flow import PARALLEL_MIN_POINTS, FlowField, FlowTimeError, _is_open, open_bits
 from icenav.ocean.grid import CGrid
 
 SHAPE = (6, 7, 8)
@@ -185,6 +185,47 @@ def test_vertical_free_slip_at_ice_base_and_w_zero_on_ice_base_and_bed():
     w_faces = np.array([0, 0, 0, 0, 1, 1, 0, 0]) * 1e-3
     expected_w = np.interp(-z, -zf, w_faces)
     np.testing.assert_allclose(w, expected_w, atol=1e-15)
+
+
+def test_open_bits_hold_every_level_of_columns_deeper_than_one_word():
+    faces = np.random.default_rng(5).random((130, 3, 4)) < 0.5  # three 64-bit words a column
+    bits = open_bits(faces)
+    assert bits.shape == (3, 4, 3) and bits.dtype == np.uint64
+    held = np.array([[[_is_open(bits, k, j, i) for i in range(4)] for j in range(3)]
+                     for k in range(130)])
+    np.testing.assert_array_equal(held, faces)
+
+
+def test_free_slip_under_ice_below_the_first_word_of_levels():
+    """Ice fills levels 0-66 of 80: the ice base lies in the second word of the bit masks."""
+    nz = 80
+    hfac = np.ones((nz, 4, 5))
+    hfac[:67] = 0.0
+    u_of_z = linear(0.1, 0.0, 0.0, 2e-3, 0.0)
+    ds = make_dataset(shape=(nz, 4, 5), spacing=(5.0, 100.0, 100.0), times=np.array([0.0]),
+                      u=u_of_z, v=u_of_z, w=linear(1e-3, 0.0, 0.0, 0.0, 0.0), hfac_c=hfac)
+    flow = flow_of(ds)
+    zc, zf = flow.grid.zc, flow.grid.zf
+    z = np.array([zc[60], zf[67], zc[67], zf[69]])  # in the ice, its base, below it
+    u, _, w = flow.velocity(np.full(4, 230.0), np.full(4, 130.0), z, 0.0)
+    u67 = u_of_z(0, 0, zc[67], 0)
+    np.testing.assert_allclose(u, [0.0, u67, u67, u_of_z(0, 0, zf[69], 0)], rtol=1e-12)
+    np.testing.assert_allclose(w, [0.0, 0.0, 0.5e-3, 1e-3], rtol=1e-12)  # W = 0 at the base
+
+
+def test_a_time_per_point_in_record_order_changes_no_bit(linear_dataset):
+    """Points with random times (evaluated in the order of their time brackets) give what
+    the same points give in groups too small to be reordered, bit for bit."""
+    flow = flow_of(linear_dataset)
+    n = 4 * PARALLEL_MIN_POINTS
+    x, y, z = interior_points(flow.grid, n, seed=7)
+    t = np.random.default_rng(8).uniform(TIMES[0], TIMES[-1], n)
+    whole = flow.velocity(x, y, z, t)
+    size = PARALLEL_MIN_POINTS // 2
+    parts = [flow.velocity(x[k:k + size], y[k:k + size], z[k:k + size], t[k:k + size])
+             for k in range(0, n, size)]
+    for component, values in zip(whole, zip(*parts, strict=True), strict=True):
+        np.testing.assert_array_equal(component, np.concatenate(values))
 
 
 def test_time_outside_record_raises_naming_time_and_span(linear_dataset):

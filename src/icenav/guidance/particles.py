@@ -153,16 +153,15 @@ class ParticleFilter:
         mine = readings if whole else readings.subset(rows)
         x, y, z, w = (a[rows] for a in (self.x, self.y, self.z, self.weights))
         step = 4 * self._decision
-        x, y, z, w, lost = self._weigh(x, y, z, w, mine,
-                                       streams.normal(Stream.PARTICLES, step + 2,
-                                                      2 * self.n_particles))
+        x, y, z, w, lost = self._weigh(x, y, z, w, mine, streams, step + 2)
         x, y, z, w = self._resample(x, y, z, w,
                                     streams.uniform(Stream.PARTICLES, step + 3, 1)[:, 0])
         self.x[rows], self.y[rows], self.z[rows], self.weights[rows] = x, y, z, w
         self.restarts += lost
 
-    def _weigh(self, x, y, z, w, readings: Readings, restart_normals: np.ndarray):
-        """(x, y, z, weights, vehicles restarted) after weighing by ``readings``."""
+    def _weigh(self, x, y, z, w, readings: Readings, streams: VehicleStreams, restart_step: int):
+        """(x, y, z, weights, vehicles restarted) after weighing by ``readings``; a restart
+        around a fix takes its normals from draw ``restart_step`` of the vehicle's stream."""
         for values, sigma, coordinate in ((readings.fix_x, readings.fix_sigma_m, x),
                                           (readings.fix_y, readings.fix_sigma_m, y),
                                           (readings.depth_z, readings.depth_sigma_m, z)):
@@ -174,10 +173,13 @@ class ParticleFilter:
         best = log_like.max(axis=1)
         lost = ~np.isfinite(best) | (best < -0.5 * GATE_SIGMAS**2 * np.maximum(count, 1.0))
         if lost.any():  # around the fix again where there is one; equal weights
-            xi = restart_normals.reshape(n, 2, m)
-            fixed = lost & np.isfinite(readings.fix_x) & np.isfinite(readings.fix_y)
-            x[fixed] = readings.fix_x[fixed, None] + self._initial_sigma[0] * xi[fixed, 0]
-            y[fixed] = readings.fix_y[fixed, None] + self._initial_sigma[1] * xi[fixed, 1]
+            fixed = np.flatnonzero(lost & np.isfinite(readings.fix_x)
+                                   & np.isfinite(readings.fix_y))
+            if fixed.size:
+                xi = streams.subset(fixed).normal(Stream.PARTICLES, restart_step,
+                                                  2 * m).reshape(fixed.size, 2, m)
+                x[fixed] = readings.fix_x[fixed, None] + self._initial_sigma[0] * xi[:, 0]
+                y[fixed] = readings.fix_y[fixed, None] + self._initial_sigma[1] * xi[:, 1]
             w[lost] = 1.0 / m
             log_like[lost] = 0.0
         log_w = np.log(np.maximum(w, 1e-300)) + log_like
