@@ -9,6 +9,7 @@ import xarray as xr
 from scipy.interpolate import RegularGridInterpolator
 
 from icenav.errors import CavityDataError
+from icenav.ocean import flow as flow_module
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.flow import PARALLEL_MIN_POINTS, FlowField, FlowTimeError, _is_open, open_bits
 from icenav.ocean.grid import CGrid
@@ -213,9 +214,13 @@ def test_free_slip_under_ice_below_the_first_word_of_levels():
     np.testing.assert_allclose(w, [0.0, 0.0, 0.5e-3, 1e-3], rtol=1e-12)  # W = 0 at the base
 
 
-def test_a_time_per_point_in_record_order_changes_no_bit(linear_dataset):
-    """Points with random times (evaluated in the order of their time brackets) give what
-    the same points give in groups too small to be reordered, bit for bit."""
+@pytest.mark.parametrize("block", [None, PARALLEL_MIN_POINTS + 1])
+def test_a_time_per_point_in_record_order_changes_no_bit(linear_dataset, monkeypatch, block):
+    """Points with random times (evaluated in the order of their time brackets, in one block
+    or several) give what the same points give in groups too small to be reordered, bit for
+    bit."""
+    if block is not None:
+        monkeypatch.setattr(flow_module, "RECORD_ORDER_BLOCK", block)
     flow = flow_of(linear_dataset)
     n = 4 * PARALLEL_MIN_POINTS
     x, y, z = interior_points(flow.grid, n, seed=7)

@@ -687,6 +687,8 @@ class FlowField:
             return tuple(_interpolate_serial(view, x, y, z, t))
         if t.size == 1:
             return tuple(_interpolate_parallel(view, x, y, z, t))
+        if x.size <= RECORD_ORDER_BLOCK:
+            return tuple(_interpolate_in_record_order(view, x, y, z, t))
         out = np.empty((3, x.size))
         for lo in range(0, x.size, RECORD_ORDER_BLOCK):
             part = slice(lo, lo + RECORD_ORDER_BLOCK)
