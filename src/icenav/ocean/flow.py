@@ -154,6 +154,24 @@ def _bracket(nodes, q):
     return lo, (q - nodes[lo]) / (nodes[lo + 1] - nodes[lo])
 
 
+@njit(cache=True, inline="always")
+def _bracket_from(nodes, q, hints, axis):
+    """``_bracket`` of q, trying the index ``hints[axis]`` (an earlier answer) first: when q
+    lies in [nodes[hint], nodes[hint + 1]) that is the answer, found without a search (the
+    same index and fraction as ``_bracket``'s). ``hints`` None: no guess (compiled apart)."""
+    if hints is None:
+        return _bracket(nodes, q)
+    hint = hints[axis]
+    if hint + 1 < nodes.shape[0] and nodes[hint] <= q < nodes[hint + 1]:
+        return hint, (q - nodes[hint]) / (nodes[hint + 1] - nodes[hint])
+    return _bracket(nodes, q)
+
+
+#: Bracket hints before a vehicle's first query (``point_velocity_at``): every axis's first
+#: cell.
+NO_HINTS = (0, 0, 0, 0, 0, 0)
+
+
 def open_bits(open_: np.ndarray) -> np.ndarray:
     """The open faces (nz, ny, nx) bool as per-column bit masks (ny, nx, ⌈nz/64⌉) uint64: level
     k of column (j, i) is bit k % 64 of word k // 64 (``_is_open``). A column's levels share one
@@ -211,16 +229,17 @@ def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
 
 @njit(cache=True, inline="always")
 def _point_velocity(x, y, z, sa, sb, ft, u_block, v_block, w_block, open_u, open_v, open_w,
-                    x_u, x_c, y_c, y_v, depth_c, depth_f):
-    """(u, v, w) at one point between block slots ``sa`` and ``sb`` (weight ``ft`` of the
-    second); see ``_interpolate_parallel``."""
+                    x_u, x_c, y_c, y_v, depth_c, depth_f, hints):
+    """(u, v, w, hints) at one point between block slots ``sa`` and ``sb`` (weight ``ft`` of
+    the second); see ``_interpolate_parallel``. ``hints`` are the six axes' cell indices of an
+    earlier point nearby (``_bracket_from``; None: no guess), the returned ones this point's."""
     nz, ny, nx = depth_c.shape[0], y_c.shape[0], x_c.shape[0]
-    ig, fg = _bracket(x_u, x)
-    ic, fc = _bracket(x_c, x)
-    jc, gc = _bracket(y_c, y)
-    jg, gg = _bracket(y_v, y)
-    kc, hc = _bracket(depth_c, -z)
-    kf, hf = _bracket(depth_f, -z)
+    ig, fg = _bracket_from(x_u, x, hints, 0)
+    ic, fc = _bracket_from(x_c, x, hints, 1)
+    jc, gc = _bracket_from(y_c, y, hints, 2)
+    jg, gg = _bracket_from(y_v, y, hints, 3)
+    kc, hc = _bracket_from(depth_c, -z, hints, 4)
+    kf, hf = _bracket_from(depth_f, -z, hints, 5)
     ig1 = ig + 1
     ic1 = min(ic + 1, nx - 1)
     jc1 = min(jc + 1, ny - 1)
@@ -254,7 +273,7 @@ def _point_velocity(x, y, z, sa, sb, ft, u_block, v_block, w_block, open_u, open
     w01 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic)
     w11 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic1)
     w = (1.0 - gc) * ((1.0 - fc) * w00 + fc * w10) + gc * ((1.0 - fc) * w01 + fc * w11)
-    return u, v, w
+    return u, v, w, (ig, ic, jc, jg, kc, kf)
 
 
 @njit(cache=True, inline="always")
@@ -304,13 +323,14 @@ def view_time(view, t):
 
 
 @njit(cache=True, inline="always")
-def point_velocity_at(view, x, y, z, when):
-    """(u, v, w) physical m/s at one point (local m) of a ``FlowView`` at a time bracketed by
-    ``view_time``."""
+def point_velocity_at(view, x, y, z, when, hints):
+    """(u, v, w, hints): physical m/s at one point (local m) of a ``FlowView`` at a time
+    bracketed by ``view_time``, and the point's cell indices, the ``hints`` of the next query
+    (a vehicle's next stage is mostly in the same cell: it is found without a search)."""
     sa, sb, ft = when
     return _point_velocity(x, y, z, sa, sb, ft, view.u_block, view.v_block, view.w_block,
                            view.open_u, view.open_v, view.open_w, view.x_u, view.x_c,
-                           view.y_c, view.y_v, view.depth_c, view.depth_f)
+                           view.y_c, view.y_v, view.depth_c, view.depth_f, hints)
 
 
 @njit(cache=True, error_model="numpy")
@@ -318,13 +338,13 @@ def _interpolate_range(lo, hi, view, x, y, z, t, out):
     """Points lo..hi-1 into ``out``; see ``_interpolate_parallel``."""
     shared = t.shape[0] == 1  # one time for all points: its bracket found once
     i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t[0])
-    for p in range(lo, hi):
+    for p in range(lo, hi):  # no hints: the points of a query need not lie near each other
         if not shared:
             i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t[p])
-        out[0, p], out[1, p], out[2, p] = _point_velocity(
+        out[0, p], out[1, p], out[2, p], _ = _point_velocity(
             x[p], y[p], z[p], view.slot_map[i0], view.slot_map[i1], ft, view.u_block,
             view.v_block, view.w_block, view.open_u, view.open_v, view.open_w, view.x_u,
-            view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f)
+            view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f, None)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

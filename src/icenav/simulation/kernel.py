@@ -7,7 +7,8 @@ Per vehicle and internal step of length h (s), with the effective target min(tar
 1. the state (x, y, z, ascent; local m, m) advances by one step of the integrator through
    (dx/dt, dy/dt, dz/dt, d ascent/dt) = (u·mx, v·my, w + c, max(c, 0)) — the flow
    interpolated on its C-grid at the stage's position and time (``ocean.flow.point_velocity_at``;
-   the two middle stages share their time's bracket),
+   the two middle stages share their time's bracket, and each stage starts its search for the
+   vehicle's cell from the previous stage's),
    the grid's metric factors (``ocean.grid.point_metric``) and the buoyancy-driven speed c of the
    depth-keeping law (``simulation.vehicle.buoyancy_speed``):
 
@@ -32,7 +33,7 @@ import numpy as np
 from numba import njit, prange
 
 from icenav.config import VehicleConfig
-from icenav.ocean.flow import point_velocity_at, view_time
+from icenav.ocean.flow import NO_HINTS, point_velocity_at, view_time
 from icenav.ocean.geometry import point_bounds
 from icenav.ocean.grid import point_metric
 from icenav.simulation.integrate import INTEGRATORS
@@ -68,13 +69,14 @@ class StepRecords(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def _rates(flow, metric, goal, tau, descent, ascent_rate, when, x, y, z):
+def _rates(flow, metric, goal, tau, descent, ascent_rate, when, x, y, z, hints):
     """(dx/dt, dy/dt, dz/dt, d ascent/dt) of one vehicle, local m/s, at the time ``when``
-    (``ocean.flow.view_time``)."""
-    u, v, w = point_velocity_at(flow, x, y, z, when)
+    (``ocean.flow.view_time``), and its cells' ``hints`` for the next stage
+    (``ocean.flow.point_velocity_at``)."""
+    u, v, w, hints = point_velocity_at(flow, x, y, z, when, hints)
     mx, my = point_metric(metric, x, y)
     c = buoyancy_speed(z, w, goal, tau, descent, ascent_rate)
-    return u * mx, v * my, w + c, max(c, 0.0)
+    return u * mx, v * my, w + c, max(c, 0.0), hints
 
 
 @njit(cache=True, error_model="numpy")
@@ -88,6 +90,7 @@ def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed
         half = 0.5 * dt
         sixth = dt / 6.0
         left = m
+        hints = NO_HINTS
         for s in range(m):
             t = min(t0[p] + (elapsed0[p] + (first_step[p] + s) * dt), t_limit)
             goal = target[p]
@@ -98,8 +101,8 @@ def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed
             when = view_time(flow, t)
             qx, qy, qz = px, py, pz
             for stage in range(4 if rk4 else 1):
-                a, b, c, d = _rates(flow, metric, goal, tau, descent, ascent_rate, when, qx, qy,
-                                    qz)
+                a, b, c, d, hints = _rates(flow, metric, goal, tau, descent, ascent_rate, when,
+                                           qx, qy, qz, hints)
                 if stage == 0:
                     a1, b1, c1, d1 = a, b, c, d
                     when = view_time(flow, t + half)
