@@ -11,7 +11,15 @@ from scipy.interpolate import RegularGridInterpolator
 from icenav.errors import CavityDataError
 from icenav.ocean import flow as flow_module
 from icenav.ocean.analytic import make_dataset
-from icenav.ocean.flow import PARALLEL_MIN_POINTS, FlowField, FlowTimeError, _is_open, open_bits
+from icenav.ocean.flow import (
+    PARALLEL_MIN_POINTS,
+    FlowField,
+    FlowTimeError,
+    _bracket,
+    _bracket_from,
+    _is_open,
+    open_bits,
+)
 from icenav.ocean.grid import CGrid
 
 SHAPE = (6, 7, 8)
@@ -212,6 +220,18 @@ def test_free_slip_under_ice_below_the_first_word_of_levels():
     u67 = u_of_z(0, 0, zc[67], 0)
     np.testing.assert_allclose(u, [0.0, u67, u67, u_of_z(0, 0, zf[69], 0)], rtol=1e-12)
     np.testing.assert_allclose(w, [0.0, 0.0, 0.5e-3, 1e-3], rtol=1e-12)  # W = 0 at the base
+
+
+def test_a_bracket_from_a_hint_is_the_bracket_found_by_search():
+    """Any hint, right or wrong, gives the index and fraction of the search itself, at nodes,
+    between them, outside the axis and on an axis of one node."""
+    rng = np.random.default_rng(9)
+    for nodes in (np.cumsum(rng.uniform(0.5, 3.0, 12)), np.array([4.0])):
+        queries = np.concatenate([nodes, rng.uniform(nodes[0] - 2.0, nodes[-1] + 2.0, 200)])
+        for q in queries:
+            for hint in range(max(1, nodes.size - 1)):
+                assert _bracket_from(nodes, q, (hint,), 0) == _bracket(nodes, q)
+            assert _bracket_from(nodes, q, None, 0) == _bracket(nodes, q)
 
 
 @pytest.mark.parametrize("block", [None, PARALLEL_MIN_POINTS + 1])

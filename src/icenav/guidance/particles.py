@@ -167,7 +167,7 @@ class ParticleFilter:
                                           (readings.depth_z, readings.depth_sigma_m, z)):
             exact = np.isfinite(values) & (sigma == 0)
             coordinate[exact] = values[exact, None]
-        n, m = x.shape
+        m = x.shape[1]
         log_like, count = self.log_likelihood(x, y, z, readings)
         log_like = np.where(self.geometry.navigable(x, y, z), log_like, -np.inf)
         best = log_like.max(axis=1)

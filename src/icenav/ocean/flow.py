@@ -413,8 +413,8 @@ def _interpolate_in_record_order(view: FlowView, x, y, z, t) -> np.ndarray:
     """``_interpolate_parallel`` at points with a time each, taken in the order of their time
     brackets: the points between the same two snapshots are evaluated together, so each
     snapshot pair is read from memory about once rather than once per point (random times
-    over a record larger than the processor's cache ran 1.7× faster). The values are the
-    same to the bit."""
+    over a record larger than the processor's cache: 1.3–2.2× faster in
+    ``benchmarks/bench_interpolation.py``). The values are the same to the bit."""
     order, already = _record_order(view, t)
     if already:
         return _interpolate_parallel(view, x, y, z, t)
