@@ -200,7 +200,8 @@ def test_open_bits_hold_every_level_of_columns_deeper_than_one_word():
     faces = np.random.default_rng(5).random((130, 3, 4)) < 0.5  # three 64-bit words a column
     bits = open_bits(faces)
     assert bits.shape == (3, 4, 3) and bits.dtype == np.uint64
-    held = np.array([[[_is_open(bits, k, j, i) for i in range(4)] for j in range(3)]
+    flat = bits.reshape(-1)
+    held = np.array([[[_is_open(flat, 3, j * 4 + i, k) for i in range(4)] for j in range(3)]
                      for k in range(130)])
     np.testing.assert_array_equal(held, faces)
 

@@ -117,17 +117,21 @@ class FlowCacheInfo(NamedTuple):
 class FlowView(NamedTuple):
     """What a compiled kernel needs to evaluate the flow (``point_velocity_at``): the snapshot
     times (s), the cyclic period (s) and flag, each snapshot's slot in the blocks (−1: not
-    resident), the U, V, W blocks (slots, nz, ny, nx), the open faces of U, V, W as per-column
-    bit masks (``open_bits``), the face and centre positions (local m) and the depths (−z, m)
-    of centres and faces."""
+    resident), the U, V, W blocks (slots, nz, ny, nx) flattened (C order), the open faces of
+    U, V, W as per-column bit masks (``open_bits``) flattened, the face and centre positions
+    (local m) and the depths (−z, m) of centres and faces.
+
+    The kernel indexes the flat arrays with unsigned offsets it computes once per column: an
+    index into a 4-D array costs three multiplications and a negative-index check per axis
+    (about a third of the instructions of a point)."""
 
     times: np.ndarray
     period: float
     cyclic: bool
     slot_map: np.ndarray
-    u_block: np.ndarray
-    v_block: np.ndarray
-    w_block: np.ndarray
+    u_values: np.ndarray
+    v_values: np.ndarray
+    w_values: np.ndarray
     open_u: np.ndarray
     open_v: np.ndarray
     open_w: np.ndarray
@@ -174,8 +178,9 @@ NO_HINTS = (0, 0, 0, 0, 0, 0)
 
 def open_bits(open_: np.ndarray) -> np.ndarray:
     """The open faces (nz, ny, nx) bool as per-column bit masks (ny, nx, ⌈nz/64⌉) uint64: level
-    k of column (j, i) is bit k % 64 of word k // 64 (``_is_open``). A column's levels share one
-    or two cache lines, where the boolean array spreads them over nz."""
+    k of column (j, i) is bit k % 64 of word k // 64 (``_is_open``, on the masks flattened). A
+    column's levels share one or two cache lines, where the boolean array spreads them over
+    nz."""
     nz, ny, nx = open_.shape
     bits = np.zeros((ny, nx, (nz + 63) // 64), dtype=np.uint64)
     for k in range(nz):
@@ -183,43 +188,54 @@ def open_bits(open_: np.ndarray) -> np.ndarray:
     return bits
 
 
-@njit(cache=True, inline="always")
-def _is_open(bits, k, j, i):
-    """Whether level k of column (j, i) is open in bit masks of ``open_bits``."""
-    return (bits[j, i, k >> 6] >> np.uint64(k & 63)) & np.uint64(1) != 0
+#: Unsigned offsets index the flat arrays without numba's negative-index check.
+_OFFSET = np.uint64
 
 
 @njit(cache=True, inline="always")
-def _free_slip_column(values, open_, sa, sb, ft, k0, k1, fz, j, i):
-    """U or V of face column (j, i) between levels k0, k1, time-interpolated; free slip."""
-    open0 = _is_open(open_, k0, j, i)
-    open1 = _is_open(open_, k1, j, i)
+def _is_open(bits, words, column, k):
+    """Whether level k of column j·nx + i is open in the flattened masks of ``open_bits``
+    (``words`` = ⌈nz/64⌉ per column)."""
+    return (bits[_OFFSET(column * words + (k >> 6))] >> _OFFSET(k & 63)) & _OFFSET(1) != 0
+
+
+@njit(cache=True, inline="always")
+def _free_slip_column(values, open_, words, plane, oa, ob, ft, k0, k1, fz, column):
+    """U or V of face column j·nx + i (``plane`` = ny·nx) between levels k0, k1,
+    time-interpolated between the snapshots at flat offsets ``oa`` and ``ob``; free slip."""
+    open0 = _is_open(open_, words, column, k0)
+    open1 = _is_open(open_, words, column, k1)
+    at0 = k0 * plane + column
+    at1 = k1 * plane + column
     if open0 and open1:
-        va = (1.0 - fz) * values[sa, k0, j, i] + fz * values[sa, k1, j, i]
-        vb = (1.0 - fz) * values[sb, k0, j, i] + fz * values[sb, k1, j, i]
+        va = (1.0 - fz) * values[_OFFSET(oa + at0)] + fz * values[_OFFSET(oa + at1)]
+        vb = (1.0 - fz) * values[_OFFSET(ob + at0)] + fz * values[_OFFSET(ob + at1)]
     elif open0:
-        va = 1.0 * values[sa, k0, j, i]
-        vb = 1.0 * values[sb, k0, j, i]
+        va = 1.0 * values[_OFFSET(oa + at0)]
+        vb = 1.0 * values[_OFFSET(ob + at0)]
     elif open1:
-        va = 1.0 * values[sa, k1, j, i]
-        vb = 1.0 * values[sb, k1, j, i]
+        va = 1.0 * values[_OFFSET(oa + at1)]
+        vb = 1.0 * values[_OFFSET(ob + at1)]
     else:
         return 0.0
     return (1.0 - ft) * va + ft * vb
 
 
 @njit(cache=True, inline="always")
-def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
-    """W of column (j, i) between faces k0, k1 (k = nz is the sea bed, closed),
-    time-interpolated. Branch-free: both faces' values are loaded and a closed face's replaced
-    by 0 (a select, so NaN or junk in closed cells never enters)."""
+def _w_column(values, open_, words, plane, nz, oa, ob, ft, k0, k1, fz, column):
+    """W of column j·nx + i between faces k0, k1 (k = nz is the sea bed, closed),
+    time-interpolated between the snapshots at flat offsets ``oa`` and ``ob``. Branch-free:
+    both faces' values are loaded and a closed face's replaced by 0 (a select, so NaN or junk
+    in closed cells never enters)."""
     k1c = min(k1, nz - 1)
-    open0 = _is_open(open_, k0, j, i)
-    open1 = (k1 < nz) & _is_open(open_, k1c, j, i)
-    a0 = values[sa, k0, j, i]
-    a1 = values[sa, k1c, j, i]
-    b0 = values[sb, k0, j, i]
-    b1 = values[sb, k1c, j, i]
+    open0 = _is_open(open_, words, column, k0)
+    open1 = (k1 < nz) & _is_open(open_, words, column, k1c)
+    at0 = k0 * plane + column
+    at1 = k1c * plane + column
+    a0 = values[_OFFSET(oa + at0)]
+    a1 = values[_OFFSET(oa + at1)]
+    b0 = values[_OFFSET(ob + at0)]
+    b1 = values[_OFFSET(ob + at1)]
     a0 = a0 if open0 else 0.0
     b0 = b0 if open0 else 0.0
     a1 = a1 if open1 else 0.0
@@ -228,12 +244,16 @@ def _w_column(values, open_, nz, sa, sb, ft, k0, k1, fz, j, i):
 
 
 @njit(cache=True, inline="always")
-def _point_velocity(x, y, z, sa, sb, ft, u_block, v_block, w_block, open_u, open_v, open_w,
+def _point_velocity(x, y, z, sa, sb, ft, u_values, v_values, w_values, open_u, open_v, open_w,
                     x_u, x_c, y_c, y_v, depth_c, depth_f, hints):
     """(u, v, w, hints) at one point between block slots ``sa`` and ``sb`` (weight ``ft`` of
     the second); see ``_interpolate_parallel``. ``hints`` are the six axes' cell indices of an
     earlier point nearby (``_bracket_from``; None: no guess), the returned ones this point's."""
     nz, ny, nx = depth_c.shape[0], y_c.shape[0], x_c.shape[0]
+    plane = ny * nx
+    words = (nz + 63) >> 6
+    oa = sa * (nz * plane)
+    ob = sb * (nz * plane)
     ig, fg = _bracket_from(x_u, x, hints, 0)
     ic, fc = _bracket_from(x_c, x, hints, 1)
     jc, gc = _bracket_from(y_c, y, hints, 2)
@@ -248,30 +268,39 @@ def _point_velocity(x, y, z, sa, sb, ft, u_block, v_block, w_block, open_u, open
     kf1 = kf + 1
 
     # U on (x_u, y_c, z_c); the face at index nx (east edge) is closed.
-    u00 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc, ig)
-    u01 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc1, ig)
+    u00 = _free_slip_column(u_values, open_u, words, plane, oa, ob, ft, kc, kc1, hc,
+                            jc * nx + ig)
+    u01 = _free_slip_column(u_values, open_u, words, plane, oa, ob, ft, kc, kc1, hc,
+                            jc1 * nx + ig)
     u10 = 0.0
     u11 = 0.0
     if ig1 < nx:
-        u10 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc, ig1)
-        u11 = _free_slip_column(u_block, open_u, sa, sb, ft, kc, kc1, hc, jc1, ig1)
+        u10 = _free_slip_column(u_values, open_u, words, plane, oa, ob, ft, kc, kc1, hc,
+                                jc * nx + ig1)
+        u11 = _free_slip_column(u_values, open_u, words, plane, oa, ob, ft, kc, kc1, hc,
+                                jc1 * nx + ig1)
     u = (1.0 - gc) * ((1.0 - fg) * u00 + fg * u10) + gc * ((1.0 - fg) * u01 + fg * u11)
 
     # V on (x_c, y_v, z_c); the face at index ny (north edge) is closed.
-    v00 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg, ic)
-    v10 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg, ic1)
+    v00 = _free_slip_column(v_values, open_v, words, plane, oa, ob, ft, kc, kc1, hc,
+                            jg * nx + ic)
+    v10 = _free_slip_column(v_values, open_v, words, plane, oa, ob, ft, kc, kc1, hc,
+                            jg * nx + ic1)
     v01 = 0.0
     v11 = 0.0
     if jg1 < ny:
-        v01 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg1, ic)
-        v11 = _free_slip_column(v_block, open_v, sa, sb, ft, kc, kc1, hc, jg1, ic1)
+        v01 = _free_slip_column(v_values, open_v, words, plane, oa, ob, ft, kc, kc1, hc,
+                                jg1 * nx + ic)
+        v11 = _free_slip_column(v_values, open_v, words, plane, oa, ob, ft, kc, kc1, hc,
+                                jg1 * nx + ic1)
     v = (1.0 - gg) * ((1.0 - fc) * v00 + fc * v10) + gg * ((1.0 - fc) * v01 + fc * v11)
 
     # W on (x_c, y_c, z_f); the face at index nz (sea bed) is closed.
-    w00 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc, ic)
-    w10 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc, ic1)
-    w01 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic)
-    w11 = _w_column(w_block, open_w, nz, sa, sb, ft, kf, kf1, hf, jc1, ic1)
+    w00 = _w_column(w_values, open_w, words, plane, nz, oa, ob, ft, kf, kf1, hf, jc * nx + ic)
+    w10 = _w_column(w_values, open_w, words, plane, nz, oa, ob, ft, kf, kf1, hf, jc * nx + ic1)
+    w01 = _w_column(w_values, open_w, words, plane, nz, oa, ob, ft, kf, kf1, hf, jc1 * nx + ic)
+    w11 = _w_column(w_values, open_w, words, plane, nz, oa, ob, ft, kf, kf1, hf,
+                    jc1 * nx + ic1)
     w = (1.0 - gc) * ((1.0 - fc) * w00 + fc * w10) + gc * ((1.0 - fc) * w01 + fc * w11)
     return u, v, w, (ig, ic, jc, jg, kc, kf)
 
@@ -328,7 +357,7 @@ def point_velocity_at(view, x, y, z, when, hints):
     bracketed by ``view_time``, and the point's cell indices, the ``hints`` of the next query
     (a vehicle's next stage is mostly in the same cell: it is found without a search)."""
     sa, sb, ft = when
-    return _point_velocity(x, y, z, sa, sb, ft, view.u_block, view.v_block, view.w_block,
+    return _point_velocity(x, y, z, sa, sb, ft, view.u_values, view.v_values, view.w_values,
                            view.open_u, view.open_v, view.open_w, view.x_u, view.x_c,
                            view.y_c, view.y_v, view.depth_c, view.depth_f, hints)
 
@@ -342,8 +371,8 @@ def _interpolate_range(lo, hi, view, x, y, z, t, out):
         if not shared:
             i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t[p])
         out[0, p], out[1, p], out[2, p], _ = _point_velocity(
-            x[p], y[p], z[p], view.slot_map[i0], view.slot_map[i1], ft, view.u_block,
-            view.v_block, view.w_block, view.open_u, view.open_v, view.open_w, view.x_u,
+            x[p], y[p], z[p], view.slot_map[i0], view.slot_map[i1], ft, view.u_values,
+            view.v_values, view.w_values, view.open_u, view.open_v, view.open_w, view.x_u,
             view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f, None)
 
 
@@ -470,7 +499,8 @@ class FlowField:
         open_w[1:] = wet[1:] & wet[:-1]
         self._wet_points = {"U": grid.hfac_w > 0, "V": grid.hfac_s > 0, "W": wet}
         self._open_u, self._open_v, self._open_w = (
-            open_bits(faces) for faces in (self._wet_points["U"], self._wet_points["V"], open_w))
+            open_bits(faces).reshape(-1)
+            for faces in (self._wet_points["U"], self._wet_points["V"], open_w))
 
         dtype = np.result_type(*(var.dtype for var in self._variables.values()))
         self._dtype = dtype if dtype in (np.float32, np.float64) else np.dtype(np.float64)
@@ -697,7 +727,8 @@ class FlowField:
     def _view_of(self, needed: np.ndarray) -> FlowView:
         """The ``FlowView`` with snapshots ``needed`` (at most the capacity) resident."""
         slot_map = self._resident(needed)
-        return FlowView(self.times, self.period, self.cyclic, slot_map, *self._blocks,
+        return FlowView(self.times, self.period, self.cyclic, slot_map,
+                        *(block.reshape(-1) for block in self._blocks),
                         self._open_u, self._open_v, self._open_w, self._x_u, self._x_c,
                         self._y_c, self._y_v, self._depth_c, self._depth_f)
 
