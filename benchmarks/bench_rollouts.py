@@ -2,7 +2,7 @@
 OceanParcels on the same gridded field.
 
     .venv/bin/python benchmarks/bench_rollouts.py [--n 500] [--days 10] [--advection-days 10]
-        [--cache-fraction 0.1] [--cache-days 15]
+        [--cache-fraction 0.1] [--cache-days 15] [--repeats 5] [--parcels-repeats 2]
 
 Scenario: the built-in synthetic cavity (``icenav.ocean.synthetic``; an analytic cavity when it
 is not available), the automatic grounding-zone target and ice-front start of the experiment,
@@ -23,7 +23,10 @@ advected for ``--advection-days`` with RK4 at icenav's internal step, by ``simul
 ``Drift`` policy (the compiled kernel, ``simulation.kernel``), by vectorised numpy RK4 steps
 through ``FlowField.rates`` (the engine before that kernel) and by Parcels' ``AdvectionRK4_3D``
 (field in memory). The ratios are icenav's vehicle-steps per second over the others'
-particle-steps per second, measured in this one run. When
+particle-steps per second, measured in this one run; icenav's run is repeated ``--repeats``
+times and Parcels' ``--parcels-repeats`` times, and the fastest of each is compared (each
+run's rate is printed: a shared machine's speed can swing by 2x within a minute, and only
+slows a run down). When
 ``parcels`` is not importable the ratio is skipped with a message (it is not a dependency of
 icenav; ``pip install parcels`` into the venv to measure it).
 """
@@ -215,6 +218,10 @@ def main() -> None:
     parser.add_argument("--advection-days", type=float, default=10.0,
                         help="duration of the plain-advection comparison, days (default 10)")
     parser.add_argument("--no-parcels", action="store_true", help="skip the Parcels ratio")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="plain-advection runs of icenav; the fastest is compared (default 5)")
+    parser.add_argument("--parcels-repeats", type=int, default=2,
+                        help="Parcels runs; the fastest is compared (default 2)")
     parser.add_argument("--cache-fraction", type=float, default=0.1,
                         help="snapshot cache of the small-cache section, fraction of the record")
     parser.add_argument("--cache-days", type=float, default=15.0,
@@ -291,14 +298,18 @@ def main() -> None:
     advection = experiment.model_copy(update={"horizon_days": args.advection_days})
     simulate(cavity, Drift(), start_xyz=points[:WARM_N], n=WARM_N, regions=[], vehicle=vehicle,
              planner=planner, experiment=warm, start_times=t0, progress=False)
-    clock = time.perf_counter()
-    r = simulate(cavity, Drift(), start_xyz=points, n=args.n, regions=[], vehicle=vehicle,
-                 planner=planner, experiment=advection, start_times=t0, progress=False)
-    seconds = time.perf_counter() - clock
+    runs = []
+    for _ in range(args.repeats):
+        clock = time.perf_counter()
+        r = simulate(cavity, Drift(), start_xyz=points, n=args.n, regions=[], vehicle=vehicle,
+                     planner=planner, experiment=advection, start_times=t0, progress=False)
+        runs.append(time.perf_counter() - clock)
+    seconds = min(runs)
     steps = vehicle_steps(r, step.dt_s)
     icenav_rate = steps / seconds
     print(f"{'icenav':>15} {seconds:9.2f} s {steps:12d} vehicle-steps {icenav_rate:10.0f} /s "
-          f"({int(np.sum(r.status == 4))} of {args.n} still under way at the end)")
+          f"({int(np.sum(r.status == 4))} of {args.n} still under way at the end; best of "
+          f"{args.repeats}: {', '.join(f'{steps / s:.3g}' for s in runs)} /s)")
     print(f"{'numpy RK4':>15} {seconds_numpy:9.2f} s {steps_numpy:12d} particle-steps "
           f"{steps_numpy / seconds_numpy:10.0f} /s (vectorised numpy steps through "
           "FlowField.rates: the engine before the compiled kernel)")
@@ -314,10 +325,16 @@ def main() -> None:
     duration = args.advection_days * DAY
     n_steps = math.ceil(duration / step.dt_s * (1 - 1e-12))
     run_parcels(cavity, points[:4], t0, step.dt_s, step.dt_s)  # warm-up
-    seconds, alive, final = run_parcels(cavity, points, t0, step.dt_s, duration)
+    runs = []
+    for _ in range(args.parcels_repeats):
+        seconds, alive, final = run_parcels(cavity, points, t0, step.dt_s, duration)
+        runs.append(seconds)
+    seconds = min(runs)
     parcels_rate = args.n * n_steps / seconds
     print(f"{'parcels ' + parcels.__version__:>15} {seconds:9.2f} s {args.n * n_steps:12d} "
-          f"particle-steps {parcels_rate:10.0f} /s ({alive} of {args.n} particles alive)")
+          f"particle-steps {parcels_rate:10.0f} /s ({alive} of {args.n} particles alive; best "
+          f"of {args.parcels_repeats}: {', '.join(f'{args.n * n_steps / s:.3g}' for s in runs)} "
+          "/s)")
     print(f"ratio icenav / Parcels: {icenav_rate / parcels_rate:.2f}")
     ended = r.final_positions()
     both = r.status == 4

@@ -68,12 +68,15 @@ def reference_steps(cavity, state, target, t0, h, steps, rk4=True):
     return records
 
 
-def kernel_steps(cavity, state, target, t0, h, steps, integrator="rk4"):
+def kernel_steps(cavity, state, target, t0, h, steps, integrator="rk4", steps_per_decision=None):
+    """``steps`` kernel steps of ``h`` s from decision 0, in periods of ``steps_per_decision``
+    steps (default: one period of all of them)."""
     n = state[0].size
+    per = steps if steps_per_decision is None else steps_per_decision
     _, ceiling, _ = cavity.geometry.bounds_at(state[0], state[1])
     return FlightKernel(cavity, VEHICLE, integrator).advance(
-        steps, state, ceiling, target, t0, np.zeros(n), np.zeros(n, dtype=np.int64),
-        np.full(n, h), cavity.flow.t_end)
+        steps, state, ceiling, target, t0, np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64), np.full(n, h), cavity.flow.t_end, per * h, per)
 
 
 def start_state(n=40, seed=3):
@@ -84,16 +87,20 @@ def start_state(n=40, seed=3):
     return x, y, z, np.zeros(n)
 
 
+@pytest.mark.parametrize("steps_per_decision", [None, 7], ids=["one period", "periods of 7"])
 @pytest.mark.parametrize("integrator", ["rk4", "euler"])
-def test_the_kernel_takes_the_reference_steps_bitwise_on_a_cartesian_grid(integrator):
-    """Same arithmetic in the same order: the compiled steps equal the numpy reference's."""
+def test_the_kernel_takes_the_reference_steps_bitwise_on_a_cartesian_grid(integrator,
+                                                                         steps_per_decision):
+    """Same arithmetic in the same order: the compiled steps equal the numpy reference's, in
+    one decision period or run on through periods of 7 steps (blocks the vehicles take
+    together; the step times k·7h + j·h are the reference's s·h exactly)."""
     cavity = swirling_cavity()
     state = start_state()
     n = state[0].size
     target = np.where(np.arange(n) % 3 == 0, np.nan, np.linspace(-220, -30, n))
     t0 = np.linspace(0.1 * DAY, 0.6 * DAY, n)
     h = 600.0
-    got = kernel_steps(cavity, state, target, t0, h, 20, integrator)
+    got = kernel_steps(cavity, state, target, t0, h, 20, integrator, steps_per_decision)
     want = reference_steps(cavity, state, target, t0, h, 20, rk4=integrator == "rk4")
     for s, (x, y, z, ascent, ceiling, ok) in enumerate(want):
         assert ok.all()  # the start points stay in navigable water over these steps

@@ -460,6 +460,43 @@ def test_a_split_batch_gives_identical_per_vehicle_results():
                                       np.concatenate([getattr(p, name) for p in parts]))
 
 
+class PerDecisionDrift(Drift):
+    """Drift without the ``uncontrolled`` declaration: flown one decision period per call."""
+
+    uncontrolled = False
+
+
+@pytest.mark.parametrize("max_steps", [None, 40], ids=["one call", "calls of 40 steps"])
+def test_an_uncontrolled_policy_flies_on_through_its_decisions_to_the_bit(monkeypatch,
+                                                                           max_steps):
+    """Several decision periods per compiled call give the rows of one period at a time:
+    vehicles reach a box, leave the domain and time out within the calls, and the last period
+    is shorter than the others."""
+    if max_steps is not None:
+        monkeypatch.setattr(montecarlo.FlightKernel, "max_steps", staticmethod(
+            lambda n: max_steps))
+    cavity = time_varying_cavity()
+    starts = np.column_stack([np.linspace(3000, 27000, 25), np.linspace(27000, 3000, 25),
+                              np.linspace(-40, -170, 25)])
+    regions = [Region("box", 1.0, box=(14000, 18000, 12000, 18000))]
+    kw = dict(start=starts, n=25, regions=regions, horizon_days=2.3, decision_s=3 * HOUR,
+              seed=5)
+    flown_on, in_turn = run(cavity, Drift(), **kw), run(cavity, PerDecisionDrift(), **kw)
+    assert {Outcome.REACHED, Outcome.GROUNDED, Outcome.TIMEOUT} <= set(flown_on.status)
+    for name in (*ROW_FIELDS, "track_time_s", "track_x", "track_y", "track_z",
+                 "track_target_z", "track_estimate_x", "track_estimate_y"):
+        np.testing.assert_array_equal(getattr(flown_on, name), getattr(in_turn, name),
+                                      err_msg=name)
+
+
+def test_a_controller_declared_uncontrolled_may_not_command_a_depth():
+    class Liar(ConstantTarget):
+        uncontrolled = True
+
+    with pytest.raises(RuntimeError, match="'constant' is declared uncontrolled"):
+        run(ice_cavity(), Liar(-100.0), start=(15000.0, 15000.0, -90.0), start_times=0.0)
+
+
 @pytest.mark.parametrize("cyclic", [False, True])
 def test_release_batches_span_what_the_cache_holds(cyclic):
     """A 6-snapshot cache of a 6-hourly record: a group spans 4 intervals (24 h) of release

@@ -99,6 +99,10 @@ class Controller(Protocol):
     A controller that keeps its own belief may also offer ``position_estimate() -> (x, y)``
     (n,) arrays, local m, or None: the horizontal position its latest command was taken on
     (the simulator records it; without it, the observation handed over is what was steered by).
+    One that commands NaN for every vehicle whatever it observes may declare
+    ``uncontrolled = True``: the simulator then flies its vehicles through several decision
+    periods per compiled call, still observing and commanding at every decision (a depth
+    commanded after all is a RuntimeError).
 
     ``copy.copy(controller)`` must give a controller whose ``reset`` and ``command`` leave the
     original's batch untouched (the simulator flies interleaved release groups on copies):

@@ -13,6 +13,7 @@ class Drift:
     """Uncontrolled: the vehicle stays neutrally buoyant and moves with the water (w included)."""
 
     name = "uncontrolled"
+    uncontrolled = True
 
     def reset(self, n: int, streams: VehicleStreams) -> None:
         """Stateless: nothing to reset."""

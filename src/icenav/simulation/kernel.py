@@ -19,8 +19,11 @@ Per vehicle and internal step of length h (s), with the effective target min(tar
    the depth is held within [floor, ceiling] and the ceiling noted; outside one the vehicle
    stops there (it has left navigable water: the caller classifies it).
 
-Step s of a vehicle begins at model time min(t0 + (elapsed0 + (first_step + s)·h), t_limit),
-exactly as the simulator counts it. Every step's state is recorded; after a vehicle stops its
+Step s of a vehicle is step j = (first_step + s) mod m_d of decision period
+k = decision + ⌊(first_step + s) / m_d⌋ (m_d steps a period of δ s: one call may span several
+periods of an uncontrolled vehicle) and begins at model time min(t0 + (k·δ + j·h), t_limit),
+exactly as the simulator counts it. All vehicles take a period's steps together (blocks of m_d
+steps, parallel over vehicles). Every step's state is recorded; after a vehicle stops its
 last state fills the remaining records. The caller classifies the records (regions, sea,
 walls) and takes each vehicle's first ending.
 """
@@ -79,20 +82,38 @@ def _rates(flow, metric, goal, tau, descent, ascent_rate, when, x, y, z, hints):
     return u * mx, v * my, w + c, max(c, 0.0), hints
 
 
+@njit(cache=True, inline="always")
+def _step_time(t0, decision, step, h, period, steps_per_decision, t_limit):
+    """Model time (s) at which step ``step`` (counted from the start of decision period
+    ``decision``, of ``steps_per_decision`` steps of ``h`` s each) of a vehicle released at
+    ``t0`` begins: t0 + (k·period + j·h) for its period k and step j there, at most
+    ``t_limit``."""
+    later = step // steps_per_decision
+    j = step - later * steps_per_decision
+    return min(t0 + ((decision + later) * period + j * h), t_limit)
+
+
 @njit(cache=True, error_model="numpy")
-def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, first_step,
-                   h, t_limit, flow, metric, columns, tau, descent, ascent_rate, out_x, out_y,
-                   out_z, out_ascent, out_ceiling, left_at):
-    """Vehicles lo..hi−1 through m steps into the records; see ``advance``."""
+def _advance_range(lo, hi, s0, s1, rk4, x, y, z, ascent, ceiling, target, t0, decision,
+                   first_step, h, t_limit, period, steps_per_decision, flow, metric, columns, tau,
+                   descent, ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling, left_at):
+    """Vehicles lo..hi−1 through steps s0..s1−1 of the call into the records, from the start
+    state (s0 = 0) or the records' state after step s0 − 1; see ``advance``."""
     for p in range(lo, hi):
-        px, py, pz, pa, top = x[p], y[p], z[p], ascent[p], ceiling[p]
+        if s0 == 0:
+            px, py, pz, pa, top = x[p], y[p], z[p], ascent[p], ceiling[p]
+            left = out_x.shape[1]
+        else:
+            px, py, pz = out_x[p, s0 - 1], out_y[p, s0 - 1], out_z[p, s0 - 1]
+            pa, top = out_ascent[p, s0 - 1], out_ceiling[p, s0 - 1]
+            left = left_at[p]
         dt = h[p]
         half = 0.5 * dt
         sixth = dt / 6.0
-        left = m
         hints = NO_HINTS
-        for s in range(m):
-            t = min(t0[p] + (elapsed0[p] + (first_step[p] + s) * dt), t_limit)
+        for s in range(s0 if left > s0 else s1, s1):
+            t = _step_time(t0[p], decision[p], first_step[p] + s, dt, period,
+                           steps_per_decision, t_limit)
             goal = target[p]
             if not np.isnan(goal):
                 goal = min(goal, top)
@@ -132,25 +153,39 @@ def _advance_range(lo, hi, m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed
             if not ok:
                 left = s
                 break
-        for s in range(left + 1, m):
+        for s in range(max(left + 1, s0), s1):
             out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
             out_ascent[p, s], out_ceiling[p, s] = pa, top
         left_at[p] = left
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, elapsed0, first_step, h,
-                      t_limit, flow, metric, columns, tau, descent, ascent_rate, out_x, out_y,
-                      out_z, out_ascent, out_ceiling, left_at):
+def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, decision, first_step, h,
+                      t_limit, period, steps_per_decision, flow, metric, columns, tau, descent,
+                      ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling, left_at):
     """``_advance_range`` over all vehicles, split in ``KERNEL_CHUNKS`` ranges run in
-    parallel."""
+    parallel, a block of ``steps_per_decision`` steps at a time: the vehicles take each block
+    together, so the snapshots they need are read from memory once a block rather than once a
+    range of vehicles (one vehicle flying a whole call alone sweeps the record by itself)."""
     n = x.shape[0]
     size = (n + KERNEL_CHUNKS - 1) // KERNEL_CHUNKS
-    for chunk in prange(KERNEL_CHUNKS):
-        _advance_range(chunk * size, min(n, (chunk + 1) * size), m, rk4, x, y, z, ascent,
-                       ceiling, target, t0, elapsed0, first_step, h, t_limit, flow, metric,
-                       columns, tau, descent, ascent_rate, out_x, out_y, out_z, out_ascent,
-                       out_ceiling, left_at)
+    for s0 in range(0, m, steps_per_decision):
+        s1 = min(m, s0 + steps_per_decision)
+        for chunk in prange(KERNEL_CHUNKS):
+            _advance_range(chunk * size, min(n, (chunk + 1) * size), s0, s1, rk4, x, y, z,
+                           ascent, ceiling, target, t0, decision, first_step, h, t_limit,
+                           period, steps_per_decision, flow, metric, columns, tau, descent,
+                           ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling, left_at)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_times(t0, decision, step, h, period, steps_per_decision, t_limit):
+    """``_step_time`` of every vehicle (arrays (n,), scalars shared)."""
+    out = np.empty(t0.shape[0])
+    for p in range(t0.shape[0]):
+        out[p] = _step_time(t0[p], decision[p], step[p], h[p], period, steps_per_decision,
+                            t_limit)
+    return out
 
 
 class FlightKernel:
@@ -173,34 +208,44 @@ class FlightKernel:
         return max(1, RECORD_BYTES // (48 * max(1, n)))
 
     def advance(self, steps: int, state: tuple[np.ndarray, ...], ceiling: np.ndarray,
-                target: np.ndarray, t0: np.ndarray, elapsed0: np.ndarray,
-                first_step: np.ndarray, h: np.ndarray, t_limit: float) -> StepRecords:
+                target: np.ndarray, t0: np.ndarray, decision: np.ndarray,
+                first_step: np.ndarray, h: np.ndarray, t_limit: float, period: float,
+                steps_per_decision: int) -> StepRecords:
         """``steps`` internal steps of n vehicles.
 
         Args:
-            steps: number of steps m.
+            steps: number of steps m (more than ``steps_per_decision`` − ``first_step``: the
+                steps run on into the next periods, at the same target).
             state: (x, y, z, ascent) (n,) each; local m, m.
             ceiling: (n,) ceiling z at the current positions, m.
             target: (n,) commanded depth, m (NaN: uncontrolled).
             t0: (n,) release model times, s.
-            elapsed0: (n,) elapsed time at the decision the steps belong to, s.
+            decision: (n,) index k of the decision period the steps begin in (it began k·period
+                s after release).
             first_step: (n,) index of the first step within that decision period.
             h: (n,) step length, s.
             t_limit: latest model time a step may begin at, s.
+            period: decision period δ, s.
+            steps_per_decision: steps of ``h`` in a period.
         """
-        first = np.minimum(t0 + (elapsed0 + first_step * h), t_limit)
-        last = np.minimum(t0 + (elapsed0 + (first_step + steps - 1) * h), t_limit) + h
+        decision = np.ascontiguousarray(decision, dtype=np.int64)
+        first_step = np.ascontiguousarray(first_step, dtype=np.int64)
+        h = np.ascontiguousarray(h, dtype=np.float64)
+        t0 = np.ascontiguousarray(t0, dtype=np.float64)
+        spd = int(steps_per_decision)
+        first = _step_times(t0, decision, first_step, h, float(period), spd, t_limit)
+        last = _step_times(t0, decision, first_step + (steps - 1), h, float(period), spd,
+                           t_limit) + h
         view = self.flow.view(float(first.min()), float(last.max()))
         arrays = [np.ascontiguousarray(a, dtype=np.float64)
-                  for a in (*state, ceiling, target, t0, elapsed0)]
+                  for a in (*state, ceiling, target, t0)]
         n = arrays[0].size
         records = StepRecords(*(np.empty((n, steps)) for _ in range(5)),
                               np.empty(n, dtype=np.int64))
-        common = (*arrays, np.ascontiguousarray(first_step, dtype=np.int64),
-                  np.ascontiguousarray(h, dtype=np.float64), float(t_limit), view, self.metric,
-                  self.columns, *self.rates, *records)
+        common = (*arrays, decision, first_step, h, float(t_limit), float(period), spd, view,
+                  self.metric, self.columns, *self.rates, *records)
         if n * steps >= PARALLEL_MIN_STEPS:
             _advance_parallel(int(steps), self.rk4, *common)
         else:  # waking the threads would cost more than it saves
-            _advance_range(0, n, int(steps), self.rk4, *common)
+            _advance_range(0, n, 0, int(steps), self.rk4, *common)
         return records

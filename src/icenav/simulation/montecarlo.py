@@ -294,18 +294,22 @@ def simulate(
 class _StepRequest(NamedTuple):
     """One group's next ``steps`` internal steps: vehicles at ``state`` (x, y, z, ascent;
     local m, m) under ``ceiling`` (z, m), released at ``t0`` (s), steered to ``target`` (m; NaN
-    uncontrolled); steps of ``h`` s from step ``first_step`` of the decision period that began
-    at ``elapsed0`` s after release; ``elapsed`` (s) since release when they begin."""
+    uncontrolled); steps of ``h`` s from step ``first_step`` of decision period ``decision``
+    (which began ``decision`` · δ s after release and has ``steps_per_decision`` steps; the
+    steps may run on through ``boundaries`` more periods, whose first states are returned);
+    ``elapsed`` (s) since release when they begin."""
 
     elapsed: float
     steps: int
     t0: np.ndarray
-    elapsed0: float
+    decision: int
     first_step: int
     h: float
     state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     ceiling: np.ndarray
     target: np.ndarray
+    steps_per_decision: int
+    boundaries: int = 0
 
 
 def decision_count(experiment: ExperimentConfig, planner: PlannerConfig) -> int:
@@ -373,11 +377,15 @@ class _Flight:
         """Take the groups' internal steps (as many for each) in one compiled call
         (``simulation.kernel``) and classify every step's positions (``classify``): for each
         group, its vehicles' (x, y, held z, ascent, ceiling) at their end or after the last
-        step, their outcome and region index there, and the steps they took."""
+        step, their outcome and region index there, the steps they took, and their (x, y, z)
+        (n, boundaries) at the ends of the decision periods the steps run through."""
         sizes = [request.t0.size for request in requests]
         steps = requests[0].steps
         if any(request.steps != steps for request in requests):
             raise RuntimeError("groups flown together must take the same number of steps")
+        boundaries = requests[0].boundaries
+        if boundaries and len(requests) > 1:
+            raise RuntimeError("only a group flown alone may run on through decision periods")
 
         def joined(field):
             return np.concatenate([np.broadcast_to(getattr(request, field), size)
@@ -386,9 +394,10 @@ class _Flight:
         state = tuple(np.concatenate(parts) for parts in zip(
             *(request.state for request in requests), strict=True))
         # the latest start of a step, t_end, absorbs the rounding of t0 + elapsed at the end
-        records = self.kernel.advance(steps, state, joined("ceiling"), joined("target"),
-                                      joined("t0"), joined("elapsed0"), joined("first_step"),
-                                      joined("h"), self.cavity.flow.t_end)
+        records = self.kernel.advance(
+            steps, state, joined("ceiling"), joined("target"), joined("t0"), joined("decision"),
+            joined("first_step"), joined("h"), self.cavity.flow.t_end, self.period,
+            max(request.steps_per_decision for request in requests))
         n = state[0].size
         navigable = np.arange(steps) < records.left_at[:, None]
         outcome, index = self.classify(records.x.ravel(), records.y.ravel(), records.z.ravel(),
@@ -397,8 +406,10 @@ class _Flight:
         ended = outcome != Outcome.RUNNING
         last = np.where(ended.any(axis=1), np.argmax(ended, axis=1), steps - 1)
         rows = np.arange(n)
+        ends = (np.arange(boundaries) + 1) * requests[0].steps_per_decision - 1
         result = (*(a[rows, last] for a in (records.x, records.y, records.z, records.ascent,
-                                            records.ceiling, outcome, index)), last + 1)
+                                            records.ceiling, outcome, index)), last + 1,
+                  *(a[:, ends] for a in (records.x, records.y, records.z)))
         bounds = np.cumsum(sizes)[:-1]
         return list(zip(*(np.split(a, bounds) for a in result), strict=True))
 
@@ -460,15 +471,10 @@ class _Flight:
         arrival[at_start] = 0.0
         end_time[at_start] = t0[at_start]
 
-        run = np.flatnonzero(status == Outcome.RUNNING)
-        for k in range(n_decisions):
-            if run.size == 0:
-                bar.update(n_decisions - k)
-                break
+        def decide(k):
+            """Observe and command the vehicles under way at decision k (recorded); the
+            commands (n,)."""
             elapsed0 = k * period
-            length = min(period, horizon - elapsed0)
-            n_steps = max(1, math.ceil(length / step.dt_s * (1 - 1e-12)))
-            h = length / n_steps
             if k > 0:
                 record(run, k, elapsed0)
             truth = np.full((3, n), np.nan)
@@ -478,6 +484,9 @@ class _Flight:
             if command.shape != (n,):
                 raise ValueError(f"controller {controller.name!r} returned shape "
                                  f"{command.shape} for {n} vehicles")
+            if fly_on and np.isfinite(command[run]).any():
+                raise RuntimeError(f"controller {controller.name!r} is declared uncontrolled "
+                                   "but commanded a depth")
             target[run] = clip_to_rating(command[run], vehicle)
             obs["target"][run, k] = target[run]
             ex, ey = _steered_by(controller, observation)
@@ -485,36 +494,73 @@ class _Flight:
             obs["estimate_x"][run, k] = np.where(steered, ex[run], np.nan)
             obs["estimate_y"][run, k] = np.where(steered, ey[run], np.nan)
 
+        # An uncontrolled policy's commands do not depend on what it observes: its vehicles
+        # fly on through several whole decision periods in one compiled call, and each
+        # decision is then taken in turn on the states at its period's start (the same
+        # observations, commands and records as one period at a time, to the bit).
+        fly_on = bool(getattr(controller, "uncontrolled", False)) and self.whole_periods
+        run = np.flatnonzero(status == Outcome.RUNNING)
+        k = 0
+        while k < n_decisions:
+            if run.size == 0:
+                bar.update(n_decisions - k)
+                break
+            elapsed0 = k * period
+            length = min(period, horizon - elapsed0)
+            n_steps = max(1, math.ceil(length / step.dt_s * (1 - 1e-12)))
+            h = length / n_steps
+            periods = 1
+            while (fly_on and k + periods < n_decisions
+                   and horizon - (k + periods) * period >= period
+                   and (periods + 1) * n_steps <= max_steps and length == period):
+                periods += 1
+            decide(k)
+
             wx, wy, wz, wa = x[run], y[run], z[run], ascent[run]
             wt0, wtarget, wceiling = t0[run], target[run], ceiling[run]
             s = 0
-            while s < n_steps:
-                steps = min(n_steps - s, max_steps) if self.whole_periods else 1
-                wx, wy, wz, wa, wceiling, outcome, index, taken = yield _StepRequest(
-                    elapsed0 + s * h, steps, wt0, elapsed0, s, h, (wx, wy, wz, wa), wceiling,
-                    wtarget)
-                ended = outcome != Outcome.RUNNING
-                if ended.any():
-                    rows = run[ended]
-                    elapsed = elapsed0 + (s + taken[ended]) * h
-                    x[rows], y[rows], z[rows], ascent[rows] = wx[ended], wy[ended], \
-                        wz[ended], wa[ended]
-                    status[rows] = outcome[ended]
-                    end_time[rows] = t0[rows] + elapsed
-                    reached = outcome[ended] == Outcome.REACHED
-                    arrival[rows[reached]] = elapsed[reached]
-                    region_index[rows] = index[ended]
-                    record(rows, k + 1, elapsed)
-                    keep = ~ended
-                    run = run[keep]
-                    wx, wy, wz, wa = wx[keep], wy[keep], wz[keep], wa[keep]
-                    wt0, wtarget, wceiling = wt0[keep], wtarget[keep], wceiling[keep]
+            total = periods * n_steps
+            while s < total:
+                steps = total if periods > 1 else (
+                    min(n_steps - s, max_steps) if self.whole_periods else 1)
+                wx, wy, wz, wa, wceiling, outcome, index, taken, bx, by, bz = yield _StepRequest(
+                    elapsed0 + s * h, steps, wt0, k, s, h, (wx, wy, wz, wa), wceiling, wtarget,
+                    n_steps, periods - 1)
+                period_of = (s + taken - 1) // n_steps  # the period each vehicle ended in
+                for d in range(periods):
+                    if d > 0:  # the next decision, on the states at its period's start
+                        x[run], y[run], z[run] = bx[:, d - 1], by[:, d - 1], bz[:, d - 1]
+                        bar.update(1)
+                        decide(k + d)
+                    ended = (outcome != Outcome.RUNNING) & (period_of == d)
+                    if ended.any():
+                        rows = run[ended]
+                        elapsed = (k + d) * period + (s + taken[ended] - d * n_steps) * h
+                        x[rows], y[rows], z[rows], ascent[rows] = wx[ended], wy[ended], \
+                            wz[ended], wa[ended]
+                        status[rows] = outcome[ended]
+                        end_time[rows] = t0[rows] + elapsed
+                        reached = outcome[ended] == Outcome.REACHED
+                        arrival[rows[reached]] = elapsed[reached]
+                        region_index[rows] = index[ended]
+                        record(rows, k + d + 1, elapsed)
+                        keep = ~ended
+                        run = run[keep]
+                        wx, wy, wz, wa = wx[keep], wy[keep], wz[keep], wa[keep]
+                        wt0, wtarget, wceiling = wt0[keep], wtarget[keep], wceiling[keep]
+                        outcome, index, taken = outcome[keep], index[keep], taken[keep]
+                        period_of = period_of[keep]
+                        bx, by, bz = bx[keep], by[keep], bz[keep]
                     if run.size == 0:
+                        periods = d + 1
                         break
+                if run.size == 0:
+                    break
                 s += steps
             x[run], y[run], z[run], ascent[run], ceiling[run] = wx, wy, wz, wa, wceiling
             bar.update(1)
             bar.set_postfix(running=int(run.size), refresh=False)
+            k += periods
 
         status[run] = Outcome.TIMEOUT
         end_time[run] = t0[run] + horizon
