@@ -13,8 +13,11 @@ own copy of the controller and sensor state (``copy.copy``) and decides on its o
 The steps themselves are compiled (``simulation.kernel``): where the record is held whole, the
 vehicles under way take a whole decision period's internal steps in one call, parallel over
 vehicles, and every step's positions are then classified at once; interleaved groups take one
-internal step per call. So the Python loop runs over decisions (and, interleaved, internal
-steps) only, and everything inside is compiled or vectorised over the vehicles under way.
+internal step per call. An uncontrolled policy (``uncontrolled = True``, ``guidance.Drift``)
+needs no command to fly on: its vehicles take all its whole decision periods in one call, and
+its decisions are then taken in turn on the periods' first states. So the Python loop runs over
+decisions (and, interleaved, internal steps) only, and everything inside is compiled or
+vectorised over the vehicles under way.
 
 Per internal step (``integrate.internal_step``) each running vehicle is advanced by the chosen
 integrator, then classified:
