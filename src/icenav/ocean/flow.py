@@ -75,6 +75,9 @@ KERNEL_CHUNKS = 64
 #: that order makes take 64 bytes a point).
 RECORD_ORDER_BLOCK = 1 << 21
 
+#: Most sort keys (snapshot × band of rows) of the record order of such a query.
+RECORD_ORDER_KEYS = 1 << 16
+
 #: Largest read from the dataset in one go (snapshots are read in batches of this many bytes).
 READ_BATCH_BYTES = 256 * 1024**2
 
@@ -398,23 +401,30 @@ def _interpolate_serial(view, x, y, z, t):
 
 
 @njit(cache=True, error_model="numpy")
-def _record_order(view, t):
-    """(order, already): the indices of the times ``t`` (s) ordered by the first snapshot of
-    their bracket (a stable counting sort), and whether they were in that order already."""
+def _record_order(view, y, t):
+    """(order, already): the indices of the points at ``y`` (local m) and times ``t`` (s)
+    ordered by the first snapshot of their time bracket and then by their band of rows of cell
+    centres (``RECORD_ORDER_KEYS`` keys at most; a stable counting sort), and whether they
+    were in that order already."""
     n = t.shape[0]
-    first = np.empty(n, dtype=np.int64)
-    start = np.zeros(view.times.shape[0] + 1, dtype=np.int64)
+    nt, ny = view.times.shape[0], view.y_c.shape[0]
+    bands = max(1, min(ny, RECORD_ORDER_KEYS // nt))
+    y0, y1 = view.y_c[0], view.y_c[ny - 1]
+    per_metre = bands / (y1 - y0) if y1 > y0 else 0.0
+    key = np.empty(n, dtype=np.int64)
+    start = np.zeros(nt * bands + 1, dtype=np.int64)
     already = True
     for p in range(n):
-        first[p] = time_bracket(view.times, view.period, view.cyclic, t[p])[0]
-        start[first[p] + 1] += 1
-        already = already and (p == 0 or first[p] >= first[p - 1])
+        band = min(max(int((y[p] - y0) * per_metre), 0), bands - 1)
+        key[p] = time_bracket(view.times, view.period, view.cyclic, t[p])[0] * bands + band
+        start[key[p] + 1] += 1
+        already = already and (p == 0 or key[p] >= key[p - 1])
     for k in range(1, start.shape[0]):
         start[k] += start[k - 1]
     order = np.empty(n, dtype=np.int64)
     for p in range(n):
-        order[start[first[p]]] = p
-        start[first[p]] += 1
+        order[start[key[p]]] = p
+        start[key[p]] += 1
     return order, already
 
 
@@ -440,11 +450,13 @@ def _scatter(order, values):
 
 def _interpolate_in_record_order(view: FlowView, x, y, z, t) -> np.ndarray:
     """``_interpolate_parallel`` at points with a time each, taken in the order of their time
-    brackets: the points between the same two snapshots are evaluated together, so each
-    snapshot pair is read from memory about once rather than once per point (random times
-    over a record larger than the processor's cache: 1.3–2.2× faster in
-    ``benchmarks/bench_interpolation.py``). The values are the same to the bit."""
-    order, already = _record_order(view, t)
+    brackets and, within one, of their rows (``_record_order``): the points between the same
+    two snapshots are evaluated together, so each snapshot pair is read from memory about once
+    rather than once per point (random times over a record larger than the processor's cache:
+    1.3–2.2× faster in ``benchmarks/bench_interpolation.py``), and the points of a band of
+    rows together, so their cells stay in the processor's cache (1.45× more, in one process).
+    The values are the same to the bit."""
+    order, already = _record_order(view, y, t)
     if already:
         return _interpolate_parallel(view, x, y, z, t)
     gathered = _gather(order, x, y, z, t)
