@@ -400,31 +400,39 @@ def _interpolate_serial(view, x, y, z, t):
     return out
 
 
-@njit(cache=True, error_model="numpy")
-def _record_order(view, y, t):
-    """(order, already): the indices of the points at ``y`` (local m) and times ``t`` (s)
-    ordered by the first snapshot of their time bracket and then by their band of rows of cell
-    centres (``RECORD_ORDER_KEYS`` keys at most; a stable counting sort), and whether they
-    were in that order already."""
+@njit(parallel=True, cache=True, error_model="numpy")
+def _record_keys(view, y, t):
+    """(keys, count): the sort key of each point at ``y`` (local m) and time ``t`` (s), the
+    first snapshot of its time bracket then its band of rows of cell centres (``count`` keys,
+    ``RECORD_ORDER_KEYS`` at most), found in parallel."""
     n = t.shape[0]
     nt, ny = view.times.shape[0], view.y_c.shape[0]
     bands = max(1, min(ny, RECORD_ORDER_KEYS // nt))
     y0, y1 = view.y_c[0], view.y_c[ny - 1]
     per_metre = bands / (y1 - y0) if y1 > y0 else 0.0
-    key = np.empty(n, dtype=np.int64)
-    start = np.zeros(nt * bands + 1, dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
+    for p in prange(n):
+        band = min(max(int((y[p] - y0) * per_metre), 0), bands - 1)
+        keys[p] = time_bracket(view.times, view.period, view.cyclic, t[p])[0] * bands + band
+    return keys, nt * bands
+
+
+@njit(cache=True, error_model="numpy")
+def _counting_order(keys, count):
+    """(order, already): the indices of ``keys`` (0..count−1) in increasing key order (a
+    stable counting sort), and whether they were in that order already."""
+    n = keys.shape[0]
+    start = np.zeros(count + 1, dtype=np.int64)
     already = True
     for p in range(n):
-        band = min(max(int((y[p] - y0) * per_metre), 0), bands - 1)
-        key[p] = time_bracket(view.times, view.period, view.cyclic, t[p])[0] * bands + band
-        start[key[p] + 1] += 1
-        already = already and (p == 0 or key[p] >= key[p - 1])
-    for k in range(1, start.shape[0]):
+        start[keys[p] + 1] += 1
+        already = already and (p == 0 or keys[p] >= keys[p - 1])
+    for k in range(1, count + 1):
         start[k] += start[k - 1]
     order = np.empty(n, dtype=np.int64)
     for p in range(n):
-        order[start[key[p]]] = p
-        start[key[p]] += 1
+        order[start[keys[p]]] = p
+        start[keys[p]] += 1
     return order, already
 
 
@@ -450,13 +458,13 @@ def _scatter(order, values):
 
 def _interpolate_in_record_order(view: FlowView, x, y, z, t) -> np.ndarray:
     """``_interpolate_parallel`` at points with a time each, taken in the order of their time
-    brackets and, within one, of their rows (``_record_order``): the points between the same
+    brackets and, within one, of their rows (``_record_keys``): the points between the same
     two snapshots are evaluated together, so each snapshot pair is read from memory about once
     rather than once per point (random times over a record larger than the processor's cache:
     1.3–2.2× faster in ``benchmarks/bench_interpolation.py``), and the points of a band of
     rows together, so their cells stay in the processor's cache (1.45× more, in one process).
     The values are the same to the bit."""
-    order, already = _record_order(view, y, t)
+    order, already = _counting_order(*_record_keys(view, y, t))
     if already:
         return _interpolate_parallel(view, x, y, z, t)
     gathered = _gather(order, x, y, z, t)
