@@ -475,8 +475,7 @@ class _Flight:
         end_time[at_start] = t0[at_start]
 
         def decide(k):
-            """Observe and command the vehicles under way at decision k (recorded); the
-            commands (n,)."""
+            """Observe and command the vehicles under way at decision k, and record both."""
             elapsed0 = k * period
             if k > 0:
                 record(run, k, elapsed0)
