@@ -523,8 +523,7 @@ class _Flight:
             s = 0
             total = periods * n_steps
             while s < total:
-                steps = total if periods > 1 else (
-                    min(n_steps - s, max_steps) if self.whole_periods else 1)
+                steps = min(total - s, max_steps) if self.whole_periods else 1
                 wx, wy, wz, wa, wceiling, outcome, index, taken, bx, by, bz = yield _StepRequest(
                     elapsed0 + s * h, steps, wt0, k, s, h, (wx, wy, wz, wa), wceiling, wtarget,
                     n_steps, periods - 1)
