@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/icenav run --out icenav-output
 
+# --dist loadgroup: a module marked xdist_group runs on one worker, so its costly module
+# fixtures are built once rather than on both (the others are spread as they come)
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
 
 # Benchmarks print their figures (ratios against a baseline run in the same process); sizes
 # here fit a 2-core, 24 GB machine in a few minutes. Each script's --help lists larger settings.

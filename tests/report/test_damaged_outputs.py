@@ -33,7 +33,9 @@ from support import icenav, write_tiny_mission
 from icenav.errors import InputError
 
 #: Subprocesses and a tiny end-to-end run: part of the slow suite (``-m 'not slow'`` skips it).
-pytestmark = pytest.mark.slow
+#: One worker runs the module (``--dist loadgroup``): the reports fixture, 16 subprocesses, is
+#: built once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("damaged_outputs")]
 
 TRAJECTORIES = "trajectories.nc"
 #: The outputs ``report`` draws: a failed report must leave each as it was.

@@ -46,7 +46,11 @@ time each are evaluated in the order of their time brackets (``_interpolate_in_r
 included), on a ``FlowView`` of the resident snapshots (``FlowField.view``) at a time bracketed
 once by ``view_time``. The per-point helpers are inlined into one call site of each range loop;
 the binary search (``ocean.cells.search_right``) is called, not inlined: inlining it at its
-seven sites doubled the compile time and ran no faster.
+seven sites doubled the compile time and ran no faster. ``point_velocity_at`` is itself the
+point's code, with no wrapper around it: numba inlines a callee by copying its code (and its
+whole scope once per block), so each level of wrapping cost 10-20 s more of a cold compile.
+A real call instead of inlining halves the speed (the arrays' arguments), and so do the
+helpers called from one site in a loop (the loops are not unrolled).
 """
 
 from __future__ import annotations
@@ -191,6 +195,13 @@ def open_bits(open_: np.ndarray) -> np.ndarray:
     return bits
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` (no copy)."""
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
 #: Unsigned offsets index the flat arrays without numba's negative-index check.
 _OFFSET = np.uint64
 
@@ -247,11 +258,16 @@ def _w_column(values, open_, words, plane, nz, oa, ob, ft, k0, k1, fz, column):
 
 
 @njit(cache=True, inline="always")
-def _point_velocity(x, y, z, sa, sb, ft, u_values, v_values, w_values, open_u, open_v, open_w,
-                    x_u, x_c, y_c, y_v, depth_c, depth_f, hints):
-    """(u, v, w, hints) at one point between block slots ``sa`` and ``sb`` (weight ``ft`` of
-    the second); see ``_interpolate_parallel``. ``hints`` are the six axes' cell indices of an
-    earlier point nearby (``_bracket_from``; None: no guess), the returned ones this point's."""
+def point_velocity_at(view, x, y, z, when, hints):
+    """(u, v, w, hints): physical m/s at one point (local m) of a ``FlowView`` at a time
+    bracketed by ``view_time`` (slot a, slot b, weight of b), and the point's cell indices, the
+    ``hints`` of the next query (a vehicle's next stage is mostly in the same cell: it is found
+    without a search; ``_bracket_from``). ``hints`` None: no guess (compiled apart)."""
+    sa, sb, ft = when
+    u_values, v_values, w_values = view.u_values, view.v_values, view.w_values
+    open_u, open_v, open_w = view.open_u, view.open_v, view.open_w
+    x_u, x_c, y_c, y_v = view.x_u, view.x_c, view.y_c, view.y_v
+    depth_c, depth_f = view.depth_c, view.depth_f
     nz, ny, nx = depth_c.shape[0], y_c.shape[0], x_c.shape[0]
     plane = ny * nx
     words = (nz + 63) >> 6
@@ -354,17 +370,6 @@ def view_time(view, t):
     return view.slot_map[i0], view.slot_map[i1], ft
 
 
-@njit(cache=True, inline="always")
-def point_velocity_at(view, x, y, z, when, hints):
-    """(u, v, w, hints): physical m/s at one point (local m) of a ``FlowView`` at a time
-    bracketed by ``view_time``, and the point's cell indices, the ``hints`` of the next query
-    (a vehicle's next stage is mostly in the same cell: it is found without a search)."""
-    sa, sb, ft = when
-    return _point_velocity(x, y, z, sa, sb, ft, view.u_values, view.v_values, view.w_values,
-                           view.open_u, view.open_v, view.open_w, view.x_u, view.x_c,
-                           view.y_c, view.y_v, view.depth_c, view.depth_f, hints)
-
-
 @njit(cache=True, error_model="numpy")
 def _interpolate_range(lo, hi, view, x, y, z, t, out):
     """Points lo..hi-1 into ``out``; see ``_interpolate_parallel``."""
@@ -373,10 +378,8 @@ def _interpolate_range(lo, hi, view, x, y, z, t, out):
     for p in range(lo, hi):  # no hints: the points of a query need not lie near each other
         if not shared:
             i0, i1, ft = time_bracket(view.times, view.period, view.cyclic, t[p])
-        out[0, p], out[1, p], out[2, p], _ = _point_velocity(
-            x[p], y[p], z[p], view.slot_map[i0], view.slot_map[i1], ft, view.u_values,
-            view.v_values, view.w_values, view.open_u, view.open_v, view.open_w, view.x_u,
-            view.x_c, view.y_c, view.y_v, view.depth_c, view.depth_f, None)
+        out[0, p], out[1, p], out[2, p], _ = point_velocity_at(
+            view, x[p], y[p], z[p], (view.slot_map[i0], view.slot_map[i1], ft), None)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -754,6 +757,9 @@ class FlowField:
 
     @staticmethod
     def _run_kernel(view: FlowView, x, y, z, t) -> tuple[np.ndarray, ...]:
+        # read-only views whatever the caller's flags: numba compiles a kernel once per
+        # combination of writable and read-only arguments (~20 s each, cold)
+        x, y, z, t = (_read_only(a) for a in (x, y, z, t))
         if x.size < PARALLEL_MIN_POINTS:
             return tuple(_interpolate_serial(view, x, y, z, t))
         if t.size == 1:

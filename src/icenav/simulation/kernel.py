@@ -72,17 +72,6 @@ class StepRecords(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def _rates(flow, metric, goal, tau, descent, ascent_rate, when, x, y, z, hints):
-    """(dx/dt, dy/dt, dz/dt, d ascent/dt) of one vehicle, local m/s, at the time ``when``
-    (``ocean.flow.view_time``), and its cells' ``hints`` for the next stage
-    (``ocean.flow.point_velocity_at``)."""
-    u, v, w, hints = point_velocity_at(flow, x, y, z, when, hints)
-    mx, my = point_metric(metric, x, y)
-    c = buoyancy_speed(z, w, goal, tau, descent, ascent_rate)
-    return u * mx, v * my, w + c, max(c, 0.0), hints
-
-
-@njit(cache=True, inline="always")
 def _step_time(t0, decision, step, h, period, steps_per_decision, t_limit):
     """Model time (s) at which step ``step`` (counted from the start of decision period
     ``decision``, of ``steps_per_decision`` steps of ``h`` s each) of a vehicle released at
@@ -122,8 +111,13 @@ def _advance_range(lo, hi, s0, s1, rk4, x, y, z, ascent, ceiling, target, t0, de
             when = view_time(flow, t)
             qx, qy, qz = px, py, pz
             for stage in range(4 if rk4 else 1):
-                a, b, c, d, hints = _rates(flow, metric, goal, tau, descent, ascent_rate, when,
-                                           qx, qy, qz, hints)
+                # the rates (dx/dt, dy/dt, dz/dt, d ascent/dt) at the stage, written out here
+                # rather than in a helper: each level of numba's inlining copies the flow's
+                # code again (compile time)
+                u, v, w, hints = point_velocity_at(flow, qx, qy, qz, when, hints)
+                mx, my = point_metric(metric, qx, qy)
+                buoyancy = buoyancy_speed(qz, w, goal, tau, descent, ascent_rate)
+                a, b, c, d = u * mx, v * my, w + buoyancy, max(buoyancy, 0.0)
                 if stage == 0:
                     a1, b1, c1, d1 = a, b, c, d
                     when = view_time(flow, t + half)
