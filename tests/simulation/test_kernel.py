@@ -13,7 +13,9 @@ from icenav.config import VehicleConfig
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.flow import FlowTimeError
+from icenav.ocean.regions import Region
 from icenav.simulation.kernel import FlightKernel
+from icenav.simulation.outcomes import Domain, Outcome
 from icenav.simulation.vehicle import buoyancy_speed
 
 DAY = 86400.0
@@ -74,7 +76,7 @@ def kernel_steps(cavity, state, target, t0, h, steps, integrator="rk4", steps_pe
     n = state[0].size
     per = steps if steps_per_decision is None else steps_per_decision
     _, ceiling, _ = cavity.geometry.bounds_at(state[0], state[1])
-    return FlightKernel(cavity, VEHICLE, integrator).advance(
+    return FlightKernel(cavity, VEHICLE, integrator, Domain(cavity.geometry, 5.0)).advance(
         steps, state, ceiling, target, t0, np.zeros(n, dtype=np.int64),
         np.zeros(n, dtype=np.int64), np.full(n, h), cavity.flow.t_end, per * h, per)
 
@@ -107,7 +109,7 @@ def test_the_kernel_takes_the_reference_steps_bitwise_on_a_cartesian_grid(integr
         for a, b in ((got.x, x), (got.y, y), (got.z, z), (got.ascent, ascent),
                      (got.ceiling, ceiling)):
             np.testing.assert_array_equal(a[:, s], b)
-    np.testing.assert_array_equal(got.left_at, 20)
+    np.testing.assert_array_equal(got.ended_at, 20)
     assert np.ptp(got.x[:, -1] - state[0]) > 1000.0  # the vehicles moved apart
     assert got.ascent[:, -1].max() > 1.0  # and some pumped
 
@@ -143,7 +145,7 @@ def test_the_kernel_takes_the_reference_steps_on_spherical_and_curvilinear_grids
 
 def test_a_vehicle_carried_out_of_navigable_water_stops_there():
     """A current into the dry corner: the vehicle stops at its first step outside navigable
-    water (``left_at``) and its later records repeat it; the others go on."""
+    water (``ended_at``) and its later records repeat it; the others go on."""
     steady_west = make_dataset(shape=(6, 8, 10), spacing=(20.0, 1000.0, 1000.0),
                                times=np.array([0.0, DAY]), u=lambda x, y, z, t: -0.5 + 0 * x,
                                hfac_c=np.concatenate([np.zeros((1, 8, 10)),
@@ -153,14 +155,38 @@ def test_a_vehicle_carried_out_of_navigable_water_stops_there():
              np.zeros(2))
     got = kernel_steps(cavity, state, np.full(2, np.nan), np.zeros(2), 600.0, 10)
     # navigable water ends at the first cell centre, x = 500 m
-    last = got.left_at[0]
-    assert got.left_at[1] == 10 and 4 <= last < 9
+    last = got.ended_at[0]
+    assert got.ended_at[1] == 10 and 4 <= last < 9
     assert got.x[0, last] < 500.0 <= got.x[0, last - 1]
     np.testing.assert_array_equal(got.x[0, last:], got.x[0, last])
     np.testing.assert_allclose(got.x[1], 8000.0 - 300.0 * np.arange(1, 11))  # 0.5 m/s west
     # leaving at the last step of a call is told apart from staying in the water
     final = kernel_steps(cavity, state, np.full(2, np.nan), np.zeros(2), 600.0, last + 1)
-    assert final.left_at[0] == last and final.left_at[1] == last + 1
+    assert final.ended_at[0] == last and final.ended_at[1] == last + 1
+
+
+def test_a_vehicle_swept_to_sea_stops_there_and_region_boxes_mark_candidates():
+    """East at 0.5 m/s under ice that ends at x = 15 km: the sea (beyond 5 km of the ice front)
+    begins at x = 20 km, where the vehicle stops, SWEPT; the steps inside an end region's box
+    (x 8..12 km, any depth) are marked, for the caller's exact test, and no others."""
+    hfac = np.ones((10, 30, 30))
+    hfac[0, :, :15] = 0.0
+    east = Cavity(make_dataset(shape=hfac.shape, spacing=(20.0, 1000.0, 1000.0),
+                               times=np.array([0.0, DAY]), u=lambda x, y, z, t: 0.5 + 0 * x,
+                               hfac_c=hfac))
+    domain = Domain(east.geometry, 5.0, [Region("box", 1.0, box=(8000.0, 12000.0, 0.0, 3e4))])
+    state = (np.array([5000.0]), np.array([15000.0]), np.array([-90.0]), np.zeros(1))
+    _, ceiling, _ = east.geometry.bounds_at(state[0], state[1])
+    got = FlightKernel(east, VEHICLE, "rk4", domain).advance(
+        60, state, ceiling, np.full(1, np.nan), np.zeros(1), np.zeros(1, dtype=np.int64),
+        np.zeros(1, dtype=np.int64), np.full(1, 600.0), east.flow.t_end, 60 * 600.0, 60)
+    x = 5000.0 + 300.0 * np.arange(1, 61)  # 300 m a step
+    stop = int(np.argmax(x >= 20000.0))
+    assert got.ended_at[0] == stop and got.ending[0] == Outcome.SWEPT
+    np.testing.assert_allclose(got.x[0, :stop + 1], x[:stop + 1])
+    np.testing.assert_array_equal(got.x[0, stop:], got.x[0, stop])
+    np.testing.assert_array_equal(got.candidate[0], (x >= 8000.0) & (x <= 12000.0)
+                                  & (np.arange(60) <= stop))
 
 
 def test_the_kernel_refuses_times_outside_the_record():
@@ -172,4 +198,5 @@ def test_the_kernel_refuses_times_outside_the_record():
 
 def test_an_unknown_integrator_is_named():
     with pytest.raises(ValueError, match="integrator 'leapfrog'"):
-        FlightKernel(swirling_cavity(), VEHICLE, "leapfrog")
+        cavity = swirling_cavity()
+        FlightKernel(cavity, VEHICLE, "leapfrog", Domain(cavity.geometry, 5.0))

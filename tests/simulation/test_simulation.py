@@ -561,7 +561,7 @@ def test_nothing_is_swept_to_sea_in_isomip(isomip_dir):
     hits a wall; it is grounded, never swept to sea."""
     from icenav.config import DataConfig
     from icenav.ocean.sources import open_source
-    from icenav.simulation.montecarlo import Domain
+    from icenav.simulation.outcomes import Domain
 
     cavity = open_source(DataConfig(path=str(isomip_dir), delta_t_s=1800.0, cyclic=True))
     geometry = cavity.geometry

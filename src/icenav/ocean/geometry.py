@@ -102,16 +102,23 @@ def _bounds_parallel(columns, x, y):
     return ok, top, bottom
 
 
+@njit(cache=True, inline="always")
+def column_at(xg, yg, nx, ny, x, y):
+    """(j, i) of the column holding the point (x, y) (local m): the last west (south) face
+    ``xg`` (``yg``) at or before it, clipped to the grid (``np.searchsorted(side="right") −
+    1``; NaN: the last column)."""
+    return (min(max(search_right(yg, y) - 1, 0), ny - 1),
+            min(max(search_right(xg, x) - 1, 0), nx - 1))
+
+
 @njit(cache=True, error_model="numpy")
 def _columns_of(xg, yg, nx, ny, x, y):
-    """(j, i) of the column holding each point of flat ``x``, ``y``: the last west (south)
-    face at or before it, clipped to the grid (``np.searchsorted(side="right") − 1``)."""
+    """``column_at`` of each point of flat ``x``, ``y``: (j, i)."""
     n = x.shape[0]
     j = np.empty(n, dtype=np.int64)
     i = np.empty(n, dtype=np.int64)
     for p in range(n):
-        i[p] = min(max(search_right(xg, x[p]) - 1, 0), nx - 1)
-        j[p] = min(max(search_right(yg, y[p]) - 1, 0), ny - 1)
+        j[p], i[p] = column_at(xg, yg, nx, ny, x[p], y[p])
     return j, i
 
 

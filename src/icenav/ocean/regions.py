@@ -74,6 +74,34 @@ class Region:
             inside &= self.column_distance_m[j, i] <= self.max_distance_m
         return inside
 
+    def bounds(self, geometry: Geometry) -> tuple[float, float, float, float, float, float]:
+        """(xmin, xmax, ymin, ymax, zmin, zmax): a box (local m, z negative down; ±inf where
+        unlimited, empty when the region holds nothing) holding every point the region holds
+        (``holds``): the compiled pre-test of the simulator's step, which leaves the exact
+        test to ``holds``."""
+        xmin, ymin, xmax, ymax = -np.inf, -np.inf, np.inf, np.inf
+        limits = []
+        if self.box is not None:
+            limits.append(self.box)
+        if self.polygon is not None:
+            px, py = np.asarray(self.polygon, dtype=np.float64).T
+            limits.append((px.min(), px.max(), py.min(), py.max()))
+        if self.column_distance_m is not None:
+            jj, ii = np.nonzero(self.column_distance_m <= self.max_distance_m)
+            if jj.size == 0:
+                return (np.inf, -np.inf, np.inf, -np.inf, np.inf, -np.inf)
+            grid = geometry.grid
+            faces_x, faces_y = np.append(grid.xg, grid.x_east), np.append(grid.yg, grid.y_north)
+            # a point beyond the grid's edge takes the edge column's distance (``column_of``)
+            limits.append((faces_x[ii.min()] if ii.min() > 0 else -np.inf,
+                           faces_x[ii.max() + 1] if ii.max() < grid.xc.size - 1 else np.inf,
+                           faces_y[jj.min()] if jj.min() > 0 else -np.inf,
+                           faces_y[jj.max() + 1] if jj.max() < grid.yc.size - 1 else np.inf))
+        for lo_x, hi_x, lo_y, hi_y in limits:
+            xmin, xmax = max(xmin, float(lo_x)), min(xmax, float(hi_x))
+            ymin, ymax = max(ymin, float(lo_y)), min(ymax, float(hi_y))
+        return (xmin, xmax, ymin, ymax, float(self.zmin), float(self.zmax))
+
     def extent_record(self) -> dict:
         """JSON-ready record of which points the region holds (everything but its reward):
         what a lattice over it depends on."""

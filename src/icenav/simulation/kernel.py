@@ -16,16 +16,18 @@ Per vehicle and internal step of length h (s), with the effective target min(tar
    - ``euler``: forward Euler, the rates at t;
 
 2. the column's bounds are looked up (``ocean.geometry.point_bounds``): in a navigable column
-   the depth is held within [floor, ceiling] and the ceiling noted; outside one the vehicle
-   stops there (it has left navigable water: the caller classifies it).
+   the depth is held within [floor, ceiling] and the ceiling noted;
+3. the position is classified (``simulation.outcomes.point_ending``): swept to sea or out of
+   navigable water, the vehicle stops there; inside an end region's box the step is marked a
+   candidate, for the caller's exact test of the regions.
 
 Step s of a vehicle is step j = (first_step + s) mod m_d of decision period
 k = decision + ⌊(first_step + s) / m_d⌋ (m_d steps a period of δ s: one call may span several
 periods of an uncontrolled vehicle) and begins at model time min(t0 + (k·δ + j·h), t_limit),
 exactly as the simulator counts it. All vehicles take a period's steps together (blocks of m_d
 steps, parallel over vehicles). Every step's state is recorded; after a vehicle stops its
-last state fills the remaining records. The caller classifies the records (regions, sea,
-walls) and takes each vehicle's first ending.
+last state fills the remaining records. The caller tests the candidate steps against the
+regions and takes each vehicle's first ending.
 """
 
 from __future__ import annotations
@@ -40,16 +42,22 @@ from icenav.ocean.flow import NO_HINTS, point_velocity_at, view_time
 from icenav.ocean.geometry import point_bounds
 from icenav.ocean.grid import point_metric
 from icenav.simulation.integrate import INTEGRATORS
+from icenav.simulation.outcomes import Domain, Outcome, point_ending
 from icenav.simulation.vehicle import buoyancy_speed
 
 #: Ranges the vehicles are split into, run in parallel (a few per thread balances the load).
 KERNEL_CHUNKS = 64
 
+_RUNNING = int(Outcome.RUNNING)
+
 #: Fewer vehicle-steps than this in one call run on one thread.
 PARALLEL_MIN_STEPS = 256
 
-#: Largest size of one call's step records (six float64 per vehicle and step), bytes.
+#: Largest size of one call's step records (five float64 and a flag per vehicle and step),
+#: bytes.
 RECORD_BYTES = 64 * 1024**2
+#: Bytes of the records of one vehicle-step.
+RECORD_STEP_BYTES = 5 * 8 + 1
 
 
 class StepRecords(NamedTuple):
@@ -59,8 +67,10 @@ class StepRecords(NamedTuple):
         x, y, z: (n, m) positions, local m (z held within the column where navigable).
         ascent: (n, m) metres of buoyancy-driven ascent so far.
         ceiling: (n, m) ceiling z of the column at that position, m.
-        left_at: (n,) the step at which the vehicle left navigable water and stopped (m if
-            it did not); later records repeat that step's.
+        candidate: (n, m) navigable and inside an end region's box (``point_ending``).
+        ended_at: (n,) the step at which the vehicle was swept out or left navigable water and
+            stopped (m if it did not); later records repeat that step's.
+        ending: (n,) its ``Outcome`` there (SWEPT or GROUNDED; RUNNING if it did not stop).
     """
 
     x: np.ndarray
@@ -68,7 +78,9 @@ class StepRecords(NamedTuple):
     z: np.ndarray
     ascent: np.ndarray
     ceiling: np.ndarray
-    left_at: np.ndarray
+    candidate: np.ndarray
+    ended_at: np.ndarray
+    ending: np.ndarray
 
 
 @njit(cache=True, inline="always")
@@ -84,18 +96,20 @@ def _step_time(t0, decision, step, h, period, steps_per_decision, t_limit):
 
 @njit(cache=True, error_model="numpy")
 def _advance_range(lo, hi, s0, s1, rk4, x, y, z, ascent, ceiling, target, t0, decision,
-                   first_step, h, t_limit, period, steps_per_decision, flow, metric, columns, tau,
-                   descent, ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling, left_at):
+                   first_step, h, t_limit, period, steps_per_decision, flow, metric, columns,
+                   endings, tau, descent, ascent_rate, out_x, out_y, out_z, out_ascent,
+                   out_ceiling, candidate, ended_at, ending):
     """Vehicles lo..hi−1 through steps s0..s1−1 of the call into the records, from the start
     state (s0 = 0) or the records' state after step s0 − 1; see ``advance``."""
     for p in range(lo, hi):
         if s0 == 0:
             px, py, pz, pa, top = x[p], y[p], z[p], ascent[p], ceiling[p]
             left = out_x.shape[1]
+            ending[p] = _RUNNING
         else:
             px, py, pz = out_x[p, s0 - 1], out_y[p, s0 - 1], out_z[p, s0 - 1]
             pa, top = out_ascent[p, s0 - 1], out_ceiling[p, s0 - 1]
-            left = left_at[p]
+            left = ended_at[p]
         dt = h[p]
         half = 0.5 * dt
         sixth = dt / 6.0
@@ -144,19 +158,23 @@ def _advance_range(lo, hi, s0, s1, rk4, x, y, z, ascent, ceiling, target, t0, de
                 pz = min(max(pz, bottom), top)
             out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
             out_ascent[p, s], out_ceiling[p, s] = pa, top
-            if not ok:
+            code, candidate[p, s] = point_ending(endings, px, py, pz, ok)
+            if code != _RUNNING:
                 left = s
+                ending[p] = code
                 break
         for s in range(max(left + 1, s0), s1):
             out_x[p, s], out_y[p, s], out_z[p, s] = px, py, pz
             out_ascent[p, s], out_ceiling[p, s] = pa, top
-        left_at[p] = left
+            candidate[p, s] = False
+        ended_at[p] = left
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, decision, first_step, h,
-                      t_limit, period, steps_per_decision, flow, metric, columns, tau, descent,
-                      ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling, left_at):
+                      t_limit, period, steps_per_decision, flow, metric, columns, endings, tau,
+                      descent, ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling,
+                      candidate, ended_at, ending):
     """``_advance_range`` over all vehicles, split in ``KERNEL_CHUNKS`` ranges run in
     parallel, a block of ``steps_per_decision`` steps at a time: the vehicles take each block
     together, so the snapshots they need are read from memory once a block rather than once a
@@ -168,8 +186,9 @@ def _advance_parallel(m, rk4, x, y, z, ascent, ceiling, target, t0, decision, fi
         for chunk in prange(KERNEL_CHUNKS):
             _advance_range(chunk * size, min(n, (chunk + 1) * size), s0, s1, rk4, x, y, z,
                            ascent, ceiling, target, t0, decision, first_step, h, t_limit,
-                           period, steps_per_decision, flow, metric, columns, tau, descent,
-                           ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling, left_at)
+                           period, steps_per_decision, flow, metric, columns, endings, tau,
+                           descent, ascent_rate, out_x, out_y, out_z, out_ascent, out_ceiling,
+                           candidate, ended_at, ending)
 
 
 @njit(cache=True, error_model="numpy")
@@ -183,15 +202,16 @@ def _step_times(t0, decision, step, h, period, steps_per_decision, t_limit):
 
 
 class FlightKernel:
-    """The compiled step of one cavity, vehicle and integrator (``advance``)."""
+    """The compiled step of one cavity, vehicle, integrator and ``domain`` (``advance``)."""
 
-    def __init__(self, cavity, vehicle: VehicleConfig, integrator: str):
+    def __init__(self, cavity, vehicle: VehicleConfig, integrator: str, domain: Domain):
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator {integrator!r} is not known; allowed: "
                              f"{', '.join(INTEGRATORS)}")
         self.flow = cavity.flow
         self.metric = cavity.grid.metric_view
         self.columns = cavity.geometry.columns
+        self.endings = domain.view
         self.rk4 = integrator == "rk4"
         self.rates = (float(vehicle.depth_time_constant_s), float(vehicle.descent_rate_m_s),
                       float(vehicle.ascent_rate_m_s))
@@ -199,7 +219,7 @@ class FlightKernel:
     @staticmethod
     def max_steps(n: int) -> int:
         """Most steps one call records for n vehicles (``RECORD_BYTES``)."""
-        return max(1, RECORD_BYTES // (48 * max(1, n)))
+        return max(1, RECORD_BYTES // (RECORD_STEP_BYTES * max(1, n)))
 
     def advance(self, steps: int, state: tuple[np.ndarray, ...], ceiling: np.ndarray,
                 target: np.ndarray, t0: np.ndarray, decision: np.ndarray,
@@ -235,9 +255,10 @@ class FlightKernel:
                   for a in (*state, ceiling, target, t0)]
         n = arrays[0].size
         records = StepRecords(*(np.empty((n, steps)) for _ in range(5)),
-                              np.empty(n, dtype=np.int64))
+                              np.empty((n, steps), dtype=np.bool_), np.empty(n, dtype=np.int64),
+                              np.empty(n, dtype=np.int8))
         common = (*arrays, decision, first_step, h, float(t_limit), float(period), spd, view,
-                  self.metric, self.columns, *self.rates, *records)
+                  self.metric, self.columns, self.endings, *self.rates, *records)
         if n * steps >= PARALLEL_MIN_STEPS:
             _advance_parallel(int(steps), self.rk4, *common)
         else:  # waking the threads would cost more than it saves

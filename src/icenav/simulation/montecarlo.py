@@ -12,7 +12,8 @@ own copy of the controller and sensor state (``copy.copy``) and decides on its o
 
 The steps themselves are compiled (``simulation.kernel``): where the record is held whole, the
 vehicles under way take a whole decision period's internal steps in one call, parallel over
-vehicles, and every step's positions are then classified at once; interleaved groups take one
+vehicles, each step's position classified there (the end regions tested exactly afterwards,
+at the steps inside a region's box); interleaved groups take one
 internal step per call. An uncontrolled policy (``uncontrolled = True``, ``guidance.Drift``)
 needs no command to fly on: its vehicles take all its whole decision periods in one call, and
 its decisions are then taken in turn on the periods' first states. So the Python loop runs over
@@ -64,42 +65,12 @@ from icenav.ocean.geometry import Geometry
 from icenav.ocean.regions import Region, start_problem
 from icenav.simulation.integrate import internal_step
 from icenav.simulation.kernel import FlightKernel
-from icenav.simulation.outcomes import Outcome, Rollouts
+from icenav.simulation.outcomes import Domain, Outcome, Rollouts
 from icenav.simulation.sensing import PerfectSensor, Sensor
 from icenav.simulation.vehicle import clip_to_rating, energy_used
 from icenav.streams import Stream, VehicleStreams
 
 SECONDS_PER_DAY = 86400.0
-
-
-class Domain:
-    """Where a vehicle counts as swept out: out at sea, or out of the model's domain through open
-    water. Leaving the wet columns' bounding box where the outermost water is ice-covered (a
-    closed cavity's wall) is no way out to sea: such a vehicle is grounded.
-
-    Attributes:
-        box: (xmin, xmax, ymin, ymax) of the wet columns' centres, local m.
-        sea: (ny, nx) ice-free wet columns farther than the margin from the ice front.
-        open_water: (ny, nx) ice-free wet columns (through which a vehicle can leave the box).
-    """
-
-    def __init__(self, geometry: Geometry, sea_margin_km: float):
-        self.geometry = geometry
-        grid = geometry.grid
-        jj, ii = np.nonzero(geometry.wet)
-        self.box = (float(grid.xc[ii.min()]), float(grid.xc[ii.max()]),
-                    float(grid.yc[jj.min()]), float(grid.yc[jj.max()]))
-        self.sea = geometry.sea(sea_margin_km * 1000.0)
-        self.open_water = geometry.wet & ~geometry.ice
-
-    def swept(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Whether points (x, y) are in a sea column, or outside the wet bounding box next to
-        open water (the outermost column they left by is ice-free water)."""
-        xmin, xmax, ymin, ymax = self.box
-        outside = (x < xmin) | (x > xmax) | (y < ymin) | (y > ymax)
-        j, i = self.geometry.column_of(x, y)
-        edge_j, edge_i = self.geometry.column_of(np.clip(x, xmin, xmax), np.clip(y, ymin, ymax))
-        return (outside & self.open_water[edge_j, edge_i]) | self.sea[j, i]
 
 
 def _start_positions(start_xyz, n: int, geometry: Geometry) -> np.ndarray:
@@ -332,10 +303,10 @@ class _Flight:
         self.regions, self.vehicle, self.experiment = regions, vehicle, experiment
         self.horizon = experiment.horizon_days * SECONDS_PER_DAY
         self.period = planner.decision_period_s
-        self.domain = Domain(cavity.geometry, planner.sea_margin_km)
+        self.domain = Domain(cavity.geometry, planner.sea_margin_km, regions)
         self.step = internal_step(cavity, self.period, experiment.max_cell_fraction,
                                   vehicle.depth_time_constant_s)
-        self.kernel = FlightKernel(cavity, vehicle, experiment.integrator)
+        self.kernel = FlightKernel(cavity, vehicle, experiment.integrator, self.domain)
         # a group asks for a whole decision period's steps at once where the record is held
         # whole (then there is one group); interleaved groups take one step at a time
         self.whole_periods = cavity.flow.cache_info().whole_record or cavity.flow.times.size == 1
@@ -378,7 +349,8 @@ class _Flight:
 
     def take_steps(self, requests: list[_StepRequest]) -> list[tuple]:
         """Take the groups' internal steps (as many for each) in one compiled call
-        (``simulation.kernel``) and classify every step's positions (``classify``): for each
+        (``simulation.kernel``, which classifies every step's position but the end regions', whose
+        exact test here takes only the steps it marks as candidates): for each
         group, its vehicles' (x, y, held z, ascent, ceiling) at their end or after the last
         step, their outcome and region index there, the steps they took, and their (x, y, z)
         (n, boundaries) at the ends of the decision periods the steps run through."""
@@ -402,36 +374,27 @@ class _Flight:
             joined("first_step"), joined("h"), self.cavity.flow.t_end, self.period,
             max(request.steps_per_decision for request in requests))
         n = state[0].size
-        navigable = np.arange(steps) < records.left_at[:, None]
-        outcome, index = self.classify(records.x.ravel(), records.y.ravel(), records.z.ravel(),
-                                       navigable.ravel())
-        outcome, index = outcome.reshape(n, steps), index.reshape(n, steps)
-        ended = outcome != Outcome.RUNNING
-        last = np.where(ended.any(axis=1), np.argmax(ended, axis=1), steps - 1)
+        ended = records.ended_at < steps
+        last = np.where(ended, records.ended_at, steps - 1)
+        outcome = np.where(ended, records.ending, np.int8(Outcome.RUNNING))
+        index = np.full(n, -1, dtype=np.int64)
+        # the end regions' exact test at the steps the kernel found inside a region's box (at
+        # or before each vehicle's other ending, over which a region wins): the first hit
+        vehicles, at = np.nonzero(records.candidate)
+        region = self.domain.region_at(records.x[vehicles, at], records.y[vehicles, at],
+                                       records.z[vehicles, at])
+        hit = region >= 0
+        reached, first = np.unique(vehicles[hit], return_index=True)
+        outcome[reached] = Outcome.REACHED
+        last[reached] = at[hit][first]
+        index[reached] = region[hit][first]
         rows = np.arange(n)
         ends = (np.arange(boundaries) + 1) * requests[0].steps_per_decision - 1
         result = (*(a[rows, last] for a in (records.x, records.y, records.z, records.ascent,
-                                            records.ceiling, outcome, index)), last + 1,
+                                            records.ceiling)), outcome, index, last + 1,
                   *(a[:, ends] for a in (records.x, records.y, records.z)))
         bounds = np.cumsum(sizes)[:-1]
         return list(zip(*(np.split(a, bounds) for a in result), strict=True))
-
-    def classify(self, px, py, pz, ok):
-        """(outcome, region index) of points whose column is navigable where ``ok``
-        (``Geometry.bounds_at``), their depth held within it there (so they are navigable:
-        the regions are tested by extent alone, ``Region.holds``)."""
-        geometry = self.cavity.geometry
-        outcome = np.zeros(px.size, dtype=np.int8)
-        index = np.full(px.size, -1, dtype=np.int64)
-        for r, region in enumerate(self.regions):
-            hit = (outcome == Outcome.RUNNING) & ok
-            hit[hit] = region.holds(geometry, px[hit], py[hit], pz[hit])
-            outcome[hit] = Outcome.REACHED
-            index[hit] = r
-        free = outcome == Outcome.RUNNING
-        outcome[free & self.domain.swept(px, py)] = Outcome.SWEPT
-        outcome[(outcome == Outcome.RUNNING) & ~ok] = Outcome.GROUNDED
-        return outcome, index
 
     def fly(self, controller: Controller, sensor: Sensor, start: np.ndarray, t0: np.ndarray,
             streams: VehicleStreams, bar: tqdm) -> Generator[_StepRequest, tuple, Rollouts]:
@@ -443,7 +406,7 @@ class _Flight:
         n = t0.size
         vehicle, step = self.vehicle, self.step
         horizon, period, n_decisions = self.horizon, self.period, self.n_decisions
-        classify = self.classify
+        classify = self.domain.classify
         max_steps = self.kernel.max_steps(n)
         controller.reset(n, streams)
         sensor.reset(streams)

@@ -1,12 +1,18 @@
-"""Per-vehicle outcomes as integer status codes, and the record of a batch of rollouts."""
+"""Per-vehicle outcomes as integer status codes, how a position ends a flight (the domain and
+the end regions, tested per point in compiled code), and the record of a batch of rollouts."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
+
+from icenav.ocean.geometry import Geometry, column_at
+from icenav.ocean.regions import Region
 
 
 class Outcome(IntEnum):
@@ -20,6 +26,133 @@ class Outcome(IntEnum):
 
 
 OUTCOME_MEANINGS = {o: o.name.lower() for o in Outcome}
+
+_RUNNING, _SWEPT, _GROUNDED = int(Outcome.RUNNING), int(Outcome.SWEPT), int(Outcome.GROUNDED)
+
+
+class EndingView(NamedTuple):
+    """What a compiled kernel needs to tell how a position ends a flight (``point_ending``):
+    the wet columns' bounding box (local m), the columns' west and south faces (local m), the
+    sea and the ice-free wet columns (ny, nx), and a box (xmin, xmax, ymin, ymax, zmin, zmax;
+    local m, z negative down) holding each end region (r, 6; ``Region.bounds``)."""
+
+    xmin: float
+    xmax: float
+    ymin: float
+    ymax: float
+    xg: np.ndarray
+    yg: np.ndarray
+    sea: np.ndarray
+    open_water: np.ndarray
+    region_bounds: np.ndarray
+
+
+@njit(cache=True, inline="always")
+def point_ending(view, x, y, z, ok):
+    """(outcome, candidate) of a position (local m) whose column is navigable where ``ok``:
+    SWEPT in a sea column, or outside the wet bounding box next to open water (the outermost
+    column it left by is ice-free); else GROUNDED where not ``ok``; else RUNNING. ``candidate``:
+    navigable and inside some end region's box, where the caller's exact test
+    (``Domain.region_at``) decides, and a region reached there wins over SWEPT."""
+    candidate = False
+    if ok:
+        bounds = view.region_bounds
+        for r in range(bounds.shape[0]):
+            if (bounds[r, 0] <= x <= bounds[r, 1] and bounds[r, 2] <= y <= bounds[r, 3]
+                    and bounds[r, 4] <= z <= bounds[r, 5]):
+                candidate = True
+                break
+    nx, ny = view.xg.shape[0], view.yg.shape[0]
+    j, i = column_at(view.xg, view.yg, nx, ny, x, y)
+    swept = view.sea[j, i]
+    if not swept and (x < view.xmin or x > view.xmax or y < view.ymin or y > view.ymax):
+        j, i = column_at(view.xg, view.yg, nx, ny, min(max(x, view.xmin), view.xmax),
+                         min(max(y, view.ymin), view.ymax))
+        swept = view.open_water[j, i]
+    if swept:
+        return _SWEPT, candidate
+    if not ok:
+        return _GROUNDED, candidate
+    return _RUNNING, candidate
+
+
+@njit(cache=True, error_model="numpy")
+def _point_endings(view, x, y, z, ok):
+    """``point_ending`` of every point of flat x, y, z, ok: (outcome int8, candidate bool)."""
+    n = x.shape[0]
+    outcome = np.empty(n, dtype=np.int8)
+    candidate = np.empty(n, dtype=np.bool_)
+    for p in range(n):
+        outcome[p], candidate[p] = point_ending(view, x[p], y[p], z[p], ok[p])
+    return outcome, candidate
+
+
+class Domain:
+    """Where a flight ends: out at sea, out of the model's domain through open water, out of
+    navigable water, or in an end region. Leaving the wet columns' bounding box where the
+    outermost water is ice-covered (a closed cavity's wall) is no way out to sea: such a vehicle
+    is grounded.
+
+    Attributes:
+        box: (xmin, xmax, ymin, ymax) of the wet columns' centres, local m.
+        sea: (ny, nx) ice-free wet columns farther than the margin from the ice front.
+        open_water: (ny, nx) ice-free wet columns (through which a vehicle can leave the box).
+        regions: the end regions, in order (the first holding a point wins).
+        view: the ``EndingView`` of all of it, for compiled kernels.
+    """
+
+    def __init__(self, geometry: Geometry, sea_margin_km: float,
+                 regions: Sequence[Region] = ()):
+        self.geometry = geometry
+        grid = geometry.grid
+        jj, ii = np.nonzero(geometry.wet)
+        self.box = (float(grid.xc[ii.min()]), float(grid.xc[ii.max()]),
+                    float(grid.yc[jj.min()]), float(grid.yc[jj.max()]))
+        self.sea = geometry.sea(sea_margin_km * 1000.0)
+        self.open_water = geometry.wet & ~geometry.ice
+        self.regions = list(regions)
+        bounds = np.array([region.bounds(geometry) for region in self.regions],
+                          dtype=np.float64).reshape(-1, 6)
+        self.view = EndingView(*self.box, *(np.ascontiguousarray(faces, dtype=np.float64)
+                                            for faces in (grid.xg, grid.yg)),
+                               np.ascontiguousarray(self.sea),
+                               np.ascontiguousarray(self.open_water), bounds)
+
+    def swept(self, x, y) -> np.ndarray:
+        """Whether points (x, y) are in a sea column, or outside the wet bounding box next to
+        open water (the outermost column they left by is ice-free water)."""
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
+                                   np.asarray(y, dtype=np.float64))
+        flat = np.ascontiguousarray(x).ravel()
+        outcome, _ = _point_endings(self.view, flat, np.ascontiguousarray(y).ravel(),
+                                    np.zeros(flat.size), np.ones(flat.size, dtype=np.bool_))
+        return (outcome == Outcome.SWEPT).reshape(x.shape)
+
+    def region_at(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Index of the first end region holding each navigable point (−1: none;
+        ``Region.holds``)."""
+        index = np.full(x.size, -1, dtype=np.int64)
+        for r, region in enumerate(self.regions):
+            free = index < 0
+            free[free] = region.holds(self.geometry, x[free], y[free], z[free])
+            index[free] = r
+        return index
+
+    def classify(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, ok: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """(outcome int8, region index int64, −1 for none) of flat points whose column is
+        navigable where ``ok``, their depth held within it there: REACHED in an end region
+        (the first listed wins), else as ``point_ending``."""
+        outcome, candidate = _point_endings(self.view, *(np.ascontiguousarray(a, dtype=np.float64)
+                                                         for a in (x, y, z)),
+                                            np.ascontiguousarray(ok, dtype=np.bool_))
+        index = np.full(x.size, -1, dtype=np.int64)
+        points = np.flatnonzero(candidate)
+        region = self.region_at(x[points], y[points], z[points])
+        hit = points[region >= 0]
+        outcome[hit] = Outcome.REACHED
+        index[hit] = region[region >= 0]
+        return outcome, index
 
 #: Diagnostics that count events over a batch (``Rollouts.diagnostics``): merged batches add
 #: them; every other entry must agree.
