@@ -349,11 +349,11 @@ class _Flight:
 
     def take_steps(self, requests: list[_StepRequest]) -> list[tuple]:
         """Take the groups' internal steps (as many for each) in one compiled call
-        (``simulation.kernel``, which classifies every step's position but the end regions', whose
-        exact test here takes only the steps it marks as candidates): for each
-        group, its vehicles' (x, y, held z, ascent, ceiling) at their end or after the last
-        step, their outcome and region index there, the steps they took, and their (x, y, z)
-        (n, boundaries) at the ends of the decision periods the steps run through."""
+        (``simulation.kernel``, which classifies every step's position; the end regions are
+        tested here, at the steps it marks as candidates): for each group, its vehicles' (x, y,
+        held z, ascent, ceiling) at their end or after the last step, their outcome and region
+        index there, the steps they took, and their (x, y, z) (n, boundaries) at the ends of the
+        decision periods the steps run through."""
         sizes = [request.t0.size for request in requests]
         steps = requests[0].steps
         if any(request.steps != steps for request in requests):
