@@ -30,8 +30,12 @@ Simulation: :func:`simulate`, :class:`Rollouts`, :class:`Outcome`. The experimen
 """
 
 import importlib
+from pathlib import Path
 
+from icenav import _kernel_cache
 from icenav._version import __version__ as __version__
+
+_kernel_cache.refresh(Path(__file__).parent)  # before any kernel is loaded from numba's cache
 
 #: Public name -> the module that defines it. The names load on first use (PEP 562), so that
 #: ``import icenav.config`` or ``icenav --help`` does not load numba, dask and the whole
