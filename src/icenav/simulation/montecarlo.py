@@ -13,12 +13,12 @@ own copy of the controller and sensor state (``copy.copy``) and decides on its o
 The steps themselves are compiled (``simulation.kernel``): where the record is held whole, the
 vehicles under way take a whole decision period's internal steps in one call, parallel over
 vehicles, each step's position classified there (the end regions tested exactly afterwards,
-at the steps inside a region's box); interleaved groups take one
-internal step per call. An uncontrolled policy (``uncontrolled = True``, ``guidance.Drift``)
-needs no command to fly on: its vehicles take all its whole decision periods in one call, and
-its decisions are then taken in turn on the periods' first states. So the Python loop runs over
-decisions (and, interleaved, internal steps) only, and everything inside is compiled or
-vectorised over the vehicles under way.
+at the steps inside a region's box); interleaved groups take one internal step per call. An
+uncontrolled policy (``uncontrolled = True``, ``guidance.Drift``) needs no command to fly on:
+its vehicles take all its whole decision periods in one call, and its decisions are then taken
+in turn on the periods' first states. So the Python loop runs over decisions (and, interleaved,
+internal steps) only, and everything inside is compiled or vectorised over the vehicles under
+way.
 
 Per internal step (``integrate.internal_step``) each running vehicle is advanced by the chosen
 integrator, then classified:
@@ -300,7 +300,7 @@ class _Flight:
     def __init__(self, cavity, regions: list[Region], vehicle: VehicleConfig,
                  planner: PlannerConfig, experiment: ExperimentConfig):
         self.cavity = cavity
-        self.regions, self.vehicle, self.experiment = regions, vehicle, experiment
+        self.vehicle, self.experiment = vehicle, experiment
         self.horizon = experiment.horizon_days * SECONDS_PER_DAY
         self.period = planner.decision_period_s
         self.domain = Domain(cavity.geometry, planner.sea_margin_km, regions)

@@ -148,10 +148,8 @@ class Domain:
                                             np.ascontiguousarray(ok, dtype=np.bool_))
         index = np.full(x.size, -1, dtype=np.int64)
         points = np.flatnonzero(candidate)
-        region = self.region_at(x[points], y[points], z[points])
-        hit = points[region >= 0]
-        outcome[hit] = Outcome.REACHED
-        index[hit] = region[region >= 0]
+        index[points] = self.region_at(x[points], y[points], z[points])
+        outcome[index >= 0] = Outcome.REACHED
         return outcome, index
 
 #: Diagnostics that count events over a batch (``Rollouts.diagnostics``): merged batches add
