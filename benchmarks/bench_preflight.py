@@ -1,6 +1,6 @@
 """The pre-flight estimate against whole runs: for each case, ``icenav run`` in a child process
 (the lattice stride left to the grid), its measured time per stage and peak resident memory
-beside the estimate ``icenav.mission.resolve`` makes for the same mission, and their ratios;
+beside the estimate ``icenav.mission.resolved`` makes for the same mission, and their ratios;
 also each stage's measured cost per unit of work (what ``icenav.mission.preflight``'s per-unit
 costs are set from).
 

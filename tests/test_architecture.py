@@ -112,7 +112,7 @@ def test_no_import_circles():
 
 def test_the_graph_is_read():
     """The import parser sees the known arrows (so the tests above cannot pass vacuously)."""
-    assert "icenav.ocean.sources" in GRAPH["icenav.mission.resolve"]
+    assert "icenav.ocean.sources" in GRAPH["icenav.mission.resolved"]
     assert "icenav.app" in GRAPH["icenav.cli"]
     assert "icenav.ocean.files" in GRAPH["icenav.ocean.sources"]  # a function-local import
     assert "icenav.streams" in GRAPH["icenav.simulation.montecarlo"]

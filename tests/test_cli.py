@@ -221,6 +221,21 @@ def test_bad_command_lines_exit_2(tmp_path, arguments, fragments):
     assert_user_error(icenav(*arguments, cwd=tmp_path), *fragments)
 
 
+@pytest.mark.parametrize("command", ["run", "solve", "inspect", "init", "release", "fleet",
+                                     "full-mission"])
+def test_a_mistake_in_the_mission_is_reported_before_the_library_loads(tmp_path, command):
+    """Checking a mission needs only its models: its mistakes are reported without importing
+    the library and its stack (``icenav.app``, xarray, numba, SciPy: about 3 s)."""
+    heavy = ("icenav.app", "icenav.mission.resolved", "xarray", "numba", "scipy", "matplotlib")
+    code = (f"import sys; from icenav.cli import main; "
+            f"code = main([{command!r}, '--set', 'planner.discount=2', '--quiet']); "
+            f"print(code, [m for m in {heavy!r} if m in sys.modules])")
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=HANG_GUARD_S, env=environment())
+    assert "planner.discount = 2: Input should be less than 1" in result.stderr, result.stderr
+    assert result.stdout.split(maxsplit=1) == ["2", "[]\n"], result.stdout
+
+
 def test_unknown_option_is_a_usage_error(tmp_path):
     result = icenav("run", "--rollout", "5", cwd=tmp_path)  # no abbreviations of --rollouts
     assert result.returncode == 2 and "unrecognized arguments" in result.stderr

@@ -2,11 +2,13 @@
 science here).
 
 Every command reads a mission (:mod:`icenav.mission`) and calls its library function in
-:mod:`icenav.app`; both are imported inside the commands, so ``--help`` and usage errors answer
-without loading the library. The mission is: the file of ``--config FILE`` (default:
-all defaults), then the ``--set key.path=value`` overrides in order (the value a TOML value),
-then the command's dedicated options (``--data``, ``--rollouts``, ``--start``, ...), which are
-overrides of key paths too. The whole mission is checked before anything runs.
+:mod:`icenav.app`; both are imported inside the commands, the library only once the mission has
+passed its checks, so ``--help``, usage errors and a mission's mistakes answer without loading
+it (in a fraction of a second rather than the library's 3 s). The mission is: the file of
+``--config FILE`` (default: all defaults), then the ``--set key.path=value`` overrides in order
+(the value a TOML value), then the command's dedicated options (``--data``, ``--rollouts``,
+``--start``, ...), which are overrides of key paths too. The whole mission is checked before
+anything runs.
 
 Exit codes: 0 success; 2 bad input (mission, command-line value, data, output folder in use),
 with a message and no traceback; 1 internal error, with its traceback; 130 interrupted (the
@@ -100,13 +102,14 @@ def _source(args: argparse.Namespace) -> str:
 
 # ------------------------------------------------------------------------ commands
 def cmd_init(args: argparse.Namespace) -> int:
-    from icenav import app
     from icenav.mission import render_mission
 
     mission = _mission(args)
     if str(args.file) == "-":
         sys.stdout.write(render_mission(mission))
         return EXIT_OK
+    from icenav import app
+
     app.init(args.file, mission, overwrite=args.force)
     print(f"wrote {args.file}: every key with its default, unit and meaning; edit it and run "
           f"`icenav run --config {args.file}`")
@@ -114,26 +117,29 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    mission = _mission(args)
     from icenav import app
     from icenav.ocean.summary import format_summary
 
-    info = app.inspect_data(_mission(args), _source(args))
+    info = app.inspect_data(mission, _source(args))
     print(json.dumps(info, indent=2) if args.json else format_summary(info))
     return EXIT_OK
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
+    mission = _mission(args)
     from icenav import app
 
-    print(app.solve(_mission(args), args.out, progress=not args.quiet, source=_source(args),
+    print(app.solve(mission, args.out, progress=not args.quiet, source=_source(args),
                 scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory))
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    mission = _mission(args)
     from icenav import app
 
-    result = app.run(_mission(args), args.out, progress=not args.quiet, source=_source(args),
+    result = app.run(mission, args.out, progress=not args.quiet, source=_source(args),
                  scheduler=args.scheduler, workers=args.workers, worker_memory=args.worker_memory)
     print(result.table_text)
     print(f"\nOutputs written to {args.out}")
@@ -141,9 +147,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_release(args: argparse.Namespace) -> int:
+    mission = _mission(args)
     from icenav import app
 
-    result = app.release(_mission(args), args.out, progress=not args.quiet, source=_source(args))
+    result = app.release(mission, args.out, progress=not args.quiet, source=_source(args))
     print(result.text)
     print(f"\nOutputs written to {args.out} (release.csv, release.json, release_map.png, "
           "release_times.png, release_sweep.csv, release_sweep.png)")
@@ -151,18 +158,20 @@ def cmd_release(args: argparse.Namespace) -> int:
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
+    mission = _mission(args)
     from icenav import app
 
-    result = app.fleet(_mission(args), args.out, progress=not args.quiet, source=_source(args))
+    result = app.fleet(mission, args.out, progress=not args.quiet, source=_source(args))
     print(result.text)
     print(f"\nOutputs written to {args.out} (fleet.json, fleet.csv, fleet.png)")
     return EXIT_OK
 
 
 def cmd_full_mission(args: argparse.Namespace) -> int:
+    mission = _mission(args)
     from icenav import app
 
-    result = app.full_mission(_mission(args), args.out, progress=not args.quiet,
+    result = app.full_mission(mission, args.out, progress=not args.quiet,
                               source=_source(args))
     print(result.text)
     print(f"\nOutputs written to {args.out} (full_mission.json, full_mission.csv, "

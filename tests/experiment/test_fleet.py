@@ -22,7 +22,7 @@ from icenav.experiment.fleet import (
     tuned_assignment,
 )
 from icenav.mission import resolve
-from icenav.mission.resolve import FORECAST_START
+from icenav.mission.resolved import FORECAST_START
 
 
 def every_split(vehicles: int, zones: int):

@@ -10,7 +10,7 @@ from support import TINY_DOCUMENT, assert_user_error, icenav, write_tiny_mission
 from icenav.app import full_mission
 from icenav.config import Mission
 from icenav.mission import resolve
-from icenav.mission.resolve import FORECAST_START
+from icenav.mission.resolved import FORECAST_START
 from icenav.ocean.regions import open_water
 
 pytestmark = pytest.mark.slow

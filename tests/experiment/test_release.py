@@ -16,7 +16,7 @@ from icenav.app import release, run
 from icenav.config import Mission
 from icenav.experiment.release import CONFIRMED, RELEASE_TIME_BINS, SWEEP_VEHICLES
 from icenav.mission import resolve
-from icenav.mission.resolve import FORECAST_START
+from icenav.mission.resolved import FORECAST_START
 from icenav.planning import plan
 from icenav.planning.reach import (
     ReachForecast,

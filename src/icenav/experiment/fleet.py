@@ -49,7 +49,7 @@ from icenav.experiment.protocol import (
     state_forecast,
     with_forecast_start,
 )
-from icenav.mission.resolve import ResolvedMission
+from icenav.mission.resolved import ResolvedMission
 from icenav.ocean.geometry import Geometry
 from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning import Lattice

@@ -36,7 +36,7 @@ from icenav.experiment.protocol import (
     sources_record,
     with_forecast_start,
 )
-from icenav.mission.resolve import ResolvedMission
+from icenav.mission.resolved import ResolvedMission
 from icenav.ocean.regions import build_region, open_water
 from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning import Lattice

@@ -44,7 +44,7 @@ from icenav.config import ExperimentConfig
 from icenav.errors import MissionError
 from icenav.experiment.stages import PlanningStages, StageCache
 from icenav.guidance.registry import build_controller
-from icenav.mission.resolve import FORECAST_START, ResolvedMission
+from icenav.mission.resolved import FORECAST_START, ResolvedMission
 from icenav.ocean.cavity import Cavity
 from icenav.ocean.regions import Region, start_problem
 from icenav.outputs import (
@@ -418,7 +418,7 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
     ``out_dir`` (the stage cache in ``out_dir/cache``).
 
     Args:
-        resolved: the mission checked against its data (``icenav.mission.resolve``); its
+        resolved: the mission checked against its data (``icenav.mission.resolved``); its
             cavity's flow is the truth the vehicles drift in.
         out_dir: output folder.
         progress: show progress bars.

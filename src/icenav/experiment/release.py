@@ -53,7 +53,7 @@ from icenav.experiment.protocol import (
     with_forecast_start,
 )
 from icenav.experiment.stages import PlanningStages
-from icenav.mission.resolve import ResolvedMission
+from icenav.mission.resolved import ResolvedMission
 from icenav.ocean.regions import start_problem
 from icenav.outputs import output_folder, outputs_in_progress
 from icenav.planning.reach import (

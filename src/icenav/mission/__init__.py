@@ -11,7 +11,7 @@ at once, each naming its key path and what is allowed:
    ``_days``), types (strict: ``"0.5"`` is not a number, ``1.0`` is not an integer), ranges (the
    models' constraints: positive rates, γ in (0, 1), ...), NaN or Inf, and rules between keys
    (box corners in order, polygons of at least three vertices, unique region names);
-2. :func:`resolve` (``mission.resolve``) — against the data, once: the source opens, the
+2. :func:`resolve` (``mission.resolved``) — against the data, once: the source opens, the
    lattice strides fit the domain, every end region holds navigable water within the depth
    rating and lattice nodes, the start lies in navigable water outside the end regions, and a
    non-periodic record covers the horizon.
@@ -19,12 +19,34 @@ at once, each naming its key path and what is allowed:
 The command-line options of ``icenav`` are overrides of key paths (``mission.keys``:
 ``--set key.path=value``), so a mission file, ``--set`` and the dedicated options all pass
 through the same checks; ``mission.render`` writes a mission back as a commented file.
+
+The first pass needs only the configuration models; ``resolve`` and ``ResolvedMission`` are
+imported on first use (they bring in the ocean and planning stack, about 1.5 s), so a mission
+with a mistake is reported at once.
 """
+
+from __future__ import annotations
+
+import importlib
 
 from icenav.mission.keys import field_docs, set_key
 from icenav.mission.load import load_mission, target_region, validate
 from icenav.mission.render import render_mission, write_mission
-from icenav.mission.resolve import ResolvedMission, resolve
+
+_ON_FIRST_USE = dict.fromkeys(("ResolvedMission", "resolve"), "icenav.mission.resolved")
 
 __all__ = ["ResolvedMission", "field_docs", "load_mission", "render_mission", "resolve",
            "set_key", "target_region", "validate", "write_mission"]
+
+
+def __getattr__(name: str):
+    module = _ON_FIRST_USE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'icenav.mission' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
