@@ -681,6 +681,18 @@ class PlanConfig(_Strict):
         allow_overlap: when planning on [data]'s own record, allow the flight (data.window_days,
             else experiment.release_window_days) to overlap the planning window (an in-sample
             check); refused otherwise.
+        split_windows: split each planning record (or window) into this many consecutive
+            parts of (nearly) equal numbers of snapshots, each a planning record of its own
+            (its weight shared by its parts in proportion to their snapshots): the regimes of
+            one record, for ``combine = "worst"``. 1: no split.
+        combine: how several planning records (paths, windows, or the parts of
+            split_windows) make one plan. "pool": their flow samples are pooled into one MDP
+            (``weights``): the plan expects the flow to switch among them at every decision.
+            "worst": a robust plan against model error: one MDP per record, and in every
+            state the action whose worst Q* over them is best, so the plan holds in whichever
+            record's regime the flight meets; it can be too cautious where one record is much
+            harsher than the others (weights do not apply). The flow model of the particle
+            beliefs and the forecast pools the records either way.
     """
 
     path: str | tuple[str, ...] | None = Field(None, min_length=1,
@@ -693,6 +705,8 @@ class PlanConfig(_Strict):
     window_days: tuple[float, float] | tuple[tuple[float, float], ...] | None = Field(
         None, examples=[(0.0, 7.5)])
     allow_overlap: bool = False
+    split_windows: int = Field(1, ge=1, le=64)
+    combine: Literal["pool", "worst"] = "pool"
 
     @model_validator(mode="after")
     def _one_source(self) -> PlanConfig:
@@ -716,6 +730,13 @@ class PlanConfig(_Strict):
                     else "plan.path")
             raise ValueError(f"weights must be one positive number per {what} ({count}), got "
                              f"{list(self.weights)}")
+        if self.combine == "worst":
+            if count * self.split_windows < 2:
+                raise ValueError("combine = 'worst' needs several planning records: several "
+                                 "paths or windows, or split_windows above 1")
+            if self.weights is not None:
+                raise ValueError("weights weigh pooled samples: they do not apply with "
+                                 "combine = 'worst'")
         return self
 
     @property

@@ -23,7 +23,7 @@ from icenav.config import (
     PlannerConfig,
     StartConfig,
 )
-from icenav.errors import MissionError
+from icenav.errors import CavityDataError, MissionError
 from icenav.mission import resolve, validate
 from icenav.ocean.analytic import make_dataset
 from icenav.ocean.cavity import Cavity
@@ -452,3 +452,71 @@ def test_the_truths_time_step_is_inherited_by_mitgcm_planning_output_only():
     assert folder.delta_t_s == 300.0 and netcdf.delta_t_s is None
     assert folder.cyclic and netcdf.cyclic
     assert PlanConfig(path="/runs/model", delta_t_s=60.0).sources(truth)[0].delta_t_s == 60.0
+
+
+def regime_channel(path, *, regimes: tuple[float, ...], days: float = 4.0):
+    """The channel of ``channel`` whose lower layer (z < −50 m) flows east at ``SPEED`` always
+    while its upper layer (level 1, centred at −37.5 m) flows at ``regimes[k]`` × ``SPEED`` in
+    the k-th of ``len(regimes)`` equal stretches of the record (6-hourly, ``days`` long)."""
+    hfac = np.ones((5, 5, 40))
+    hfac[0] = 0.0
+    times = np.arange(int(round(days * 4)) + 1) * 6 * 3600.0
+    stretch = np.array_split(np.arange(times.size), len(regimes))
+    factor = np.empty(times.size)
+    for k, indices in enumerate(stretch):
+        factor[indices] = regimes[k]
+
+    def u(x, y, z, t):
+        upper = np.interp(t, times, factor) * SPEED
+        return np.where(z > -50.0, upper, SPEED) + 0 * x + 0 * y
+
+    ds = make_dataset(shape=(5, 5, 40), spacing=(25.0, 1000.0, 1000.0), times=times, u=u,
+                      hfac_c=hfac, attrs={"icenav_cyclic": 1})
+    return save_dataset(ds, path)
+
+
+def test_the_worst_case_plan_holds_the_layer_that_flows_home_in_every_regime(tmp_path):
+    """A known answer for ``plan.combine = "worst"``. The planning record has two regimes: in
+    the first its upper layer flows east at 4 × SPEED, in the second west at SPEED; the lower
+    layer flows east at SPEED in both. Pooled, the upper layer's samples average +1.6 × SPEED
+    (9 snapshots of +4, 8 of −1): the pooled plan climbs into it. Split into its two regimes,
+    the worst case of the upper layer is the westward one: the robust plan holds the lower
+    layer. In a truth that stays in the second regime, the robust plan's vehicles arrive at the
+    lower layer's speed (28.5 km at SPEED: 158 h), the pooled plan's are carried west."""
+    model = regime_channel(tmp_path / "model.nc", regimes=(4.0, -1.0))
+    truth = regime_channel(tmp_path / "truth.nc", regimes=(-1.0,))
+    outcomes = {}
+    for combine, split in (("pool", 1), ("worst", 2)):
+        mission = channel_mission(truth, model=model).model_copy(update={
+            "plan": PlanConfig(path=str(model), split_windows=split, combine=combine)})
+        result = run(mission, tmp_path / combine, progress=False).results
+        outcomes[combine] = result["policies"]["mdp"]
+        assert result["parameters"]["planning_data"]["combine"] == combine
+    assert outcomes["pool"]["reached_fraction"] == 0.0
+    assert outcomes["worst"]["reached_fraction"] == 1.0
+    assert outcomes["worst"]["median_time_h"] == pytest.approx(28500.0 / SPEED / 3600.0,
+                                                               rel=0.03)
+    solver = json.loads((tmp_path / "worst" / "results.json").read_text())[
+        "parameters"]["policy_store"]["solver"]
+    assert solver["method"] == "worst case of 2 plans" and len(solver["plans"]) == 2
+
+
+def test_a_record_splits_into_consecutive_parts_and_the_worst_case_needs_several():
+    window = {"plan.window_days": [0.0, 1.0], "experiment.release_window_days": [1.0, 2.0]}
+    resolved = resolve(tiny_split(**window))
+    record = resolved.model  # 9 snapshots, 3-hourly
+    parts = record.time_parts(4)
+    assert [p.flow.times.size for p in parts] == [3, 2, 2, 2]
+    np.testing.assert_array_equal(np.concatenate([p.flow.times for p in parts]),
+                                  record.flow.times)
+    assert parts[1].source.endswith("[days 0..1] [days 0.375..0.5]")
+    with pytest.raises(CavityDataError, match=r"9 snapshot\(s\) cannot be split into 10"):
+        record.time_parts(10)
+    with pytest.raises(MissionError, match=r"plan.split_windows = 10: the planning record .* "
+                                           r"holds 9 snapshot\(s\)"):
+        resolve(tiny_split(**window, **{"plan.split_windows": 10}))
+    with pytest.raises(MissionError, match="combine = 'worst' needs several planning records"):
+        tiny_split(**window, **{"plan.combine": "worst"})
+    with pytest.raises(MissionError, match="weights weigh pooled samples"):
+        tiny_split(**{"plan.window_days": [[0.0, 0.5], [0.75, 1.0]], "plan.weights": [1, 2],
+                      "plan.combine": "worst", "experiment.release_window_days": [1.0, 2.0]})

@@ -197,3 +197,29 @@ def test_flow_statistics_round_trip_and_lattice_check(problem, tmp_path):
     other = random_problem(6)
     with pytest.raises(ValueError, match="recompute them"):
         back.check_matches(other.lattice)
+
+
+def test_the_worst_case_of_plans_takes_each_actions_worst_q(store):
+    from dataclasses import replace
+
+    from icenav.planning.solve import worst_case
+
+    same = worst_case([store, store], input_hash="worst")
+    for name in ("q", "value", "action"):  # the worst case of one plan twice is the plan
+        assert np.array_equal(getattr(same, name), getattr(store, name)), name
+    rng = np.random.default_rng(3)
+    harsher = np.where(store.feasible, store.q - rng.uniform(0.0, 5.0, store.q.shape), -np.inf)
+    other = replace(store, q=harsher, action=np.argmax(harsher, axis=1),
+                    value=harsher.max(axis=1))
+    robust = worst_case([store, other])
+    expected = np.minimum(store.q, harsher)
+    np.testing.assert_array_equal(robust.q, expected)
+    states = np.arange(store.lattice.n_states)
+    np.testing.assert_allclose(robust.value, expected.max(axis=1), rtol=1e-9)
+    np.testing.assert_array_equal(robust.value, expected[states, robust.action])
+    assert robust.solver["method"] == "worst case of 2 plans"
+    assert np.array_equal(robust.feasible, store.feasible)
+    with pytest.raises(ValueError, match="at least two plans"):
+        worst_case([store])
+    with pytest.raises(ValueError, match="one lattice and discount"):
+        worst_case([store, replace(store, discount=0.5)])

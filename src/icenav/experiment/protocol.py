@@ -254,7 +254,8 @@ def plan_stages(resolved: ResolvedMission, out: Path, progress: bool, cluster,
     sampler = cluster.flow_statistics if cluster is not None and resolved.in_sample else None
     return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
                       progress=progress, sampler=sampler,
-                      pool=resolved.model_pool[1:], weights=m.plan.source_weights)
+                      pool=resolved.model_pool[1:], weights=m.plan.source_weights,
+                      split=m.plan.split_windows, combine=m.plan.combine)
 
 
 def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: bool = True,
@@ -500,6 +501,8 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
             **({} if resolved.in_sample else {
                 "planning_data": {**data_record(resolved.model),
                                   "window_days": m.plan.window_days,
+                                  "split_windows": m.plan.split_windows,
+                                  "combine": m.plan.combine,
                                   **({} if len(resolved.model_pool) == 1 else {"pooled": [
                                       {**data_record(record), "weight": weight}
                                       for record, weight in zip(resolved.model_pool,

@@ -9,7 +9,8 @@ checked against that hash when loaded:
   the lattice strides, the sample fraction, the sea margin and the depth rating
   (``flowstats-<statistics key>.nc``);
 - the policy: the statistics key, the regions' rewards, every planner and vehicle parameter
-  (``policy-<policy key>.nc``);
+  (``policy-<policy key>.nc``); the worst case of one plan per record (``plan.combine =
+  "worst"``): the keys of those plans, each cached as a policy of its own;
 - the clairvoyant oracle: its method's version, the truth's fingerprint and cyclicity, the end
   regions' extent, the release points and times, the oracle's lattice strides, the sea margin,
   the decision period, the vehicle's rates, time constant and rating, the horizon, and the
@@ -40,7 +41,7 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import validate_record
 from icenav.ocean.fingerprint import changed_files
 from icenav.ocean.regions import Region
-from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan
+from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan, worst_case
 from icenav.simulation.oracle import ORACLE_METHOD, OracleArrivals, clairvoyant_arrivals
 
 log = logging.getLogger("icenav")
@@ -185,47 +186,92 @@ class StageCache:
         statistics.save(path)
         return statistics, key, path, False, time.perf_counter() - clock
 
+    def _policy(self, cavity: Cavity, lattice: Lattice, regions, planner: PlannerConfig,
+                vehicle: VehicleConfig, statistics: FlowStatistics, statistics_key: str,
+                progress: bool) -> tuple[PolicyStore, dict, Path, bool]:
+        """The policy solved on ``statistics``: (store, ``planning.plan``'s report (only
+        ``stages_s``, empty, when cached), path, from the cache)."""
+        key = self.policy_key(statistics_key, regions, planner, vehicle)
+        path = self.folder / f"policy-{key}.nc"
+        store = self._cached_policy(path, key)
+        if store is not None:
+            log.info("policy loaded from the stage cache (%s)", path.name)
+            return store, {"stages_s": {}}, path, True
+        store, _, report = plan(cavity, lattice, planner, vehicle, flow_statistics=statistics,
+                                progress=progress, input_hash=key)
+        store.save(path)
+        return store, report, path, False
+
     def plan(self, cavity: Cavity, lattice: Lattice, regions: list[Region] | tuple[Region, ...],
              planner: PlannerConfig, vehicle: VehicleConfig, *, progress: bool = True,
-             sampler=None, pool: tuple[Cavity, ...] = (), weights: tuple[float, ...] = ()
-             ) -> PlanningStages:
+             sampler=None, pool: tuple[Cavity, ...] = (), weights: tuple[float, ...] = (),
+             split: int = 1, combine: str = "pool") -> PlanningStages:
         """The flow statistics and the solved policy for these inputs, each from the cache
         when it holds it for exactly its own inputs, else computed (``planning.plan``) and
         stored.
 
         ``sampler``: computes the flow statistics (``icenav.parallel.Cluster.flow_statistics``;
         None: in-process; the same bits either way, so the keys do not depend on it).
-        ``pool``: records on ``cavity``'s grid whose samples are pooled with its own (each
-        cached apart), ``weights`` one per record of ``(cavity, *pool)`` (default equal).
+        ``pool``: records on ``cavity``'s grid planned on with its own (each cached apart),
+        ``weights`` one per record of ``(cavity, *pool)`` (default equal); ``split``: each
+        record cut into this many consecutive parts (``Cavity.time_parts``), each a record of
+        its own with its record's weight shared in proportion to snapshots. ``combine``:
+        "pool", one policy on the records' samples pooled; "worst", one policy per record
+        (each cached) and their worst case (``planning.worst_case``), itself cached. The
+        statistics returned pool every record's samples either way.
         """
         self.folder.mkdir(parents=True, exist_ok=True)
         records = (cavity, *pool)
         weights = tuple(weights) or (1.0,) * len(records)
+        if split > 1:
+            parts_of = [record.time_parts(split) for record in records]
+            weights = tuple(w * part.flow.times.size / record.flow.times.size
+                            for record, parts, w in zip(records, parts_of, weights, strict=True)
+                            for part in parts)
+            records = tuple(part for parts in parts_of for part in parts)
         parts = [self._statistics(record, lattice, regions, planner, vehicle, progress,
                                   sampler) for record in records]
         statistics = FlowStatistics.combine([(part[0], w) for part, w in
                                              zip(parts, weights, strict=True)])
-        statistics_key = parts[0][1] if len(parts) == 1 else _hash(
-            "pooled", [part[1] for part in parts], weights)
         statistics_from_cache = all(part[3] for part in parts)
-        sampling_s = sum(part[4] for part in parts)
-        policy_key = self.policy_key(statistics_key, regions, planner, vehicle)
-        policy_path = self.folder / f"policy-{policy_key}.nc"
-        paths = {"path": str(policy_path), "flow_statistics_path": str(parts[0][2])}
-
-        store = self._cached_policy(policy_path, policy_key)
-        if store is not None:
-            log.info("policy loaded from the stage cache (%s)", policy_path.name)
-            return PlanningStages(store, statistics, {"stages_s": {}, **paths},
-                                  statistics_from_cache, True)
-        store, _, report = plan(cavity, lattice, planner, vehicle, flow_statistics=statistics,
-                                progress=progress, input_hash=policy_key)
-        store.save(policy_path)
-        stages = report["stages_s"]
-        stages["flow_statistics"] = sampling_s
+        stages = {"flow_statistics": sum(part[4] for part in parts)}
+        paths = {"flow_statistics_path": str(parts[0][2])}
+        if combine == "pool":
+            statistics_key = parts[0][1] if len(parts) == 1 else _hash(
+                "pooled", [part[1] for part in parts], weights)
+            store, report, path, cached = self._policy(cavity, lattice, regions, planner,
+                                                       vehicle, statistics, statistics_key,
+                                                       progress)
+            if cached:
+                return PlanningStages(store, statistics, {**report, "path": str(path), **paths},
+                                      statistics_from_cache, True)
+            stages = {**report["stages_s"], **stages}
+        else:
+            key = _hash("worst", [self.policy_key(part[1], regions, planner, vehicle)
+                                  for part in parts])
+            path = self.folder / f"policy-{key}.nc"
+            store = self._cached_policy(path, key)
+            if store is not None:
+                log.info("policy loaded from the stage cache (%s)", path.name)
+                return PlanningStages(store, statistics,
+                                      {"stages_s": {}, "path": str(path), **paths},
+                                      statistics_from_cache, True)
+            solved = [self._policy(record, lattice, regions, planner, vehicle, part[0], part[1],
+                                   progress) for record, part in zip(records, parts, strict=True)]
+            store = worst_case([entry[0] for entry in solved], input_hash=key)
+            store.save(path)
+            for _, part_report, _, _ in solved:
+                for name, seconds in part_report["stages_s"].items():
+                    if name not in ("flow_statistics", "total"):
+                        stages[name] = stages.get(name, 0.0) + seconds
+            report = {"lattice": lattice.describe(),
+                      "mdp": {"combine": "worst", "plans": len(solved),
+                              "policy_paths": [str(entry[2]) for entry in solved]},
+                      "solver": store.solver}
         stages["total"] = sum(v for k, v in stages.items() if k != "total")
-        return PlanningStages(store, statistics, {**report, **paths}, statistics_from_cache,
-                              False)
+        return PlanningStages(store, statistics,
+                              {**report, "stages_s": stages, "path": str(path), **paths},
+                              statistics_from_cache, False)
 
     def oracle(self, cavity: Cavity, regions: list[Region] | tuple[Region, ...], start_xyz,
                start_times: np.ndarray, planner: PlannerConfig, vehicle: VehicleConfig,

@@ -265,6 +265,11 @@ def _model(mission: Mission, cavity: Cavity, record: Cavity | None, source: str
                 problems.append(f"plan.window_days = {_window_text(window)}: {error}")
         pool = tuple(windowed) or pool
     model = pool[0]
+    for record in pool:
+        if record.flow.times.size < plan.split_windows:
+            problems.append(f"plan.split_windows = {plan.split_windows}: the planning record "
+                            f"{record.source} holds {record.flow.times.size} snapshot(s); "
+                            "each part needs one at least")
     for other in pool[1:]:
         if not _same_grid(model, other):
             problems.append(f"plan.path: the pooled planning records {model.source} and "

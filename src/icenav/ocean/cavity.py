@@ -57,7 +57,28 @@ class Cavity:
             raise CavityDataError(
                 f"{self.source}: no snapshot between {start_days:g} and {end_days:g} days after "
                 f"the first (the record spans {elapsed[-1]:.6g} days, {elapsed.size} snapshots)")
-        where = f"{self.source} [days {start_days:g}..{end_days:g}]"
+        return self._snapshots(inside, f"{self.source} [days {start_days:g}..{end_days:g}]",
+                               cyclic)
+
+    def time_parts(self, parts: int) -> tuple[Cavity, ...]:
+        """The record cut into ``parts`` consecutive runs of snapshots, of (nearly) equal
+        length (the first ones one longer where they do not divide evenly), each cyclic as this
+        record is.
+
+        Raises:
+            CavityDataError: fewer snapshots than ``parts``.
+        """
+        n = self.flow.times.size
+        if parts > n:
+            raise CavityDataError(f"{self.source}: {n} snapshot(s) cannot be split into {parts} "
+                                  "parts")
+        elapsed = (self.flow.times - self.flow.times[0]) / 86400.0
+        return tuple(self._snapshots(inside, f"{self.source} [days {elapsed[inside[0]]:g}.."
+                                             f"{elapsed[inside[-1]]:g}]", self.flow.cyclic)
+                     for inside in np.array_split(np.arange(n), parts))
+
+    def _snapshots(self, inside: np.ndarray, where: str, cyclic: bool) -> Cavity:
+        """The cavity of the snapshots at indices ``inside``, described as ``where``."""
         files = None if self.files is None else self.files.window(inside)
         return Cavity(self.dataset.isel(time=inside), cyclic=cyclic, where=where, files=files)
 

@@ -8,7 +8,15 @@ solution (Rossi et al., "Continuous-space MDP", "Approximate Dynamic Programming
 from icenav.planning.flowstats import FlowStatistics
 from icenav.planning.lattice import Lattice, NodeKind
 from icenav.planning.mdp import GuidanceMDP
-from icenav.planning.solve import DEFAULT_METHOD, METHODS, Plan, Solution, plan, solve
+from icenav.planning.solve import (
+    DEFAULT_METHOD,
+    METHODS,
+    Plan,
+    Solution,
+    plan,
+    solve,
+    worst_case,
+)
 from icenav.planning.store import PolicyStore
 
 __all__ = [
@@ -23,4 +31,5 @@ __all__ = [
     "Solution",
     "plan",
     "solve",
+    "worst_case",
 ]

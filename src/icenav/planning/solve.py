@@ -34,6 +34,11 @@ shallower of two equal moves), so round-off cannot make a vehicle move for nothi
   from the greedy policy of V = 0. The residual history holds ‖T·V_π − V_π‖∞ of each
   evaluated policy.
 
+Several plans of one lattice (one per planning record, e.g. the regimes of a record split in
+time) combine into a robust one by ``worst_case``: Q(s, a) = min_k Q*_k(s, a), a* its greedy
+action (the same tie rule). Each Q*_k assumes record k's flow for the rest of the mission, so
+a* is the action whose worst outcome over the records is best.
+
 The residual history of the first three is ‖T·V_k − V_k‖∞ of each Bellman backup (for
 Gauss–Seidel, of each sweep). ``DEFAULT_METHOD`` is the one ``benchmarks/bench_solver.py``
 measured fastest (see the figures there).
@@ -43,6 +48,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -129,6 +135,36 @@ def greedy_actions(q: np.ndarray, state_level: np.ndarray) -> np.ndarray:
     move = levels - state_level[:, None]
     preference = 2 * np.abs(move) + (move > 0)
     return np.argmin(np.where(tied, preference, np.iinfo(np.int64).max), axis=1)
+
+
+def worst_case(stores: Sequence[PolicyStore], input_hash: str = "") -> PolicyStore:
+    """The robust plan of several plans on one lattice (module docstring): Q = min_k Q*_k
+    (−inf where any plan cannot take the action), a* = ``greedy_actions`` of it, V = Q(s, a*).
+    ``solver`` lists the plans' own; ``residuals`` is the largest final residual of them.
+
+    Raises:
+        ValueError: fewer than two plans, or plans on different lattices or discounts.
+    """
+    if len(stores) < 2:
+        raise ValueError(f"worst_case: needs at least two plans, got {len(stores)}")
+    first = stores[0]
+    fields = ("x", "y", "z", "kind", "region", "region_rewards")
+    for other in stores[1:]:
+        same = all(np.array_equal(getattr(other.lattice, f), getattr(first.lattice, f))
+                   for f in fields)
+        if not same or other.discount != first.discount:
+            raise ValueError("worst_case: the plans must share one lattice and discount")
+    q = np.minimum.reduce([store.q for store in stores])
+    action = greedy_actions(q, first.lattice.state_level)
+    final = [float(store.residuals[-1]) for store in stores if store.residuals.size]
+    return PolicyStore(
+        lattice=first.lattice, value=q[np.arange(q.shape[0]), action], q=q, action=action,
+        failure_penalty=first.failure_penalty, discount=first.discount,
+        parameters=first.parameters,
+        solver={"method": f"worst case of {len(stores)} plans",
+                "plans": [store.solver for store in stores]},
+        residuals=np.array([max(final)] if final else [], dtype=np.float64),
+        input_hash=input_hash)
 
 
 def _finish(mdp: GuidanceMDP, value: np.ndarray, residuals: list[float], converged: bool,
