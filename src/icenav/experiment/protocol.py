@@ -250,8 +250,10 @@ def plan_stages(resolved: ResolvedMission, out: Path, progress: bool, cluster,
         log.info("planning on %s; the vehicles fly in %s", model.source, cavity.source)
     for r in resolved.model_regions:
         log.info("end region: %s", r.description)
-    # the workers open the truth: a planning model of its own is sampled here
-    sampler = cluster.flow_statistics if cluster is not None and resolved.in_sample else None
+    # the workers open the truth: a planning model of its own, or parts of the truth's record
+    # (plan.split_windows), are sampled here
+    whole_truth = resolved.in_sample and m.plan.split_windows == 1
+    sampler = cluster.flow_statistics if cluster is not None and whole_truth else None
     return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
                       progress=progress, sampler=sampler,
                       pool=resolved.model_pool[1:], weights=m.plan.source_weights,
