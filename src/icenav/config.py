@@ -684,7 +684,8 @@ class PlanConfig(_Strict):
         split_windows: split each planning record (or window) into this many consecutive
             parts of (nearly) equal numbers of snapshots, each a planning record of its own
             (its weight shared by its parts in proportion to their snapshots): the regimes of
-            one record, for ``combine = "worst"``. 1: no split.
+            one record, for ``combine = "worst"``. Each part samples ``planner.sample_fraction``
+            of its own snapshots (a short record: use every snapshot). 1: no split.
         combine: how several planning records (paths, windows, or the parts of
             split_windows) make one plan. "pool": their flow samples are pooled into one MDP
             (``weights``): the plan expects the flow to switch among them at every decision.
