@@ -12,8 +12,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "icenav"
 
 #: Layers from the ground floor up; a module may import its own layer and those below.
 LAYERS = [
-    ("icenav._version", "icenav._kernel_cache", "icenav.errors", "icenav.config", "icenav.streams",
-     "icenav.atomic"),
+    ("icenav._version", "icenav._kernel_cache", "icenav._lazy", "icenav.errors", "icenav.config",
+     "icenav.streams", "icenav.atomic"),
     ("icenav.ocean",),
     ("icenav.planning",),
     ("icenav.guidance",),

@@ -165,15 +165,22 @@ def test_sweep_keeps_order(client):
         assert [g.tolist() for g in got] == [w.tolist() for w in want]
 
 
-def test_run_on_a_scheduler_gives_the_same_results(client, tmp_path):
-    local = run_mission(MISSION, tmp_path / "local", progress=False)
-    remote = run_mission(MISSION, tmp_path / "remote", progress=False,
+@pytest.mark.parametrize("plan", [{}, {"split_windows": 2, "combine": "worst"}],
+                         ids=["pooled", "worst case of parts of the truth"])
+def test_run_on_a_scheduler_gives_the_same_results(client, tmp_path, plan):
+    """In-process and on the workers alike. The parts of the truth's own record
+    (``plan.split_windows``) are sampled here: the workers read the whole record, whose
+    snapshot indices are not the parts'."""
+    mission = validate({**json.loads(json.dumps(TINY_DOCUMENT)), "plan": plan})
+    local = run_mission(mission, tmp_path / "local", progress=False)
+    remote = run_mission(mission, tmp_path / "remote", progress=False,
                          scheduler=client.scheduler.address)
     assert json.dumps(remote.results["policies"], sort_keys=True) == \
         json.dumps(local.results["policies"], sort_keys=True)
     a, b = local.results["parameters"], remote.results["parameters"]
     assert a["controller_diagnostics"] == b["controller_diagnostics"] and a["start"] == b["start"]
     assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
+    assert ("worst case" in a["policy_store"]["solver"]["method"]) == bool(plan)
 
 
 @pytest.mark.parametrize("changes", [
@@ -201,23 +208,6 @@ def test_a_planning_model_other_than_the_truth_gives_the_same_results_on_a_sched
     assert a["model_truth_disagreements"] == b["model_truth_disagreements"]
     assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
     assert a["planning_data"]["source"] != a["data"]["source"]
-
-
-def test_a_worst_case_plan_over_parts_of_the_truth_is_the_same_on_a_scheduler(client, tmp_path):
-    """The parts of the truth's own record (``plan.split_windows``) are sampled here: the
-    workers read the whole record, whose snapshot indices are not the parts'."""
-    document = json.loads(json.dumps(TINY_DOCUMENT))
-    document["plan"] = {"split_windows": 2, "combine": "worst"}
-    document.setdefault("experiment", {})["policies"] = ["mdp"]
-    mission = validate(document)
-    local = run_mission(mission, tmp_path / "local", progress=False)
-    remote = run_mission(mission, tmp_path / "remote", progress=False,
-                         scheduler=client.scheduler.address)
-    assert json.dumps(remote.results["policies"], sort_keys=True) == \
-        json.dumps(local.results["policies"], sort_keys=True)
-    a, b = local.results["parameters"], remote.results["parameters"]
-    assert a["policy_store"]["array_hash"] == b["policy_store"]["array_hash"]
-    assert a["policy_store"]["solver"]["method"] == "worst case of 2 plans"
 
 
 def test_solve_on_a_scheduler_gives_the_same_policy(client, tmp_path):

@@ -29,10 +29,10 @@ Simulation: :func:`simulate`, :class:`Rollouts`, :class:`Outcome`. The experimen
 :func:`run_experiment`. Errors: :class:`InputError` and its kinds.
 """
 
-import importlib
 from pathlib import Path
 
 from icenav import _kernel_cache
+from icenav._lazy import lazy_exports
 from icenav._version import __version__ as __version__
 
 _kernel_cache.refresh(Path(__file__).parent)  # before any kernel is loaded from numba's cache
@@ -62,14 +62,4 @@ _PUBLIC = {
 __all__ = sorted([*_PUBLIC, "__version__"])
 
 
-def __getattr__(name: str):
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module 'icenav' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _PUBLIC, globals())

@@ -27,8 +27,7 @@ with a mistake is reported at once.
 
 from __future__ import annotations
 
-import importlib
-
+from icenav._lazy import lazy_exports
 from icenav.mission.keys import field_docs, set_key
 from icenav.mission.load import load_mission, target_region, validate
 from icenav.mission.render import render_mission, write_mission
@@ -38,15 +37,4 @@ _ON_FIRST_USE = dict.fromkeys(("ResolvedMission", "resolve"), "icenav.mission.re
 __all__ = ["ResolvedMission", "field_docs", "load_mission", "render_mission", "resolve",
            "set_key", "target_region", "validate", "write_mission"]
 
-
-def __getattr__(name: str):
-    module = _ON_FIRST_USE.get(name)
-    if module is None:
-        raise AttributeError(f"module 'icenav.mission' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _ON_FIRST_USE, globals())
