@@ -56,8 +56,10 @@ class ResolvedMission:
         model: the planning model (``[plan]``: another source, or a time window of the
             truth); the truth itself when the mission plans on what it flies in.
         model_regions: the end regions in the model's local metres (the lattice's).
-        model_pool: every planning record whose samples are pooled (``plan.path`` lists
-            several), the model first; weighted by ``mission.plan.source_weights``.
+        model_pool: every planning record (``plan.path`` lists several, or
+            ``plan.window_days`` several windows), the model first: their samples pooled,
+            weighted by ``mission.plan.source_weights``, or one plan each with ``plan.combine
+            = "worst"`` (each split into ``plan.split_windows`` parts when planned).
         estimate: the pre-flight estimate of sizes, memory and time (purposes ``"solve"`` and
             ``"run"``; ``mission.preflight``).
     """
