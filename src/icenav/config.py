@@ -684,16 +684,25 @@ class PlanConfig(_Strict):
         split_windows: split each planning record (or window) into this many consecutive
             parts of (nearly) equal numbers of snapshots, each a planning record of its own
             (its weight shared by its parts in proportion to their snapshots): the regimes of
-            one record, for ``combine = "worst"``. Each part samples ``planner.sample_fraction``
-            of its own snapshots (a short record: use every snapshot). 1: no split.
+            one record, for ``combine = "worst"`` or ``"switching"``. Each part samples
+            ``planner.sample_fraction`` of its own snapshots (a short record: use every
+            snapshot). 1: no split.
         combine: how several planning records (paths, windows, or the parts of
             split_windows) make one plan. "pool": their flow samples are pooled into one MDP
             (``weights``): the plan expects the flow to switch among them at every decision.
             "worst": a robust plan against model error: one MDP per record, and in every
             state the action whose worst Q* over them is best, so the plan holds in whichever
             record's regime the flight meets; it can be too cautious where one record is much
-            harsher than the others (weights do not apply). The flow model of the particle
-            beliefs and the forecast pools the records either way.
+            harsher than the others (weights do not apply). "switching": the records are
+            regimes that persist: one MDP per record, solved together as a flow that stays
+            in regime k and leaves it with probability δ / (record k's period: span + one
+            snapshot) per decision, spending its weight's share of the time in each
+            (``planning.regime_switching``); the vehicle, not knowing the regime, flies the
+            mean of their Q over that share. The flow model of the particle beliefs and the
+            forecast pools the records either way.
+        regime_days: with ``combine = "switching"``, how long a regime lasts on average,
+            days: each is left with probability δ / regime_days per decision instead (a flow
+            whose parts decorrelate faster than they last). Not set: each record's period.
     """
 
     path: str | tuple[str, ...] | None = Field(None, min_length=1,
@@ -707,7 +716,8 @@ class PlanConfig(_Strict):
         None, examples=[(0.0, 7.5)])
     allow_overlap: bool = False
     split_windows: int = Field(1, ge=1, le=64)
-    combine: Literal["pool", "worst"] = "pool"
+    combine: Literal["pool", "worst", "switching"] = "pool"
+    regime_days: float | None = Field(None, gt=0, examples=[3.0])
 
     @model_validator(mode="after")
     def _one_source(self) -> PlanConfig:
@@ -731,13 +741,15 @@ class PlanConfig(_Strict):
                     else "plan.path")
             raise ValueError(f"weights must be one positive number per {what} ({count}), got "
                              f"{list(self.weights)}")
-        if self.combine == "worst":
-            if count * self.split_windows < 2:
-                raise ValueError("combine = 'worst' needs several planning records: several "
-                                 "paths or windows, or split_windows above 1")
-            if self.weights is not None:
-                raise ValueError("weights weigh pooled samples: they do not apply with "
-                                 "combine = 'worst'")
+        if self.combine != "pool" and count * self.split_windows < 2:
+            raise ValueError(f"combine = '{self.combine}' needs several planning records: "
+                             "several paths or windows, or split_windows above 1")
+        if self.regime_days is not None and self.combine != "switching":
+            raise ValueError("regime_days is how long a regime of combine = 'switching' "
+                             f"lasts: it does not apply with combine = '{self.combine}'")
+        if self.combine == "worst" and self.weights is not None:
+            raise ValueError("weights weigh pooled samples: they do not apply with "
+                             "combine = 'worst'")
         return self
 
     @property

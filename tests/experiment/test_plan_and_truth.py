@@ -501,6 +501,39 @@ def test_the_worst_case_plan_holds_the_layer_that_flows_home_in_every_regime(tmp
     assert solver["method"] == "worst case of 2 plans" and len(solver["plans"]) == 2
 
 
+def test_persistent_regimes_leave_each_part_at_the_rate_its_length_gives(tmp_path):
+    """``plan.combine = "switching"`` on the two regimes of ``regime_channel`` (9 and 8
+    6-hourly snapshots: periods of 54 h and 48 h): each is left with probability δ / period
+    per 6-hour decision (1/9, 1/8) and holds its share of the snapshots (9/17, 8/17). In a
+    truth that stays in the first regime every layer flows east, the upper one at 4 × SPEED:
+    whatever the plan, every vehicle arrives, in 28.5 km at 4 × SPEED (39.6 h) at the soonest
+    and at SPEED (158 h) at the latest. A second run loads the plan from the stage cache;
+    ``plan.regime_days = 1`` leaves each regime with probability 6 h / 24 h instead."""
+    model = regime_channel(tmp_path / "model.nc", regimes=(4.0, -1.0))
+    truth = regime_channel(tmp_path / "truth.nc", regimes=(4.0,))
+    mission = channel_mission(truth, model=model).model_copy(update={
+        "plan": PlanConfig(path=str(model), split_windows=2, combine="switching")})
+    result = run(mission, tmp_path / "out", progress=False).results
+    solver = result["parameters"]["policy_store"]["solver"]
+    assert solver["method"] == "regime switching over 2 plans" and solver["converged"]
+    np.testing.assert_allclose(solver["leave_probabilities"], [1 / 9, 1 / 8])
+    np.testing.assert_allclose(solver["occupancy"], [9 / 17, 8 / 17])
+    assert result["parameters"]["planning_data"]["combine"] == "switching"
+    mdp = result["policies"]["mdp"]
+    assert mdp["reached_fraction"] == 1.0
+    assert 28500.0 / (4 * SPEED) / 3600.0 - 6.0 <= mdp["median_time_h"] <= \
+        28500.0 / SPEED / 3600.0 + 6.0
+    again = run(mission, tmp_path / "out", progress=False).results
+    assert again["parameters"]["policy_store"]["array_hash"] == \
+        result["parameters"]["policy_store"]["array_hash"]
+    assert again["parameters"]["policy_store"]["from_cache"]
+    daily = mission.model_copy(update={"plan": mission.plan.model_copy(update={
+        "regime_days": 1.0})})
+    solver = run(daily, tmp_path / "daily", progress=False).results["parameters"][
+        "policy_store"]["solver"]
+    np.testing.assert_allclose(solver["leave_probabilities"], [0.25, 0.25])
+
+
 def test_a_record_splits_into_consecutive_parts_and_the_worst_case_needs_several():
     window = {"plan.window_days": [0.0, 1.0], "experiment.release_window_days": [1.0, 2.0]}
     resolved = resolve(tiny_split(**window))
@@ -515,8 +548,15 @@ def test_a_record_splits_into_consecutive_parts_and_the_worst_case_needs_several
     with pytest.raises(MissionError, match=r"plan.split_windows = 10: the planning record .* "
                                            r"holds 9 snapshot\(s\)"):
         resolve(tiny_split(**window, **{"plan.split_windows": 10}))
-    with pytest.raises(MissionError, match="combine = 'worst' needs several planning records"):
-        tiny_split(**window, **{"plan.combine": "worst"})
+    for combine in ("worst", "switching"):
+        with pytest.raises(MissionError,
+                           match=f"combine = '{combine}' needs several planning records"):
+            tiny_split(**window, **{"plan.combine": combine})
+    with pytest.raises(MissionError, match="regime_days is how long a regime of combine = "
+                                           "'switching' lasts: it does not apply with combine "
+                                           "= 'worst'"):
+        tiny_split(**window, **{"plan.combine": "worst", "plan.split_windows": 2,
+                                "plan.regime_days": 2.0})
     with pytest.raises(MissionError, match="weights weigh pooled samples"):
         tiny_split(**{"plan.window_days": [[0.0, 0.5], [0.75, 1.0]], "plan.weights": [1, 2],
                       "plan.combine": "worst", "experiment.release_window_days": [1.0, 2.0]})

@@ -1,8 +1,11 @@
 """Solving the guidance MDP: hand-solvable channel, dense linear solve of the returned policy,
-mdptoolbox-hiive's value iteration, the stopping bound, monotonicity in the end reward, and the
-block policy evaluation of modified policy iteration."""
+mdptoolbox-hiive's value iteration, the stopping bound, monotonicity in the end reward, the
+block policy evaluation of modified policy iteration, and persistent regimes against the dense
+product MDP of position and regime."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numba
 import numpy as np
@@ -13,8 +16,9 @@ from support import channel_cavity, dense_model, dwell_reference, random_problem
 from icenav.config import PlannerConfig, VehicleConfig
 from icenav.ocean.regions import Region
 from icenav.planning.lattice import Lattice
-from icenav.planning.mdp import dwell_fractions, evaluate_policy
-from icenav.planning.solve import METHODS, plan, solve
+from icenav.planning.mdp import GuidanceMDP, dwell_fractions, evaluate_policy
+from icenav.planning.solve import METHODS, plan, regime_switching, solve
+from icenav.planning.store import PolicyStore
 
 TIGHT = 1e-11
 
@@ -253,3 +257,77 @@ def test_extrapolation_removes_the_slow_mode_a_capped_evaluation_leaves():
         errors[extrapolate] = np.max(np.abs(w - exact))
     assert errors[False] > 100.0  # the slow mode: |exact| ≈ 750, 60 sweeps cover a small part
     assert errors[True] < 1e-3 * errors[False]
+
+
+# ----------------------------------------------------------------------------- persistent regimes
+def _solved_store(problem) -> PolicyStore:
+    sol = solve(problem.mdp, tolerance=TIGHT, max_iterations=5000)
+    return PolicyStore(lattice=problem.lattice, value=sol.value, q=sol.q, action=sol.action,
+                       failure_penalty=problem.mdp.failure_penalty,
+                       discount=problem.planner.discount, parameters={}, solver=sol.describe(),
+                       residuals=sol.residuals)
+
+
+def _regime(problem, seed: int, mean_u: float):
+    """``problem`` with other flow samples on the same lattice (another regime)."""
+    rng = np.random.default_rng(seed)
+    shape = problem.statistics.u.shape
+    statistics = replace(problem.statistics, u=rng.normal(mean_u, 0.12, size=shape),
+                         v=rng.normal(0.0, 0.1, size=shape))
+    return replace(problem, statistics=statistics, mdp=GuidanceMDP.build(
+        problem.lattice, problem.geometry, statistics, problem.planner, problem.vehicle))
+
+
+@pytest.mark.parametrize("leave", [(0.3, 0.1), (1.0, 0.5)])
+def test_persistent_regimes_solve_the_product_mdp_of_position_and_regime(problems, leave):
+    """``regime_switching`` against dense value iteration on the states (regime k, s): from
+    (k, s) under a, s' ~ P_k(·|s, a), then the regime stays with probability 1 − ε_k or is
+    drawn again with q_j ∝ π_j·ε_j; the plan flown is Σ_k π_k·Q_k."""
+    regimes = [problems[0], _regime(problems[0], 5, -0.05), _regime(problems[0], 6, 0.3)]
+    leave = (*leave, 0.0)  # the third regime, once entered, is never left
+    occupancy = np.array([2.0, 1.0, 1.0])
+    pi = occupancy / occupancy.sum()
+    entered = pi * np.array(leave) / np.sum(pi * np.array(leave))
+    dense = [dense_model(r) for r in regimes]
+    feasible = dense[0][2]
+    gamma = regimes[0].planner.discount
+    n = regimes[0].lattice.n_states
+    values = np.zeros((3, n))
+    for _ in range(3000):
+        arriving = entered @ values
+        q = np.stack([np.where(feasible, R + gamma * np.einsum(
+            "asj,j->sa", P[:, :, :n], (1 - e) * v + e * arriving), -np.inf)
+            for (P, R, _), v, e in zip(dense, values, leave, strict=True)])
+        values = q.max(axis=2)
+    expected = np.einsum("k,ksl->sl", pi, q)
+    store = regime_switching([r.mdp for r in regimes], [_solved_store(r) for r in regimes],
+                             leave, occupancy, tolerance=TIGHT, max_iterations=5000)
+    assert store.solver["converged"] and store.solver["method"] == "regime switching over 3 plans"
+    np.testing.assert_allclose(store.solver["occupancy"], pi)
+    np.testing.assert_allclose(store.q[feasible], expected[feasible], atol=1e-7)
+    assert np.all(np.isneginf(store.q[~feasible]))
+    best = store.q[np.arange(n), store.action]
+    np.testing.assert_array_equal(best, store.q.max(axis=1))
+    np.testing.assert_array_equal(store.value, best)
+
+
+def test_regimes_never_left_are_their_own_plans_and_one_regime_twice_is_that_plan(problems):
+    one, other = problems[0], _regime(problems[0], 5, -0.05)
+    plans = [_solved_store(one), _solved_store(other)]
+    kept = regime_switching([one.mdp, other.mdp], plans, (0.0, 0.0), (1.0, 3.0),
+                            tolerance=TIGHT, max_iterations=5000)
+    assert kept.solver["iterations"] == 1  # each V*_k is already the fixed point
+    np.testing.assert_allclose(kept.q, 0.25 * plans[0].q + 0.75 * plans[1].q, atol=1e-9)
+    twice = regime_switching([one.mdp, one.mdp], [plans[0], plans[0]], (0.4, 0.9), (1.0, 1.0),
+                             tolerance=TIGHT, max_iterations=5000)
+    np.testing.assert_allclose(twice.q, plans[0].q, atol=1e-8)
+    np.testing.assert_array_equal(twice.action, plans[0].action)
+    with pytest.raises(ValueError, match="at least two regimes"):
+        regime_switching([one.mdp], plans[:1], (0.1,), (1.0,), tolerance=1e-6,
+                         max_iterations=10)
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        regime_switching([one.mdp, other.mdp], plans, (0.1, 1.5), (1.0, 1.0), tolerance=1e-6,
+                         max_iterations=10)
+    with pytest.raises(ValueError, match="one lattice and discount"):
+        regime_switching([one.mdp, problems[1].mdp], plans, (0.1, 0.1), (1.0, 1.0),
+                         tolerance=1e-6, max_iterations=10)

@@ -257,7 +257,8 @@ def plan_stages(resolved: ResolvedMission, out: Path, progress: bool, cluster,
     return cache.plan(model, resolved.lattice, resolved.model_regions, m.planner, m.vehicle,
                       progress=progress, sampler=sampler,
                       pool=resolved.model_pool[1:], weights=m.plan.source_weights,
-                      split=m.plan.split_windows, combine=m.plan.combine)
+                      split=m.plan.split_windows, combine=m.plan.combine,
+                      regime_days=m.plan.regime_days)
 
 
 def solve_guidance(resolved: ResolvedMission, out_dir: str | Path, *, progress: bool = True,
@@ -505,6 +506,7 @@ def run_experiment(resolved: ResolvedMission, out_dir: str | Path, *, progress: 
                                   "window_days": m.plan.window_days,
                                   "split_windows": m.plan.split_windows,
                                   "combine": m.plan.combine,
+                                  "regime_days": m.plan.regime_days,
                                   **({} if len(resolved.model_pool) == 1 else {"pooled": [
                                       {**data_record(record), "weight": weight}
                                       for record, weight in zip(resolved.model_pool,

@@ -10,7 +10,8 @@ checked against that hash when loaded:
   (``flowstats-<statistics key>.nc``);
 - the policy: the statistics key, the regions' rewards, every planner and vehicle parameter
   (``policy-<policy key>.nc``); the worst case of one plan per record (``plan.combine =
-  "worst"``): the keys of those plans, each cached as a policy of its own;
+  "worst"``): the keys of those plans, each cached as a policy of its own; their persistent
+  regimes (``"switching"``): those keys, the records' leaving probabilities and weights;
 - the clairvoyant oracle: its method's version, the truth's fingerprint and cyclicity, the end
   regions' extent, the release points and times, the oracle's lattice strides, the sea margin,
   the decision period, the vehicle's rates, time constant and rating, the horizon, and the
@@ -41,7 +42,16 @@ from icenav.ocean.cavity import Cavity
 from icenav.ocean.dataset import validate_record
 from icenav.ocean.fingerprint import changed_files
 from icenav.ocean.regions import Region
-from icenav.planning import FlowStatistics, Lattice, PolicyStore, plan, worst_case
+from icenav.planning import (
+    FlowStatistics,
+    GuidanceMDP,
+    Lattice,
+    PolicyStore,
+    plan,
+    regime_switching,
+    worst_case,
+)
+from icenav.simulation.montecarlo import SECONDS_PER_DAY
 from icenav.simulation.oracle import ORACLE_METHOD, OracleArrivals, clairvoyant_arrivals
 
 log = logging.getLogger("icenav")
@@ -205,7 +215,8 @@ class StageCache:
     def plan(self, cavity: Cavity, lattice: Lattice, regions: list[Region] | tuple[Region, ...],
              planner: PlannerConfig, vehicle: VehicleConfig, *, progress: bool = True,
              sampler=None, pool: tuple[Cavity, ...] = (), weights: tuple[float, ...] = (),
-             split: int = 1, combine: str = "pool") -> PlanningStages:
+             split: int = 1, combine: str = "pool", regime_days: float | None = None
+             ) -> PlanningStages:
         """The flow statistics and the solved policy for these inputs, each from the cache
         when it holds it for exactly its own inputs, else computed (``planning.plan``) and
         stored.
@@ -217,7 +228,11 @@ class StageCache:
         record cut into this many consecutive parts (``Cavity.time_parts``), each a record of
         its own with its record's weight shared in proportion to snapshots. ``combine``:
         "pool", one policy on the records' samples pooled; "worst", one policy per record
-        (each cached) and their worst case (``planning.worst_case``), itself cached. The
+        (each cached) and their worst case (``planning.worst_case``), itself cached;
+        "switching", those policies the start of the plan of persistent regimes
+        (``planning.regime_switching``: regime k left with probability δ / its record's
+        period per decision, or δ / ``regime_days``, its share of time the record's weight),
+        itself cached. The
         statistics returned pool every record's samples either way.
         """
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -247,8 +262,12 @@ class StageCache:
                                       statistics_from_cache, True)
             stages = {**report["stages_s"], **stages}
         else:
-            key = _hash("worst", [self.policy_key(part[1], regions, planner, vehicle)
-                                  for part in parts])
+            part_keys = [self.policy_key(part[1], regions, planner, vehicle) for part in parts]
+            leave = tuple(min(1.0, planner.decision_period_s / (
+                record.flow.period if regime_days is None else regime_days * SECONDS_PER_DAY))
+                for record in records)
+            key = (_hash("worst", part_keys) if combine == "worst" else
+                   _hash("switching", part_keys, leave, weights))
             path = self.folder / f"policy-{key}.nc"
             store = self._cached_policy(path, key)
             if store is not None:
@@ -258,14 +277,26 @@ class StageCache:
                                       statistics_from_cache, True)
             solved = [self._policy(record, lattice, regions, planner, vehicle, part[0], part[1],
                                    progress) for record, part in zip(records, parts, strict=True)]
-            store = worst_case([entry[0] for entry in solved], input_hash=key)
-            store.save(path)
             for _, part_report, _, _ in solved:
                 for name, seconds in part_report["stages_s"].items():
                     if name not in ("flow_statistics", "total"):
                         stages[name] = stages.get(name, 0.0) + seconds
+            plans = [entry[0] for entry in solved]
+            if combine == "worst":
+                store = worst_case(plans, input_hash=key)
+            else:
+                clock = time.perf_counter()
+                mdps = [GuidanceMDP.build(lattice, record.geometry, part[0], planner, vehicle)
+                        for record, part in zip(records, parts, strict=True)]
+                stages["mdp"] = stages.get("mdp", 0.0) + time.perf_counter() - clock
+                store = regime_switching(mdps, plans, leave, weights,
+                                         tolerance=planner.tolerance,
+                                         max_iterations=planner.max_iterations,
+                                         input_hash=key, progress=progress)
+                stages["solve"] = stages.get("solve", 0.0) + store.solver["seconds"]
+            store.save(path)
             report = {"lattice": lattice.describe(),
-                      "mdp": {"combine": "worst", "plans": len(solved),
+                      "mdp": {"combine": combine, "plans": len(solved),
                               "policy_paths": [str(entry[2]) for entry in solved]},
                       "solver": store.solver}
         stages["total"] = sum(v for k, v in stages.items() if k != "total")

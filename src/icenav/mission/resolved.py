@@ -59,7 +59,8 @@ class ResolvedMission:
         model_pool: every planning record (``plan.path`` lists several, or
             ``plan.window_days`` several windows), the model first: their samples pooled,
             weighted by ``mission.plan.source_weights``, or one plan each with ``plan.combine
-            = "worst"`` (each split into ``plan.split_windows`` parts when planned).
+            = "worst"`` or ``"switching"`` (each split into ``plan.split_windows`` parts when
+            planned).
         estimate: the pre-flight estimate of sizes, memory and time (purposes ``"solve"`` and
             ``"run"``; ``mission.preflight``).
     """

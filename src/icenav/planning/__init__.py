@@ -14,6 +14,7 @@ from icenav.planning.solve import (
     Plan,
     Solution,
     plan,
+    regime_switching,
     solve,
     worst_case,
 )
@@ -30,6 +31,7 @@ __all__ = [
     "PolicyStore",
     "Solution",
     "plan",
+    "regime_switching",
     "solve",
     "worst_case",
 ]

@@ -39,6 +39,16 @@ time) combine into a robust one by ``worst_case``: Q(s, a) = min_k Q*_k(s, a), a
 action (the same tie rule). Each Q*_k assumes record k's flow for the rest of the mission, so
 a* is the action whose worst outcome over the records is best.
 
+Several plans of one lattice can instead be regimes that persist (``regime_switching``): the
+flow is in regime k for a while, then leaves it with probability ε_k per decision for regime j
+with probability q_j (the planner knows the regime; the vehicle does not). Its values solve
+V_k(s) = max_a [r(s, a) + γ·Σ P_k(s'|s, a)·((1 − ε_k)·V_k(s') + ε_k·Σ_j q_j·V_j(s'))] by
+Jacobi value iteration from each regime's own V*_k (a γ-contraction in the stacked values:
+the same stopping rule and bound), and the plan flown is Q = Σ_k π_k·Q_k with π the chain's
+stationary distribution, the regime a vehicle is in at a random time. ε = 0 gives each
+regime's own plan (kept for ever); pooling their samples instead draws the regime afresh at
+every decision, and unseen.
+
 The residual history of the first three is ‖T·V_k − V_k‖∞ of each Bellman backup (for
 Gauss–Seidel, of each sweep). ``DEFAULT_METHOD`` is the one ``benchmarks/bench_solver.py``
 measured fastest (see the figures there).
@@ -148,12 +158,7 @@ def worst_case(stores: Sequence[PolicyStore], input_hash: str = "") -> PolicySto
     if len(stores) < 2:
         raise ValueError(f"worst_case: needs at least two plans, got {len(stores)}")
     first = stores[0]
-    fields = ("x", "y", "z", "kind", "region", "region_rewards")
-    for other in stores[1:]:
-        same = all(np.array_equal(getattr(other.lattice, f), getattr(first.lattice, f))
-                   for f in fields)
-        if not same or other.discount != first.discount:
-            raise ValueError("worst_case: the plans must share one lattice and discount")
+    _check_one_lattice("worst_case", [s.lattice for s in stores], [s.discount for s in stores])
     q = np.minimum.reduce([store.q for store in stores])
     action = greedy_actions(q, first.lattice.state_level)
     final = [float(store.residuals[-1]) for store in stores if store.residuals.size]
@@ -165,6 +170,85 @@ def worst_case(stores: Sequence[PolicyStore], input_hash: str = "") -> PolicySto
                 "plans": [store.solver for store in stores]},
         residuals=np.array([max(final)] if final else [], dtype=np.float64),
         input_hash=input_hash)
+
+
+def _check_one_lattice(what: str, lattices: Sequence[Lattice], discounts: Sequence[float]):
+    """Raise ValueError unless the lattices are the same nodes, kinds and regions, and the
+    discounts equal."""
+    fields = ("x", "y", "z", "kind", "region", "region_rewards")
+    first = lattices[0]
+    for other, discount in zip(lattices[1:], discounts[1:], strict=True):
+        same = other is first or all(np.array_equal(getattr(other, f), getattr(first, f))
+                                     for f in fields)
+        if not same or discount != discounts[0]:
+            raise ValueError(f"{what}: the plans must share one lattice and discount")
+
+
+def regime_switching(mdps: Sequence[GuidanceMDP], plans: Sequence[PolicyStore],
+                     leave: Sequence[float], occupancy: Sequence[float], *, tolerance: float,
+                     max_iterations: int, input_hash: str = "", progress: bool = False
+                     ) -> PolicyStore:
+    """The plan of persistent regimes (module docstring): regime k's model ``mdps[k]`` (its own
+    solved plan ``plans[k]`` the start), left with probability ``leave[k]`` per decision;
+    ``occupancy``: the stationary probability π_k of each regime (the share of time the flow
+    spends in it, normalised here); the regime entered is drawn with q_j ∝ π_j·ε_j, so that π
+    is stationary. Flown: Q = Σ_k π_k·Q_k, a* its greedy action, V = Q(s, a*).
+
+    Raises:
+        ValueError: fewer than two regimes, lengths that differ, models and plans on different
+            lattices or discounts, ε outside [0, 1] or occupancies that are not positive.
+    """
+    count = len(mdps)
+    if count < 2 or not len(plans) == len(leave) == len(occupancy) == count:
+        raise ValueError(f"regime_switching: needs one model, plan, leaving probability and "
+                         f"occupancy per regime for at least two regimes; got {count} models, "
+                         f"{len(plans)} plans, {len(leave)} and {len(occupancy)}")
+    lattice = plans[0].lattice
+    _check_one_lattice("regime_switching", [*(p.lattice for p in plans),
+                                            *(m.lattice for m in mdps)],
+                       [*(p.discount for p in plans), *(m.discount for m in mdps)])
+    eps = np.asarray(leave, dtype=np.float64)
+    pi = np.asarray(occupancy, dtype=np.float64)
+    if not ((eps >= 0) & (eps <= 1)).all() or not (pi > 0).all():
+        raise ValueError(f"regime_switching: leaving probabilities must lie in [0, 1] and "
+                         f"occupancies be positive; got {eps.tolist()}, {pi.tolist()}")
+    pi = pi / pi.sum()
+    entered = pi * eps
+    entered = entered / entered.sum() if entered.sum() > 0 else pi
+    started = time.perf_counter()
+    values = np.stack([np.asarray(p.value, dtype=np.float64) for p in plans])
+    residuals: list[float] = []
+    bar = tqdm(total=max_iterations, desc="regime switching", unit="backup",
+               disable=not progress)
+    with bar:
+        while True:
+            arriving = entered @ values
+            qs = [m.q_values((1.0 - e) * v + e * arriving)
+                  for m, v, e in zip(mdps, values, eps, strict=True)]
+            new = np.stack([q.max(axis=1) for q in qs])
+            residuals.append(float(np.max(np.abs(new - values))))
+            values = new
+            bar.update()
+            if residuals[-1] < tolerance or len(residuals) >= max_iterations:
+                break
+    converged = residuals[-1] < tolerance
+    if not converged:
+        warnings.warn(f"regime switching stopped at max_iterations={max_iterations} with "
+                      f"residual {residuals[-1]:.3g} (tolerance {tolerance:g})", stacklevel=2)
+    q = sum(share * q_k for share, q_k in zip(pi, qs, strict=True))
+    action = greedy_actions(q, lattice.state_level)
+    gamma = plans[0].discount
+    first = plans[0]
+    return PolicyStore(
+        lattice=lattice, value=q[np.arange(q.shape[0]), action], q=q, action=action,
+        failure_penalty=first.failure_penalty, discount=gamma, parameters=first.parameters,
+        solver={"method": f"regime switching over {count} plans",
+                "leave_probabilities": eps.tolist(), "occupancy": pi.tolist(),
+                "iterations": len(residuals), "converged": converged, "tolerance": tolerance,
+                "residual": residuals[-1], "error_bound": gamma * residuals[-1] / (1 - gamma),
+                "seconds": time.perf_counter() - started,
+                "plans": [p.solver for p in plans]},
+        residuals=np.asarray(residuals, dtype=np.float64), input_hash=input_hash)
 
 
 def _finish(mdp: GuidanceMDP, value: np.ndarray, residuals: list[float], converged: bool,
