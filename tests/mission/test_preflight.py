@@ -39,6 +39,25 @@ def test_the_estimate_counts_pooled_samples_and_risk_rows():
         assert 1.0 <= resolved.estimate.states / resolved.lattice.n_states <= 1.1
 
 
+def test_the_estimate_counts_the_plans_of_a_worst_case_and_of_persistent_regimes():
+    """Three parts of the record: the worst case solves three plans and keeps their Q and
+    theirs; persistent regimes solve once more together, keep each regime's Q of that solve
+    and their mean too, and build every regime's model again."""
+    document = json.loads(json.dumps(TINY_DOCUMENT))
+    found = {}
+    for combine, split in (("pool", 1), ("worst", 3), ("switching", 3)):
+        document["plan"] = {"combine": combine, "split_windows": split}
+        found[combine] = resolve(validate(document), "solve").estimate
+    pool, worst, switching = found["pool"], found["worst"], found["switching"]
+    assert worst.seconds["solve"] == pytest.approx(3 * pool.seconds["solve"])
+    assert switching.seconds["solve"] == pytest.approx(4 * pool.seconds["solve"])
+    assert worst.seconds["MDP"] == pytest.approx(pool.seconds["MDP"])
+    assert switching.seconds["MDP"] == pytest.approx(2 * pool.seconds["MDP"])
+    q_table = pool.states * pool.levels * 8
+    assert worst.memory["planning"] == pytest.approx(pool.memory["planning"] + 3 * q_table)
+    assert switching.memory["planning"] == pytest.approx(pool.memory["planning"] + 6 * q_table)
+
+
 def test_a_grid_stride_is_half_the_median_cell_and_is_recorded():
     """The tiny scenario's cells are 4 km: the fitted stride is 2 km, the lattice planning
     builds has it, and the run's mission text records the number, not "grid"."""

@@ -303,6 +303,7 @@ def test_persistent_regimes_solve_the_product_mdp_of_position_and_regime(problem
     store = regime_switching([r.mdp for r in regimes], [_solved_store(r) for r in regimes],
                              leave, occupancy, tolerance=TIGHT, max_iterations=5000)
     assert store.solver["converged"] and store.solver["method"] == "regime switching over 3 plans"
+    assert store.solver["evaluation_sweeps"] > 0  # modified policy iteration's evaluations ran
     np.testing.assert_allclose(store.solver["occupancy"], pi)
     np.testing.assert_allclose(store.q[feasible], expected[feasible], atol=1e-7)
     assert np.all(np.isneginf(store.q[~feasible]))
@@ -322,6 +323,12 @@ def test_regimes_never_left_are_their_own_plans_and_one_regime_twice_is_that_pla
                              tolerance=TIGHT, max_iterations=5000)
     np.testing.assert_allclose(twice.q, plans[0].q, atol=1e-8)
     np.testing.assert_array_equal(twice.action, plans[0].action)
+    averse = random_problem(11, risk_level=0.5)  # the risk-averse backup: value iteration only
+    own = _solved_store(averse)
+    both = regime_switching([averse.mdp, averse.mdp], [own, own], (0.4, 0.9), (1.0, 1.0),
+                            tolerance=TIGHT, max_iterations=5000)
+    assert both.solver["evaluation_sweeps"] == 0
+    np.testing.assert_allclose(both.q, own.q, atol=1e-8)
     with pytest.raises(ValueError, match="at least two regimes"):
         regime_switching([one.mdp], plans[:1], (0.1,), (1.0,), tolerance=1e-6,
                          max_iterations=10)

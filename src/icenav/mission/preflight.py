@@ -10,6 +10,8 @@ keeping two float32 velocities and four CSR neighbours, each state a Q value per
 of what every run holds (``BASELINE_BYTES``). Times are the sizes times per-unit costs measured
 on the reference machine (2 cores): a machine as fast gets about these times, a faster one
 less. The rollouts' time assumes vehicles fly half the horizon on average (``FLOWN_FRACTION``).
+With one plan per record (``plan.combine``), the solves, the Q tables held and the MDP builds
+are counted per plan (``_plans``).
 ``benchmarks/bench_preflight.py`` measures the costs and compares the estimate with whole runs.
 ``$ICENAV_MEMORY_GB`` sets the memory a run may use (default: this machine's physical memory).
 """
@@ -201,8 +203,9 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
     sample_bytes = (SAMPLE_BYTES + (SAMPLE_ROW_BYTES if planner.risk_level < 1 else 0)
                     + (SAMPLE_DWELL_BYTES if planner.transition == "dwell" else 0))
     decisions = experiment.horizon_days * 86400.0 / planner.decision_period_s if flown else 0.0
+    plans, tables, builds = _plans(mission)
     memory = {"lattice": box_nodes * BOX_NODE_BYTES,
-              "planning": states * (samples * sample_bytes + levels * LEVEL_BYTES)}
+              "planning": states * (samples * sample_bytes + tables * levels * LEVEL_BYTES)}
     record_bytes = float(sum(model.dataset[name].nbytes for name in ("U", "V", "W")
                              if name in model.dataset))
     snapshot_bytes = record_bytes / model.flow.times.size
@@ -211,8 +214,8 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
         "record scan": SCAN_S + record_bytes * SCAN_S_PER_BYTE,
         "flow statistics": snapshots * (states * STATISTICS_S_PER_STATE_SNAPSHOT
                                         + snapshot_bytes * READ_S_PER_BYTE),
-        "MDP": states * (MDP_S_PER_STATE + samples * MDP_S_PER_STATE_SAMPLE),
-        "solve": states * SOLVE_S_PER_STATE_SWEEP * min(
+        "MDP": builds * states * (MDP_S_PER_STATE + samples * MDP_S_PER_STATE_SAMPLE),
+        "solve": plans * states * SOLVE_S_PER_STATE_SWEEP * min(
             SWEEPS_PER_HORIZON / (1.0 - planner.discount),
             planner.max_iterations * EVALUATION_SWEEPS),
     }
@@ -231,6 +234,21 @@ def estimate(mission: Mission, model: Cavity, flown: bool, stride_text: str = ""
     return Estimate(stride_text or f"lattice stride {planner.stride_xy_m:g} m", box_nodes,
                     states, levels, samples, decisions, planner.decision_period_s,
                     experiment.horizon_days, memory, seconds)
+
+
+def _plans(mission: Mission) -> tuple[int, int, int]:
+    """(solves, Q tables held, MDP builds over the samples) of the mission's planning: one of
+    each pooled; with ``plan.combine = "worst"`` K plans (records × ``split_windows``, their
+    samples those of the record), their Q and their worst case; with ``"switching"`` also the
+    joint solve (counted as one more), each regime's Q in it and their mean, and every
+    regime's model built again for it."""
+    plan = mission.plan
+    if plan.combine == "pool":
+        return 1, 1, 1
+    count = plan.pooled_records * plan.split_windows
+    if plan.combine == "worst":
+        return count, count + 1, 1
+    return count + 1, 2 * count + 1, 2
 
 
 def _oracle_cost(mission: Mission, model: Cavity, states: float, levels: int,
@@ -262,7 +280,8 @@ def _oracle_cost(mission: Mission, model: Cavity, states: float, levels: int,
 
 _KEYS = {
     "lattice": "planner.stride_xy_m / stride_z_m",
-    "planning": "planner.stride_xy_m / stride_z_m / sample_fraction / pool_radius_strides",
+    "planning": "planner.stride_xy_m / stride_z_m / sample_fraction / pool_radius_strides / "
+                "plan.combine / plan.split_windows",
     "rollouts": "experiment.rollouts / experiment.horizon_days / planner.decision_period_s",
     "oracle": "experiment.oracle / experiment.oracle_stride_z_m / planner.stride_xy_m / "
               "experiment.horizon_days",

@@ -42,9 +42,11 @@ a* is the action whose worst outcome over the records is best.
 Several plans of one lattice can instead be regimes that persist (``regime_switching``): the
 flow is in regime k for a while, then leaves it with probability ε_k per decision for regime j
 with probability q_j (the planner knows the regime; the vehicle does not). Its values solve
-V_k(s) = max_a [r(s, a) + γ·Σ P_k(s'|s, a)·((1 − ε_k)·V_k(s') + ε_k·Σ_j q_j·V_j(s'))] by
-Jacobi value iteration from each regime's own V*_k (a γ-contraction in the stacked values:
-the same stopping rule and bound), and the plan flown is Q = Σ_k π_k·Q_k with π the chain's
+V_k(s) = max_a [r(s, a) + γ·Σ P_k(s'|s, a)·((1 − ε_k)·V_k(s') + ε_k·Σ_j q_j·V_j(s'))] from
+each regime's own V*_k, by modified policy iteration: a Jacobi backup of every regime (a
+γ-contraction in the stacked values: the same stopping rule and bound), then sweeps of the
+stacked greedy policies' own chains, as the single solver's (plain Jacobi value iteration
+for the risk-averse backup), and the plan flown is Q = Σ_k π_k·Q_k with π the chain's
 stationary distribution, the regime a vehicle is in at a random time. ε = 0 gives each
 regime's own plan (kept for ever); pooling their samples instead draws the regime afresh at
 every decision, and unseen.
@@ -216,8 +218,11 @@ def regime_switching(mdps: Sequence[GuidanceMDP], plans: Sequence[PolicyStore],
     entered = pi * eps
     entered = entered / entered.sum() if entered.sum() > 0 else pi
     started = time.perf_counter()
+    gamma = plans[0].discount
+    evaluate = all(m.risk_level == 1.0 for m in mdps)
     values = np.stack([np.asarray(p.value, dtype=np.float64) for p in plans])
     residuals: list[float] = []
+    sweeps = 0
     bar = tqdm(total=max_iterations, desc="regime switching", unit="backup",
                disable=not progress)
     with bar:
@@ -231,24 +236,51 @@ def regime_switching(mdps: Sequence[GuidanceMDP], plans: Sequence[PolicyStore],
             bar.update()
             if residuals[-1] < tolerance or len(residuals) >= max_iterations:
                 break
+            if evaluate:
+                values, done = _evaluate_regimes(mdps, qs, values, eps, entered, gamma,
+                                                 EVALUATION_FRACTION * residuals[-1])
+                sweeps += done
     converged = residuals[-1] < tolerance
     if not converged:
         warnings.warn(f"regime switching stopped at max_iterations={max_iterations} with "
                       f"residual {residuals[-1]:.3g} (tolerance {tolerance:g})", stacklevel=2)
     q = sum(share * q_k for share, q_k in zip(pi, qs, strict=True))
     action = greedy_actions(q, lattice.state_level)
-    gamma = plans[0].discount
     first = plans[0]
     return PolicyStore(
         lattice=lattice, value=q[np.arange(q.shape[0]), action], q=q, action=action,
         failure_penalty=first.failure_penalty, discount=gamma, parameters=first.parameters,
         solver={"method": f"regime switching over {count} plans",
                 "leave_probabilities": eps.tolist(), "occupancy": pi.tolist(),
-                "iterations": len(residuals), "converged": converged, "tolerance": tolerance,
+                "iterations": len(residuals), "evaluation_sweeps": sweeps,
+                "converged": converged, "tolerance": tolerance,
                 "residual": residuals[-1], "error_bound": gamma * residuals[-1] / (1 - gamma),
                 "seconds": time.perf_counter() - started,
                 "plans": [p.solver for p in plans]},
         residuals=np.asarray(residuals, dtype=np.float64), input_hash=input_hash)
+
+
+def _evaluate_regimes(mdps: Sequence[GuidanceMDP], qs: Sequence[np.ndarray],
+                      values: np.ndarray, eps: np.ndarray, entered: np.ndarray, gamma: float,
+                      stop: float) -> tuple[np.ndarray, int]:
+    """Modified policy iteration's evaluation for ``regime_switching``: the greedy policies of
+    ``qs`` held, sweeps of V_k ← r_k + γ·(P_k·((1 − ε_k)·V_k + ε_k·Σ_j q_j·V_j) + c_k) on each
+    policy's own chain (``GuidanceMDP.policy_system``) until a sweep changes the values by
+    less than ``stop`` (at most ``EVALUATION_SWEEPS``): (values, sweeps)."""
+    systems = []
+    for mdp, q in zip(mdps, qs, strict=True):
+        action = greedy_actions(q, mdp.lattice.state_level)
+        transitions, terminal = mdp.policy_system(action)
+        systems.append((transitions, mdp.policy_rewards(action) + gamma * terminal))
+    sweeps, change = 0, np.inf
+    while sweeps < EVALUATION_SWEEPS and change >= stop:
+        arriving = entered @ values
+        new = np.stack([fixed + gamma * (transitions @ ((1.0 - e) * v + e * arriving))
+                        for (transitions, fixed), v, e in zip(systems, values, eps, strict=True)])
+        change = float(np.max(np.abs(new - values)))
+        values = new
+        sweeps += 1
+    return values, sweeps
 
 
 def _finish(mdp: GuidanceMDP, value: np.ndarray, residuals: list[float], converged: bool,
