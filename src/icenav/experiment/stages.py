@@ -232,8 +232,7 @@ class StageCache:
         "switching", those policies the start of the plan of persistent regimes
         (``planning.regime_switching``: regime k left with probability δ / its record's
         period per decision, or δ / ``regime_days``, its share of time the record's weight),
-        itself cached. The
-        statistics returned pool every record's samples either way.
+        itself cached. The statistics returned pool every record's samples either way.
         """
         self.folder.mkdir(parents=True, exist_ok=True)
         records = (cavity, *pool)
